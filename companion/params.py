@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.mission.plan_files import atomic_write_text
+from companion.io.storage import StateDir, StateWriter, WriteFailed
 from companion.nav.estimator import EstimatorConfig
 from companion.nav.follower import FollowerConfig
 from companion.nav.mixer import MixerLimits
@@ -563,9 +563,11 @@ class LoadResult:
 class ParamFile:
     """Parameters as JSON, ``{"format": ..., "version": 1, "params": {NAME: value}}``, holding the
     values that differ from the defaults (a parameter left at its default follows the default of the
-    running version). Saved atomically: temporary file, fsync, rename."""
+    running version). Saved atomically (temporary file, fsync, rename) through the runtime's IO port
+    (``companion.io.storage.StateDir`` on the file's directory, unless ``storage`` is given), which
+    reports a refused write as a ``WriteFailed`` value, never an exception."""
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], storage: StateWriter | None = None) -> None:
         self.path = Path(path)
 
     def load(self) -> LoadResult:
@@ -584,6 +586,7 @@ class ParamFile:
         except json.JSONDecodeError as exc:
             return self._corrupt(f"is not valid JSON ({exc})")
         if not isinstance(doc, dict) or not isinstance(doc.get("params"), dict):
+        self._storage: StateWriter = storage if storage is not None else StateDir(self.path.parent)
             return self._corrupt('has no "params" object')
         if doc.get("format") not in (None, PARAM_FILE_FORMAT):
             return self._corrupt(f"is not a parameter file (format {doc.get('format')!r})")
@@ -611,16 +614,16 @@ class ParamFile:
         log.warning("%s", message)
         return LoadResult({}, (message,))
 
-    def save(self, params: Params) -> None:
-        """Write the non-default values atomically (raises OSError if the disk refuses)."""
+    def save(self, params: Params) -> WriteFailed | None:
+        """Write the non-default values atomically: None when they are on the disk, else why not
+        (the file then holds the values of the last save that succeeded)."""
         out: dict[str, float | int] = {}
         for name, value in params.non_default().items():
             defn = find_def(name)
             assert defn is not None
             out[name] = int(value) if defn.is_integer else value
         doc = {"format": PARAM_FILE_FORMAT, "version": PARAM_FILE_VERSION, "params": out}
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(self.path, json.dumps(doc, indent=2, sort_keys=True) + "\n")
+        return self._storage.write_text(self.path.name, json.dumps(doc, indent=2, sort_keys=True) + "\n")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -670,14 +673,16 @@ class ParamService:
     the next PARAM_VALUE of every link's running list download, paced by a token bucket of
     ``stream_bytes_per_s`` (per link; ``set_link_rate`` for a faster or slower link) and at most
     ``max_per_tick`` per call. ``save`` is called after every accepted change (pass
-    ``ParamFile.save``); if it raises OSError the value is still in effect and a status text says it
-    was not saved.
+    ``ParamFile.save``); when it returns a ``WriteFailed`` (disk full, read-only, I/O error) the
+    value is still in effect, PARAM_VALUE still shows it, and an ERROR status text says it is not
+    saved and why ("Param WP_RADIUS set but not saved: disk full"); the next save that succeeds
+    writes every unsaved value too, as the file holds them all.
     """
 
     params: Params
     sysid: int = 1
     compid: int = 1
-    save: Callable[[Params], None] | None = None
+    save: Callable[[Params], WriteFailed | None] | None = None
     stream_bytes_per_s: float = DEFAULT_STREAM_BYTES_PER_S
     max_per_tick: int = DEFAULT_MAX_PER_TICK
     send_param_error: bool = True
@@ -807,7 +812,7 @@ class ParamService:
                 self.save(self.params)
             except OSError as exc:
                 texts.append(StatusText(mavlink.MAV_SEVERITY_ERROR,
-                                        f"Param {name} set but not saved: {exc.strerror or exc}"[:250]))
+                                        f"Param {name} set but not saved: {failed.reason.value}"[:250]))
         defn = find_def(name)
         if change is not None and defn is not None and defn.reboot_required:
             texts.append(StatusText(mavlink.MAV_SEVERITY_INFO, f"{name} takes effect after a restart"))

@@ -30,6 +30,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 import companion.data
+from companion.io.storage import WriteFailure
 from companion.mission import items as mi
 from companion.mission import plan_files
 from companion.mission.items import MissionItem
@@ -1066,7 +1067,8 @@ def test_failed_save_answers_error_and_keeps_the_old_mission(tmp_path: Path, mon
     assert ack.type == mavlink.MAV_MISSION_ERROR
     (failed,) = bus.take_events()
     assert isinstance(failed, TransferFailed)
-    assert "could not be saved (No space left on device); the old one is kept" in failed.text
+    assert "could not be saved (disk full); the old one is kept" in failed.text
+    assert failed.write_failure is not None and failed.write_failure.reason is WriteFailure.NO_SPACE
     (ack,) = gcs.send(count_msg(0))  # clearing fails the same way
     assert ack.type == mavlink.MAV_MISSION_ERROR
     (ack,) = gcs.send(mavlink.MAVLink_mission_clear_all_message(1, 1, 255))

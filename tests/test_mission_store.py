@@ -19,6 +19,7 @@ from typing import Any
 import pytest
 
 import companion.data
+from companion.io.storage import WriteFailed, WriteFailure
 from companion.mission import items as mi
 from companion.mission import plan_files
 from companion.mission import store as st
@@ -513,9 +514,10 @@ def test_failed_save_keeps_old_file_and_old_list(tmp_path: Path, monkeypatch: py
 
         monkeypatch.setattr(plan_files.os, "fdopen", FailingFile)
     new = old[:3]
-    with pytest.raises(OSError):
-        store.replace(MAV_MISSION_TYPE_MISSION, new)
+    failed = store.replace(MAV_MISSION_TYPE_MISSION, new)  # a value, never an exception
     monkeypatch.undo()
+    expected = WriteFailure.IO_ERROR if failing == "write" else WriteFailure.NO_SPACE
+    assert failed == WriteFailed("mission.json", expected, 5 if failing == "write" else 28)
     assert store.items(MAV_MISSION_TYPE_MISSION) == old
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mission.json"]  # no temporary file left

@@ -14,7 +14,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.nav.estimator import EstimatorConfig, estimator_config_for_gps
+from companion.io.storage import WriteFailed, WriteFailure
+from companion.nav.estimator import EstimatorConfig
 from companion.nav.follower import FollowerConfig
 from companion.params import (
     ESTIMATOR_PARAMS,
@@ -354,13 +355,14 @@ def test_other_messages_give_nothing(wire: Wire):
 
 
 def test_save_failure_keeps_the_value_and_says_so(wire: Wire):
-    def refuse(_: Params) -> None:
-        raise OSError(28, "No space left on device")
+    def refuse(_: Params) -> WriteFailed:
+        return WriteFailed("params.json", WriteFailure.NO_SPACE, 28)
 
     service = ParamService(Params(), save=refuse)
     out = service.handle(wire.up(param_set("XTRK_P", 0.5)), 0.0)
     assert service.params["XTRK_P"] == 0.5 and out.changes
-    assert "not saved" in out.texts[0].text and out.texts[0].severity == mavlink.MAV_SEVERITY_ERROR
+    assert out.texts[0].text == "Param XTRK_P set but not saved: disk full"
+    assert out.texts[0].severity == mavlink.MAV_SEVERITY_ERROR
 
 
 def test_sysid_change_says_it_needs_a_restart(wire: Wire):

@@ -15,6 +15,15 @@ Flushing: records are buffered and written to the operating system at least ever
 ``flush_interval_s`` of the times passed to ``write_*`` and ``maybe_flush`` (call that from the
 event loop so a quiet link still gets its last records out), and always on ``flush``/``close``.
 ``close`` also fsyncs, so a clean shutdown leaves the whole log on the disk.
+
+A disk that refuses the log (full, read-only, failing) never raises out of this module's writing
+calls: ``open_in`` returns a ``WriteFailed`` instead of a writer, and the first write, flush or
+close the disk refuses stops the log there (the file keeps its whole records up to the last
+flush that succeeded; a torn last record is what ``iter_records`` already skips). The failure is
+kept in ``failure`` and handed out once by ``take_failure``, for the runtime to say by
+STATUSTEXT; every later write is a no-op. Logging stops rather than retries, because a retry
+after a partial write would leave a torn record in the middle of the file, which no reader can
+skip.
 """
 
 from __future__ import annotations
@@ -22,10 +31,12 @@ from __future__ import annotations
 import os
 import struct
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import TracebackType
 from typing import BinaryIO, Protocol
+
+from companion.io.storage import WriteFailed
 
 __all__ = ["TLOG_SUBDIR", "TlogWriter", "iter_records", "packet_length", "tlog_file_name"]
 
@@ -64,24 +75,34 @@ def tlog_file_name(unix_time_s: float) -> str:
     return time.strftime("%Y-%m-%d_%H-%M-%S", time.gmtime(unix_time_s)) + TLOG_SUFFIX
 
 
+Opener = Callable[[Path], BinaryIO]
+
+
+def _open_exclusive(path: Path) -> BinaryIO:
+    return open(path, "xb", buffering=_BUFFER_BYTES)  # noqa: SIM115 - the writer owns it until close
+
+
 class TlogWriter:
     """Appends timestamped MAVLink packets to one .tlog file."""
 
     def __init__(self, path: str | os.PathLike[str], flush_interval_s: float = 1.0,
-                 start_unix_s: float | None = None) -> None:
-        """Create ``path`` (it must not exist: a log is never overwritten)."""
+                 start_unix_s: float | None = None, opener: Opener = _open_exclusive) -> None:
+        """Create ``path`` (it must not exist: a log is never overwritten); OSError if it cannot be.
+        ``opener`` opens it (tests pass one whose file fails)."""
         if not flush_interval_s >= 0.0:
             raise ValueError(f"flush_interval_s must be >= 0, got {flush_interval_s}")
         self.path = Path(path)
         self.flush_interval_s = flush_interval_s
-        self._file: BinaryIO | None = open(self.path, "xb", buffering=_BUFFER_BYTES)  # noqa: SIM115
+        self._file: BinaryIO | None = opener(self.path)
         self._last_flush_s = start_unix_s
         self.records = 0
         self.bytes_written = 0
+        self.failure: WriteFailed | None = None
+        self._failure_reported = False
 
     @classmethod
     def create(cls, directory: str | os.PathLike[str], unix_time_s: float,
-               flush_interval_s: float = 1.0) -> TlogWriter:
+               flush_interval_s: float = 1.0, opener: Opener = _open_exclusive) -> TlogWriter:
         """A new log in ``directory`` (created if missing) named after ``unix_time_s``; a second log
         started in the same second gets ``_2``, ``_3``... appended."""
         folder = Path(directory)
@@ -90,22 +111,38 @@ class TlogWriter:
         for n in range(1, 10_000):
             candidate = folder / (base + (f"_{n}" if n > 1 else "") + TLOG_SUFFIX)
             try:
-                return cls(candidate, flush_interval_s, start_unix_s=unix_time_s)
+                return cls(candidate, flush_interval_s, start_unix_s=unix_time_s, opener=opener)
             except FileExistsError:
                 continue
         raise FileExistsError(f"too many logs named {base}* in {folder}")
 
+    @classmethod
+    def open_in(cls, directory: str | os.PathLike[str], unix_time_s: float, flush_interval_s: float = 1.0,
+                opener: Opener = _open_exclusive) -> TlogWriter | WriteFailed:
+        """``create``, with a directory the disk refuses (read-only, full, missing and not
+        creatable) answered by a ``WriteFailed`` instead of an exception."""
+        try:
+            return cls.create(directory, unix_time_s, flush_interval_s, opener=opener)
+        except OSError as exc:
+            return WriteFailed.from_os_error(f"{TLOG_SUBDIR}/{tlog_file_name(unix_time_s)}", exc)
+
     # ----- writing ----------------------------------------------------------------------------
     def write_packet(self, packet: bytes | bytearray, unix_time_s: float) -> None:
-        """Append one whole MAVLink packet (ValueError if ``packet`` is not exactly one)."""
+        """Append one whole MAVLink packet (ValueError if ``packet`` is not exactly one). A no-op
+        once the disk has refused the log."""
+        if self.failure is not None:
+            return
         f = self._open_file()
         if packet_length(packet) != len(packet):
             raise ValueError(f"expected one whole MAVLink packet, got {len(packet)} bytes "
                              f"for a {packet_length(packet)}-byte packet")
         if not unix_time_s >= 0.0:
             raise ValueError(f"timestamp must be a time after 1970, got {unix_time_s}")
-        f.write(_TIMESTAMP.pack(round(unix_time_s * 1e6)))
-        f.write(packet)
+        try:
+            f.write(_TIMESTAMP.pack(round(unix_time_s * 1e6)) + bytes(packet))
+        except OSError as exc:
+            self._fail(exc)
+            return
         self.records += 1
         self.bytes_written += _TIMESTAMP.size + len(packet)
         self.maybe_flush(unix_time_s)
@@ -139,7 +176,12 @@ class TlogWriter:
             self._last_flush_s = unix_time_s
 
     def flush(self) -> None:
-        self._open_file().flush()
+        if self.failure is not None:
+            return
+        try:
+            self._open_file().flush()
+        except OSError as exc:
+            self._fail(exc)
 
     def close(self) -> None:
         if self._file is None:
@@ -148,8 +190,33 @@ class TlogWriter:
         try:
             f.flush()
             os.fsync(f.fileno())
-        finally:
+        except OSError as exc:
+            self._file = f
+            self._fail(exc)
+        else:
             f.close()
+
+    def take_failure(self) -> WriteFailed | None:
+        """The failure that stopped the log, the first time it is asked for; None after that and
+        while the log is well."""
+        if self.failure is None or self._failure_reported:
+            return None
+        self._failure_reported = True
+        return self.failure
+
+    def _fail(self, exc: OSError) -> None:
+        """Stop the log: keep why, drop the buffered records, close the file without raising."""
+        self.failure = WriteFailed.from_os_error(f"{TLOG_SUBDIR}/{self.path.name}", exc)
+        f, self._file = self._file, None
+        if f is None:
+            return
+        raw = getattr(f, "raw", None)
+        try:
+            if raw is not None:
+                raw.close()  # the buffer's unwritten records are lost with the disk's refusal
+            f.close()
+        except (OSError, ValueError):
+            pass
 
     @property
     def closed(self) -> bool:

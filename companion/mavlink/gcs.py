@@ -579,7 +579,12 @@ class GcsEndpoint:
             elif isinstance(ev, ModeChanged):
                 out.append(Outbound(self.heartbeat()))
             elif isinstance(ev, HomeChanged):
-                self.store.set_home(ev.lat_deg, ev.lon_deg, ev.alt_m)
+                # Home is in force whether or not the disk takes it (a full SD card never stops
+                # the loop): a refused write is a value, said once per change.
+                failed = self.store.set_home(ev.lat_deg, ev.lon_deg, ev.alt_m)
+                if failed is not None:
+                    out += self._statustext(mavlink.MAV_SEVERITY_ERROR,
+                                            f"Home set but not saved: {failed.reason.value}")
                 msg = self._msg_home_position(now_s)
                 if msg is not None:
                     out.append(Outbound(msg))

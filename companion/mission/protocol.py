@@ -21,7 +21,12 @@ Behaviour (ArduPilot's vehicle side, with QGroundControl's and MAVProxy's timing
   MISSION_ACK carrying its precise MAV_MISSION_RESULT. After the last item the whole list is
   validated and saved (``MissionStore.replace``) and MISSION_ACK ACCEPTED is sent. The stored
   list changes only then: a failed, cancelled or abandoned upload leaves the old one, which the
-  vehicle keeps flying. Mission seq 0 is home and is stored as such (ArduPilot convention).
+  vehicle keeps flying. The store writes through the runtime's IO port, which answers a refused
+  write (disk full, read-only, I/O error) with a ``WriteFailed`` value, in the same call: the
+  upload then ends with MISSION_ACK MAV_MISSION_ERROR and a ``TransferFailed`` event carrying
+  the failure (an ERROR STATUSTEXT, "could not be saved (disk full); the old one is kept"), and
+  no ``MissionChanged``, so the vehicle keeps the old list too. A clear the disk refuses is
+  answered the same way. Mission seq 0 is home and is stored as such (ArduPilot convention).
   Count 0 clears (a mission keeps its home). A count above ``MissionStore.max_items`` gets
   MAV_MISSION_NO_SPACE.
 * Upload retries: the wanted item is asked for again ``MissionTiming.item_retry_s`` (default
@@ -88,6 +93,7 @@ from typing import NamedTuple, TypeAlias, TypeVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.io.storage import WriteFailed
 from companion.mission import items as mi
 from companion.mission.items import MissionItem
 from companion.mission.store import (
@@ -257,12 +263,15 @@ class TransferFailed(MissionEvent):
     :param result: the MAV_MISSION_RESULT that was sent to the GCS.
     :param reason: what went wrong, for a person.
     :param severity: MAV_SEVERITY for the STATUSTEXT.
+    :param write_failure: set when the list was valid but the disk refused it (the result is
+        then MAV_MISSION_ERROR), None for every other failure.
     """
 
     mission_type: int
     result: int
     reason: str
     severity: int = mavlink.MAV_SEVERITY_WARNING
+    write_failure: WriteFailed | None = None
 
     def __post_init__(self) -> None:
         _check_mission_type(self.mission_type)
@@ -537,8 +546,8 @@ HANDLED_MESSAGES = frozenset(
 )
 
 
-def _not_saved(exc: OSError) -> str:
-    return f"could not be saved ({exc.strerror or exc}); the old one is kept"
+def _not_saved(failed: WriteFailed) -> str:
+    return f"could not be saved ({failed.reason.value}); the old one is kept"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -717,10 +726,9 @@ class MissionProtocol:
             return self._fail(peer, mission_type, mavlink.MAV_MISSION_NO_SPACE, reason)
         if msg.count == 0:
             up.move(Trigger.COMPLETE)
-            try:
-                changed = self._clear(mission_type)
-            except OSError as exc:
-                return self._fail(peer, mission_type, mavlink.MAV_MISSION_ERROR, _not_saved(exc))
+            changed = self._clear(mission_type)
+            if isinstance(changed, WriteFailed):
+                return self._fail(peer, mission_type, mavlink.MAV_MISSION_ERROR, _not_saved(changed), failure=changed)
             return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mission_type), changed]
         up.move(Trigger.START)
         up.peer, up.count, up.received, up.legacy, up.retries = peer, msg.count, [], False, 0
@@ -786,16 +794,17 @@ class MissionProtocol:
         assert up.peer is not None
         peer, items = up.peer, tuple(up.received)
         try:
-            self.store.replace(mission_type, items)
+            failed = self.store.replace(mission_type, items)
         except MissionError as exc:
             up.move(Trigger.FAIL)
             return self._fail(
                 peer, mission_type, exc.result_code, str(exc).removeprefix("upload: "), now_s=now_s, count=len(items)
             )
-        except OSError as exc:
+        if failed is not None:
             up.move(Trigger.FAIL)
             return self._fail(
-                peer, mission_type, mavlink.MAV_MISSION_ERROR, _not_saved(exc), now_s=now_s, count=len(items)
+                peer, mission_type, mavlink.MAV_MISSION_ERROR, _not_saved(failed), now_s=now_s, count=len(items),
+                failure=failed,
             )
         up.move(Trigger.COMPLETE)
         self._remember(up, peer, len(items), mavlink.MAV_MISSION_ACCEPTED, now_s)
@@ -815,12 +824,19 @@ class MissionProtocol:
         *,
         now_s: float | None = None,
         count: int = 0,
+        failure: WriteFailed | None = None,
     ) -> list[Output]:
         if now_s is not None:
             self._remember(self._uploads[mission_type], peer, count, result, now_s)
         return [
             self._ack(peer, result, mission_type),
-            TransferFailed(mission_type=mission_type, result=result, reason=reason),
+            TransferFailed(
+                mission_type=mission_type,
+                result=result,
+                reason=reason,
+                severity=mavlink.MAV_SEVERITY_WARNING if failure is None else mavlink.MAV_SEVERITY_ERROR,
+                write_failure=failure,
+            ),
         ]
 
     @staticmethod
@@ -919,18 +935,24 @@ class MissionProtocol:
                 up.move(Trigger.CANCEL)
         changes: list[Output] = []
         for mission_type in types:
-            try:
-                changes.append(self._clear(mission_type))
-            except OSError as exc:
+            changed = self._clear(mission_type)
+            if isinstance(changed, WriteFailed):
                 failed = TransferFailed(
-                    mission_type=mission_type, result=mavlink.MAV_MISSION_ERROR, reason=_not_saved(exc)
+                    mission_type=mission_type,
+                    result=mavlink.MAV_MISSION_ERROR,
+                    reason=_not_saved(changed),
+                    severity=mavlink.MAV_SEVERITY_ERROR,
+                    write_failure=changed,
                 )
                 return [self._ack(peer, mavlink.MAV_MISSION_ERROR, requested), *changes, failed]
+            changes.append(changed)
         return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, requested), *changes]
 
-    def _clear(self, mission_type: int) -> MissionChanged:
-        """Clear one type (OSError if that cannot be saved; then nothing changed)."""
-        self.store.clear(mission_type)
+    def _clear(self, mission_type: int) -> MissionChanged | WriteFailed:
+        """Clear one type: the change, or why the disk refused it (then nothing changed)."""
+        failed = self.store.clear(mission_type)
+        if failed is not None:
+            return failed
         return MissionChanged(mission_type=mission_type, count=self.store.count(mission_type))
 
     def _on_set_current(self, msg: mavlink.MAVLink_message, peer: Peer, now_s: float) -> list[Output]:

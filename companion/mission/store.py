@@ -21,9 +21,17 @@ Every fence and rally item needs a global frame and a valid latitude/longitude; 
 ``MissionError`` with the MAV_MISSION_RESULT a ground station understands (``result_code``).
 
 Persistence: with a state directory, each type lives in its own JSON file (``FILE_NAMES``),
-written with ``plan_files.atomic_write_text`` (a crash leaves the old file or the new one).
-``replace`` validates first and writes second, and changes memory only after the file is
-written, so an invalid list or a failed write changes nothing. ``load`` reads the files at
+written through the runtime's IO port (``companion.io.storage.StateDir``: atomic, so a crash
+leaves the old file or the new one). The port never raises: a write the disk refuses (full,
+read-only, failing) comes back as a ``WriteFailed`` value, and so do ``replace``, ``clear`` and
+``set_home``, which return None when the change is on the disk. ``replace`` validates first
+(``MissionError``, raised: a bad list is the peer's fault, and the protocol turns it into its
+result code) and writes second, and changes memory only after the file is written, so an
+invalid list or a refused write changes nothing: the mission protocol then answers
+MAV_MISSION_ERROR and the old list stays in force. ``set_home`` is the exception: home is the
+vehicle's, not the plan's, and it is in force whether or not the disk takes it, so the store
+keeps the new home (downloads show it at seq 0) and returns the failure for the ground station
+to be told; ``unsaved`` lists the types whose memory differs from their file. ``load`` reads the files at
 start; a file that cannot be read or does not validate leaves that type empty, is renamed to
 ``<name>.corrupt`` (kept for a person to look at, not overwritten by the next save) and its
 problem is logged and kept in ``load_errors``: never a crash, never a half-loaded list.
@@ -49,9 +57,9 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from companion.io.storage import StateDir, StateWriter, WriteFailed
 from companion.mission import items as mi
 from companion.mission.items import Mission, MissionItem
-from companion.mission.plan_files import atomic_write_text
 from companion.mission.validate import (
     GLOBAL_FRAMES,
     MAV_MISSION_ERROR,
@@ -414,10 +422,17 @@ class MissionStore:
         (tests, throw-away simulations). It is created on the first save if it does not exist.
     :param max_items: capacity per mission type, as MISSION_COUNT counts it; defaults to
         ``DEFAULT_MAX_ITEMS``. ``replace`` refuses longer lists (MAV_MISSION_NO_SPACE).
+    :param storage: the port the files are written through (the runtime's ``StateDir``, or one
+        whose writer fails, in tests); by default a ``StateDir`` on ``state_dir``.
     """
 
-    def __init__(self, state_dir: PathLike | None = None, *, max_items: Mapping[int, int] | None = None) -> None:
+    def __init__(self, state_dir: PathLike | None = None, *, max_items: Mapping[int, int] | None = None,
+                 storage: StateWriter | None = None) -> None:
         self._state_dir = None if state_dir is None else Path(state_dir)
+        self._storage: StateWriter | None = storage
+        if storage is None and self._state_dir is not None:
+            self._storage = StateDir(self._state_dir)
+        self._unsaved: set[int] = set()
         limits = dict(DEFAULT_MAX_ITEMS)
         if max_items is not None:
             for mission_type, limit in max_items.items():
@@ -472,14 +487,29 @@ class MissionStore:
         """The mission item being flown or next to fly, 1..N; 0 when there are no items."""
         return self._current_seq
 
+    @property
+    def unsaved(self) -> frozenset[int]:
+        """The mission types whose list in memory is not the one on the disk (a home that could
+        not be saved); empty for a memory-only store."""
+        return frozenset(self._unsaved)
+
     # -- changing -------------------------------------------------------------------------
 
-    def replace(self, mission_type: int, items: Iterable[MissionItem], *, source: str = "upload") -> None:
+    def replace(self, mission_type: int, items: Iterable[MissionItem], *, source: str = "upload") -> WriteFailed | None:
         """Validate, save, then keep ``items`` as the whole list of ``mission_type``.
 
-        Raises MissionError (invalid or too many items) or OSError (the file could not be
-        written); in both cases nothing changes, in memory or on disk.
+        Raises MissionError (invalid or too many items); returns a ``WriteFailed`` when the file
+        could not be written, None when it was. After a raise or a failure nothing has changed,
+        in memory or on disk.
         """
+        new_items = self._checked(mission_type, items, source)
+        failed = self._save(mission_type, new_items)
+        if failed is not None:
+            return failed
+        self._keep(mission_type, new_items)
+        return None
+
+    def _checked(self, mission_type: int, items: Iterable[MissionItem], source: str) -> tuple[MissionItem, ...]:
         _check_type(mission_type)
         new_items = tuple(items)
         limit = self._max_items[mission_type]
@@ -490,22 +520,27 @@ class MissionStore:
                 result_code=MAV_MISSION_NO_SPACE,
             )
         validate_items(mission_type, new_items, source)
-        self._save(mission_type, new_items)
+        return new_items
+
+    def _keep(self, mission_type: int, new_items: tuple[MissionItem, ...]) -> None:
         self._items[mission_type] = new_items
         if mission_type == MAV_MISSION_TYPE_MISSION:
             self._current_seq = self._current_after_change()
 
-    def clear(self, mission_type: int) -> None:
-        """Remove all items of a type; a mission keeps its home (count 1). OSError if the save fails."""
+    def clear(self, mission_type: int) -> WriteFailed | None:
+        """Remove all items of a type; a mission keeps its home (count 1). A ``WriteFailed`` if the
+        save fails (then nothing changed)."""
         _check_type(mission_type)
         keep = (self.home,) if mission_type == MAV_MISSION_TYPE_MISSION and self.home is not None else ()
-        self.replace(mission_type, keep, source="clear")
+        return self.replace(mission_type, keep, source="clear")
 
-    def set_home(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+    def set_home(self, lat_deg: float, lon_deg: float, alt_m: float) -> WriteFailed | None:
         """Make seq 0 of the mission this position (a NAV_WAYPOINT in frame GLOBAL), keeping the items.
 
         The vehicle calls this when its home is set, so that a download shows the real home at
-        seq 0, as ArduPilot does. MissionError if the position is invalid (nothing changes).
+        seq 0, as ArduPilot does. MissionError if the position is invalid (nothing changes). A
+        home the disk refuses is kept all the same (the vehicle drives by it) and the failure is
+        returned; the file is brought up to date by the next save that succeeds.
         """
         home = MissionItem(
             seq=0,
@@ -516,7 +551,12 @@ class MissionStore:
             alt_m=alt_m,
         )
         rest = self._items[MAV_MISSION_TYPE_MISSION][1:]
-        self.replace(MAV_MISSION_TYPE_MISSION, (home, *rest), source="home")
+        new_items = self._checked(MAV_MISSION_TYPE_MISSION, (home, *rest), "home")
+        failed = self._save(MAV_MISSION_TYPE_MISSION, new_items)
+        self._keep(MAV_MISSION_TYPE_MISSION, new_items)
+        if failed is not None:
+            self._unsaved.add(MAV_MISSION_TYPE_MISSION)
+        return failed
 
     def set_current(self, seq: int) -> None:
         """Fly item ``seq`` (1..N) next. MissionError (nothing changes) if there is no such item."""
@@ -545,12 +585,13 @@ class MissionStore:
         _check_type(mission_type)
         return None if self._state_dir is None else self._state_dir / FILE_NAMES[mission_type]
 
-    def _save(self, mission_type: int, items: tuple[MissionItem, ...]) -> None:
-        path = self.path(mission_type)
-        if path is None:
-            return
-        path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(path, format_store_file(mission_type, items))
+    def _save(self, mission_type: int, items: tuple[MissionItem, ...]) -> WriteFailed | None:
+        if self._storage is None:
+            return None
+        failed = self._storage.write_text(FILE_NAMES[mission_type], format_store_file(mission_type, items))
+        if failed is None:
+            self._unsaved.discard(mission_type)
+        return failed
 
     def load(self) -> tuple[str, ...]:
         """Read the three files (a missing file is an empty list) and return the problems met.
@@ -560,6 +601,7 @@ class MissionStore:
         returned (also in ``load_errors``).
         """
         self._load_errors = []
+        self._unsaved.clear()
         for mission_type in MISSION_TYPES:
             self._items[mission_type] = self._load_one(mission_type)
         self._current_seq = 1 if self.item_count else 0

@@ -1,0 +1,143 @@
+"""The state directory as an IO port: every write's failure comes back as a typed value, never raised.
+
+This module owns writing the companion's persistent state (mission, fence, rally, parameters,
+home: small JSON files in ``STATE_DIR``) and the vocabulary of a failed write:
+
+* ``WriteFailure``, the reason, derived from the OS error number (``failure_of``): the disk is
+  full (ENOSPC, EDQUOT), the file system is read-only (EROFS), the device failed (EIO),
+  permission is denied (EACCES, EPERM), the directory is missing or not a directory, or another
+  error. Control flow reads this enum, never an error's text.
+* ``WriteFailed``, the value a refused write returns: what was being written, the reason, the
+  errno. ``text`` is made from them for STATUSTEXT and the log.
+* ``StateDir``, the port the runtime owns and hands to the ``MissionStore`` and the ``ParamFile``:
+  ``write_text(name, text)`` creates the directory if needed and replaces the file atomically
+  (``plan_files.atomic_write_text``: a failure leaves the old file whole and no temporary file),
+  returning None when the file is on the disk and a ``WriteFailed`` otherwise. ``check()``, at
+  start, creates the directory and writes and removes a small probe file, so a full, read-only or
+  uncreatable state directory is said at once instead of at the first save.
+
+Why a port and not effects queued for later: the mission protocol must answer the final
+MISSION_ACK of an upload truthfully (ACCEPTED only once the list is on the disk, else
+MAV_MISSION_ERROR with the old list still in force), in the same call that received the last item.
+A synchronous port that reports its failure as a value keeps that answer exact and keeps the
+core's code free of ``try``/``except OSError``: the core decides what a failure means (refuse an
+upload; keep a parameter and say it is unsaved; keep home in force), the port only tells it.
+The writer is injectable (``StateDir(path, writer=...)``) so tests can make any errno happen; a
+real full or read-only file system gives the same values.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import errno
+import logging
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from companion.mission.plan_files import atomic_write_text
+
+__all__ = ["PROBE_NAME", "StateDir", "StateWriter", "WriteFailed", "WriteFailure", "failure_of"]
+
+log = logging.getLogger(__name__)
+
+PROBE_NAME = ".write-probe"
+_PROBE_TEXT = "rover-companion checks that its state directory takes writes\n" * 8  # about 500 bytes
+
+
+class WriteFailure(enum.Enum):
+    """Why a write to the state directory failed; the value is the phrase a person reads."""
+
+    NO_SPACE = "disk full"
+    READ_ONLY = "read-only file system"
+    IO_ERROR = "I/O error"
+    NO_PERMISSION = "permission denied"
+    NO_DIRECTORY = "no such directory"
+    OTHER = "write error"
+
+
+_BY_ERRNO = {
+    errno.ENOSPC: WriteFailure.NO_SPACE,
+    errno.EDQUOT: WriteFailure.NO_SPACE,
+    errno.EROFS: WriteFailure.READ_ONLY,
+    errno.EIO: WriteFailure.IO_ERROR,
+    errno.EACCES: WriteFailure.NO_PERMISSION,
+    errno.EPERM: WriteFailure.NO_PERMISSION,
+    errno.ENOENT: WriteFailure.NO_DIRECTORY,
+    errno.ENOTDIR: WriteFailure.NO_DIRECTORY,
+}
+
+
+def failure_of(exc: OSError) -> WriteFailure:
+    """The reason an OSError stands for (by its errno; OTHER when it has none we know)."""
+    return _BY_ERRNO.get(exc.errno, WriteFailure.OTHER) if exc.errno is not None else WriteFailure.OTHER
+
+
+@dataclass(frozen=True, slots=True)
+class WriteFailed:
+    """A write the disk refused: ``what`` (a file name, e.g. ``mission.json``), why, and the errno."""
+
+    what: str
+    reason: WriteFailure
+    errno: int | None = None
+
+    @classmethod
+    def from_os_error(cls, what: str, exc: OSError) -> WriteFailed:
+        return cls(what, failure_of(exc), exc.errno)
+
+    @property
+    def text(self) -> str:
+        """``mission.json: disk full``."""
+        return f"{self.what}: {self.reason.value}"
+
+
+class StateWriter(Protocol):
+    """What the store and the parameter file need of the state directory."""
+
+    def write_text(self, name: str, text: str) -> WriteFailed | None: ...
+
+
+Writer = Callable[[Path, str], None]
+
+
+class StateDir:
+    """The state directory: atomic writes whose failures are values.
+
+    :param path: the directory (created, with its parents, on ``check`` and on each write).
+    :param writer: writes one file atomically or raises OSError; ``atomic_write_text`` by default.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], writer: Writer = atomic_write_text) -> None:
+        self.path = Path(path)
+        self._writer = writer
+
+    def file(self, name: str) -> Path:
+        return self.path / name
+
+    def write_text(self, name: str, text: str) -> WriteFailed | None:
+        """Replace ``name`` in the directory with ``text``; None when done, else why not."""
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            self._writer(self.path / name, text)
+        except OSError as exc:
+            failed = WriteFailed.from_os_error(name, exc)
+            log.warning("not saved: %s (%s)", failed.text, exc)
+            return failed
+        return None
+
+    def check(self) -> WriteFailed | None:
+        """Create the directory and write (then remove) a probe file: None if the directory takes
+        writes now, else why not (``what`` is the directory's name)."""
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            return WriteFailed.from_os_error(self.path.name or str(self.path), exc)
+        failed = self.write_text(PROBE_NAME, _PROBE_TEXT)
+        with contextlib.suppress(OSError):
+            (self.path / PROBE_NAME).unlink()
+        if failed is None:
+            return None
+        return WriteFailed(self.path.name or str(self.path), failed.reason, failed.errno)
