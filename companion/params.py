@@ -569,6 +569,7 @@ class ParamFile:
 
     def __init__(self, path: str | os.PathLike[str], storage: StateWriter | None = None) -> None:
         self.path = Path(path)
+        self._storage: StateWriter = storage if storage is not None else StateDir(self.path.parent)
 
     def load(self) -> LoadResult:
         """Never raises for bad content: a missing file is no values; a corrupt one is no values, a
@@ -586,7 +587,6 @@ class ParamFile:
         except json.JSONDecodeError as exc:
             return self._corrupt(f"is not valid JSON ({exc})")
         if not isinstance(doc, dict) or not isinstance(doc.get("params"), dict):
-        self._storage: StateWriter = storage if storage is not None else StateDir(self.path.parent)
             return self._corrupt('has no "params" object')
         if doc.get("format") not in (None, PARAM_FILE_FORMAT):
             return self._corrupt(f"is not a parameter file (format {doc.get('format')!r})")

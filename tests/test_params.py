@@ -15,7 +15,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.io.storage import WriteFailed, WriteFailure
-from companion.nav.estimator import EstimatorConfig
+from companion.nav.estimator import EstimatorConfig, estimator_config_for_gps
 from companion.nav.follower import FollowerConfig
 from companion.params import (
     ESTIMATOR_PARAMS,
