@@ -48,6 +48,7 @@ from companion.params import (
     estimator_config_from,
     follower_config_from,
 )
+from companion.safety import BaseAction, BaseKillSource
 from companion.vehicle import BaseState, Vehicle
 
 log = logging.getLogger(__name__)
@@ -175,12 +176,11 @@ class Runtime:
         self.base_transport = open_transport(config.base_url, name="base")
         self.gnss = GnssReader()  # NMEA, UBX, or both interleaved
         self.heading = HeadingReader(declination_deg=compass_declination_deg(self.params))
-        self.base_link = BaseLink(system_id=self.system_id)
+        self.base_link = BaseLink()  # system BASE_SYSTEM_ID whatever SYSID_THISMAV: the firmware accepts no other
         self.tlog: TlogWriter | None = None
         if config.tlog:
             self.tlog = TlogWriter.create(state / TLOG_SUBDIR, self.wall_clock())
-        self._base_killed = False
-        self._was_armed = False
+        self._compass_params_version = self.params.version
         self._startup_texts = list(loaded.warnings) + list(store_problems)
         self._stop = threading.Event()
         self._next_control_s = now
@@ -226,9 +226,10 @@ class Runtime:
             self.close(sel, transports)
 
     def close(self, sel: selectors.BaseSelector | None = None, transports: list[Transport] | None = None) -> None:
-        # Leave the base neutral and disarmed before the port closes; its watchdog would anyway.
+        # Leave the base neutral and disarmed before the port closes, at once (not at the next
+        # slot of the command grid, which may never come); its watchdog would, 500 ms later.
         self.base_link.neutral()
-        self._pump_base(self.clock())
+        self.base_transport.write(self.base_link.send_now(self.clock()))
         if self.sim_clock is not None:
             self.sim_clock.set_companion_time_s(math.nan)  # detached: the world no longer waits for us
         for t in transports or []:
@@ -248,6 +249,9 @@ class Runtime:
                 self.gcs.on_gps_fix(RawFix(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.fix_quality, fix.num_sats,
                                            fix.hdop, fix.speed_mps, fix.course_deg, fix.valid, now))
         elif t is self.compass_transport:
+            if self.params.version != self._compass_params_version:  # COMPASS_DEC takes effect at once
+                self._compass_params_version = self.params.version
+                self.heading.declination_deg = compass_declination_deg(self.params)
             for reading in self.heading.feed(t.read()):
                 self.vehicle.on_compass(reading.heading_deg, now)
         elif t is self.base_transport:
@@ -266,6 +270,7 @@ class Runtime:
                     if self.tlog is not None:
                         self.tlog.write_packet(msg.get_msgbuf(), self.wall_clock())
                     self._send_all(self.gcs.receive(msg, id(t), now))
+                    self._carry_out(self.vehicle.take_base_action(), now)  # a kill goes out on receipt
 
     def _send_all(self, outputs: list[Outbound]) -> None:
         for out in outputs:
@@ -287,7 +292,17 @@ class Runtime:
     def _on_base_status(self, status: BaseStatus, now: float) -> None:
         self.gcs.on_base_status(BaseState(True), status.battery_v,
                                 (status.left_current_a, status.right_current_a))
-        self._base_killed = status.killed
+
+    def _carry_out(self, action: BaseAction, now: float) -> None:
+        """Do what the vehicle decided the base must do, and send it at once."""
+        if action is BaseAction.NONE:
+            return
+        if action is BaseAction.KILL:
+            self.base_link.neutral()
+            self.base_link.request_kill()
+        else:
+            self.base_link.request_clear_kill()
+        self.base_transport.write(self.base_link.send_now(now))
 
     # ----- the control cycle ----------------------------------------------------------------
     def _control_cycle(self, now: float) -> None:
@@ -297,18 +312,14 @@ class Runtime:
         state = BaseState(connected=health.connected,
                           killed=bool(status and status.killed),
                           estop_input=bool(status and status.estop_input_active),
-                          battery_v=status.battery_v if status else math.nan)
+                          battery_v=status.battery_v if status else math.nan,
+                          kill_source=status.kill_source_kind if status else BaseKillSource.NONE)
         self.vehicle.on_base(state, now)
         out = self.vehicle.step(now)
-        if out.armed and not self._was_armed and state.killed and not state.estop_input:
-            self.base_link.request_clear_kill()
-        if not out.armed and self._was_armed and any(
-                getattr(e, "text", "").startswith("Emergency stop") for e in out.events):
-            self.base_link.request_kill()
-        self._was_armed = out.armed
         left = int(round(out.command.left * 1000))
         right = int(round(out.command.right * 1000))
         self.base_link.set_motors(left, right, armed=out.armed)
+        self._carry_out(out.base_action, now)
         self.gcs.on_motor_outputs(out.command.left, out.command.right)
         self._send_all(self.gcs.on_vehicle_events(out.events, now))
 

@@ -26,6 +26,7 @@ from companion.nav.fence import Fence
 from companion.nav.follower import FollowerConfig, FollowerOutput, LegFollower, build_legs
 from companion.nav.geo import LocalFrame, haversine_m
 from companion.nav.mixer import MotorCommand
+from companion.safety import BaseAction, BaseKillSource, KillRequest
 
 # MAV_RESULT
 ACCEPTED = 0
@@ -37,7 +38,8 @@ FAILED = 4
 # MAV_SEVERITY
 EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO = 0, 1, 2, 3, 4, 5, 6
 
-GPS_TIMEOUT_S = 2.0
+GPS_TIMEOUT_S = 2.0  # GPS healthy (pre-arm, SYS_STATUS): the latest fix valid and this fresh
+DEFAULT_FS_TIMEOUT_S = 1.5  # FS_TIMEOUT: no valid fix this long while driving is the GPS-lost failsafe
 BASE_TIMEOUT_S = 1.0
 MANUAL_TIMEOUT_S = 0.5  # teleoperation goes neutral when MANUAL_CONTROL stops arriving
 
@@ -84,7 +86,28 @@ class HomeChanged:
     alt_m: float
 
 
-VehicleEvent = StatusText | ItemReached | CurrentChanged | ModeChanged | HomeChanged
+@dataclass(frozen=True, slots=True)
+class KillRequested:
+    """The vehicle disarmed and asked the base to latch its kill (the GCS endpoint words it)."""
+
+    request: KillRequest
+
+
+@dataclass(frozen=True, slots=True)
+class BaseKillLatched:
+    """A BASE_STATUS showed the base's kill latched, and what set it."""
+
+    source: BaseKillSource
+    request: KillRequest | None  # our command that asked for it, if any
+
+
+@dataclass(frozen=True, slots=True)
+class BaseKillCleared:
+    """A BASE_STATUS showed the base's latch released."""
+
+
+VehicleEvent = (StatusText | ItemReached | CurrentChanged | ModeChanged | HomeChanged | KillRequested
+                | BaseKillLatched | BaseKillCleared)
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +116,7 @@ class Result:
 
     code: int
     text: str = ""
+    announced: bool = False  # the vehicle already said ``text`` as an event (PreArm): do not repeat it
 
     @property
     def ok(self) -> bool:
@@ -105,6 +129,7 @@ class BaseState:
     killed: bool = False
     estop_input: bool = False
     battery_v: float = math.nan
+    kill_source: BaseKillSource = BaseKillSource.NONE
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,6 +138,7 @@ class StepOutput:
     armed: bool  # what to tell the base: outputs follow commands only when armed
     events: tuple[VehicleEvent, ...]
     nav: FollowerOutput | None
+    base_action: BaseAction = BaseAction.NONE  # carried out by the runtime on this cycle
 
 
 class Vehicle:
@@ -135,6 +161,8 @@ class Vehicle:
         self.speed_override_mps: float | None = None
         self.base = BaseState(connected=False)
         self.mission_finished = False
+        self.kill_request: KillRequest | None = None  # our kill command, until an accepted arm clears it
+        self._base_action = BaseAction.NONE  # decided, not yet taken by the runtime
         self._events: list[VehicleEvent] = []
         self._last_fix_s: float | None = None
         self._last_fix_valid = False
@@ -182,10 +210,14 @@ class Vehicle:
             self._say(INFO, "Base link up")
         if state.estop_input and not was.estop_input:
             self._say(EMERGENCY, "Hardware e-stop pressed: motors killed")
-        if state.killed and not was.killed and self.armed:
-            self.armed = False
-            self.follower = None
-            self._say(CRITICAL, "Base killed: disarmed")
+        if state.killed and not was.killed:
+            self._events.append(BaseKillLatched(state.kill_source, self.kill_request))
+            if self.armed:
+                self.armed = False
+                self.follower = None
+                self._say(CRITICAL, "Base killed: disarmed")
+        elif was.killed and not state.killed and state.connected:
+            self._events.append(BaseKillCleared())
 
     def on_manual_control(self, throttle: float, steering: float, now_s: float) -> None:
         """Teleoperation input, each in [-1, 1]: throttle forward, steering positive to the right."""
@@ -292,8 +324,12 @@ class Vehicle:
         if checks and problems:
             text = "PreArm: " + ", ".join(problems)
             self._say(CRITICAL, text)
-            return Result(DENIED, text)
+            return Result(DENIED, text, announced=True)
         self.armed = True
+        if self.kill_request is not None or self.base.killed:
+            # The latch rule (docs/safety.md): only an accepted arm clears the base's kill.
+            self.kill_request = None
+            self._base_action = BaseAction.CLEAR_KILL
         if not self.home_locked and self.estimator is not None and self.estimator.has_position:
             self._set_home_here(now_s)  # home is where the rover is armed (ArduPilot's, as it follows it)
         self._say(INFO, "Armed" + (" (forced)" if force else ""))
@@ -302,12 +338,29 @@ class Vehicle:
         return Result(ACCEPTED)
 
     def disarm(self, now_s: float, force: bool = False, emergency: bool = False) -> Result:
+        """Disarm; ``emergency`` (QGC's Emergency Stop, 21196) also latches the base's kill."""
+        if emergency:
+            return self.kill(KillRequest.EMERGENCY_STOP)
         if not self.armed:
             return Result(ACCEPTED)
         self.armed = False
         self.follower = None
-        self._say(CRITICAL if emergency else INFO, "Emergency stop: disarmed" if emergency else "Disarmed")
+        self._say(INFO, "Disarmed")
         return Result(ACCEPTED)
+
+    def kill(self, request: KillRequest) -> Result:
+        """Disarm and latch the base's kill, armed or not (E-stop, DO_FLIGHTTERMINATION)."""
+        self.armed = False
+        self.follower = None
+        self.kill_request = request
+        self._base_action = BaseAction.KILL
+        self._events.append(KillRequested(request))
+        return Result(ACCEPTED)
+
+    def take_base_action(self) -> BaseAction:
+        """What the base must do since the last call (the runtime's, once after a command and each step)."""
+        action, self._base_action = self._base_action, BaseAction.NONE
+        return action
 
     def set_mode(self, custom_mode: int, now_s: float) -> Result:
         try:
@@ -408,7 +461,7 @@ class Vehicle:
                 command = nav.command
                 self._on_nav(nav, now_s)
         self._last_nav = nav
-        return StepOutput(command, self.armed, self.take_events(), nav)
+        return StepOutput(command, self.armed, self.take_events(), nav, self.take_base_action())
 
     def take_events(self) -> tuple[VehicleEvent, ...]:
         """Events since the last call (a request's consequences are delivered right after it)."""
@@ -460,6 +513,11 @@ class Vehicle:
     def _position_settled(self, now_s: float) -> bool:
         return self.estimator is not None and self.estimator.has_position and \
             self.estimator.pose(now_s).pos_sigma_m <= 1.5
+
+    def _gps_lost(self, now_s: float) -> bool:
+        """The GPS-lost failsafe: no valid fix for FS_TIMEOUT (invalid fixes count as none)."""
+        timeout_s = self.params.get("FS_TIMEOUT", DEFAULT_FS_TIMEOUT_S)
+        return self._last_fix_s is None or now_s - self._last_fix_s >= timeout_s
 
     def _gps_ok(self, now_s: float) -> bool:
         return self._last_fix_s is not None and now_s - self._last_fix_s < GPS_TIMEOUT_S and self._last_fix_valid
@@ -564,7 +622,7 @@ class Vehicle:
         return MotorCommand(left, right)
 
     def _check_failsafes(self, now_s: float) -> None:
-        if self.mode in DRIVING_MODES and self.armed and not self._gps_ok(now_s):
+        if self.mode in DRIVING_MODES and self.armed and self._gps_lost(now_s):
             self._say(CRITICAL, "GPS lost: holding")
             self._enter(FlightMode.HOLD, "GPS lost")
         fs_enabled = self.params.get("FS_GCS_ENABLE", 0.0) != 0.0

@@ -4,8 +4,10 @@
 send. It sends BASE_MOTOR_COMMAND at a fixed rate (25 Hz by default, never below 20 Hz, well inside
 the base's 500 ms watchdog) with a sequence number, neutral and disarmed until told otherwise;
 repeats BASE_KILL / BASE_CLEAR_KILL until BASE_STATUS confirms them; sends BASE_LED on change and
-once a second; sends its own HEARTBEAT at 1 Hz. It decodes BASE_STATUS and HEARTBEAT from the base
-and reports link health (age of the last status, connected). No sockets, threads or sleeps here.
+once a second; sends its own HEARTBEAT at 1 Hz. :meth:`BaseLink.send_now` sends the kill and the
+command at once, off the grid (a kill on receipt of the E-stop, the neutral command at shutdown).
+It decodes BASE_STATUS and HEARTBEAT from the base and reports link health (age of the last
+status, connected). No sockets, threads or sleeps here.
 
 :class:`SerialBaseDriver` is the thin IO part: it moves bytes between a pyserial port and a
 :class:`BaseLink`, and reopens the port when the device goes away and comes back (USB unplugged,
@@ -33,6 +35,7 @@ from companion.mavlink.base_dialect import (
     WATCHDOG_TIMEOUT_S,
     dialect,
 )
+from companion.safety import BaseKillSource
 
 __all__ = [
     "BaseHeartbeat",
@@ -115,6 +118,11 @@ class BaseStatus:
         return bool(self.flags & dialect.BASE_STATUS_FLAGS_WATCHDOG_TRIPPED)
 
     @property
+    def kill_source_kind(self) -> BaseKillSource:
+        """What set the latch, typed (NONE while not killed)."""
+        return BaseKillSource.from_wire(self.kill_source) if self.killed else BaseKillSource.NONE
+
+    @property
     def estop_input_active(self) -> bool:
         return bool(self.flags & dialect.BASE_STATUS_FLAGS_ESTOP_INPUT_ACTIVE)
 
@@ -173,7 +181,8 @@ class BaseLink:
         the last valid command; 25 Hz leaves room for a dozen lost frames).
     :param status_timeout_s: the link counts as connected while a BASE_STATUS (10 Hz) arrived
         within this long.
-    :param system_id: the vehicle's system id, shared with the base.
+    :param system_id: the base link's system id (both ends): BASE_SYSTEM_ID, the only one the
+        firmware accepts, whatever the vehicle's SYSID_THISMAV towards ground stations.
     :param component_id: our component id on this link (MAV_COMP_ID_ONBOARD_COMPUTER).
     :param base_component_id: the base's component id (MAV_COMP_ID_PERIPHERAL).
     """
@@ -303,23 +312,7 @@ class BaseLink:
             self._next_led_s = now_s
         if now_s >= self._next_command_s:
             self._next_command_s = _advance(self._next_command_s, self.send_period_s, now_s)
-            if self._kill_wanted is True:
-                out += self._pack(dialect.MAVLink_base_kill_message(self.system_id, self.base_component_id))
-            elif self._kill_wanted is False:
-                out += self._pack(dialect.MAVLink_base_clear_kill_message(self.system_id, self.base_component_id))
-            self._seq = (self._seq + 1) & 0xFFFF
-            cmd = self._command
-            out += self._pack(
-                dialect.MAVLink_base_motor_command_message(
-                    self.system_id,
-                    self.base_component_id,
-                    cmd.left_permille,
-                    cmd.right_permille,
-                    self._seq,
-                    1 if cmd.armed else 0,
-                )
-            )
-            self._commands_sent += 1
+            out += self._command_frames()
         assert self._next_heartbeat_s is not None and self._next_led_s is not None
         if now_s >= self._next_heartbeat_s:
             self._next_heartbeat_s = _advance(self._next_heartbeat_s, HEARTBEAT_PERIOD_S, now_s)
@@ -339,6 +332,38 @@ class BaseLink:
             out += self._pack(
                 dialect.MAVLink_base_led_message(self.system_id, self.base_component_id, self._led_pattern)
             )
+        return bytes(out)
+
+    def send_now(self, now_s: float) -> bytes:
+        """The kill or clear-kill (if pending) and the motor command, at once, off the rate grid.
+
+        For what must not wait for the next cycle: a kill on receipt of the E-stop, the neutral
+        command at shutdown. The next scheduled command follows one period after this one."""
+        self._next_command_s = now_s + self.send_period_s
+        if self._next_heartbeat_s is None:
+            self._next_heartbeat_s = now_s
+            self._next_led_s = now_s
+        return self._command_frames()
+
+    def _command_frames(self) -> bytes:
+        out = bytearray()
+        if self._kill_wanted is True:
+            out += self._pack(dialect.MAVLink_base_kill_message(self.system_id, self.base_component_id))
+        elif self._kill_wanted is False:
+            out += self._pack(dialect.MAVLink_base_clear_kill_message(self.system_id, self.base_component_id))
+        self._seq = (self._seq + 1) & 0xFFFF
+        cmd = self._command
+        out += self._pack(
+            dialect.MAVLink_base_motor_command_message(
+                self.system_id,
+                self.base_component_id,
+                cmd.left_permille,
+                cmd.right_permille,
+                self._seq,
+                1 if cmd.armed else 0,
+            )
+        )
+        self._commands_sent += 1
         return bytes(out)
 
     def next_deadline_s(self) -> float | None:

@@ -37,16 +37,20 @@ from companion.nav.fence import Fence
 from companion.nav.geo import haversine_m
 from companion.params import ParamService, estimator_config_from, follower_config_from
 from companion.params import StatusText as ParamText
+from companion.safety import BaseKillSource, KillRequest
 from companion.vehicle import (
     ACCEPTED,
     DENIED,
     DRIVING_MODES,
     UNSUPPORTED,
+    BaseKillCleared,
+    BaseKillLatched,
     BaseState,
     CurrentChanged,
     FlightMode,
     HomeChanged,
     ItemReached,
+    KillRequested,
     ModeChanged,
     Result,
     StatusText,
@@ -160,6 +164,24 @@ def statustext_chunks(severity: int, text: str, chunk_id: int) -> list[Any]:
         return [mavlink.MAVLink_statustext_message(severity, raw, 0, 0)]
     pieces = [raw[i:i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
     return [mavlink.MAVLink_statustext_message(severity, p, chunk_id, n) for n, p in enumerate(pieces)]
+
+
+_KILL_REQUEST_WORDS = {KillRequest.EMERGENCY_STOP: "Emergency stop",
+                       KillRequest.FLIGHT_TERMINATION: "Flight termination"}
+_KILL_SOURCE_WORDS = {BaseKillSource.NONE: "unknown source", BaseKillSource.COMMAND: "companion command",
+                      BaseKillSource.ESTOP_INPUT: "hardware e-stop input"}
+
+
+def kill_text(event: KillRequested | BaseKillLatched | BaseKillCleared) -> tuple[int, str]:
+    """The STATUSTEXT (severity, text) for a kill-latch event: words are made here, from the enums."""
+    if isinstance(event, KillRequested):
+        return mavlink.MAV_SEVERITY_CRITICAL, f"{_KILL_REQUEST_WORDS[event.request]}: disarmed, killing the base"
+    if isinstance(event, BaseKillLatched):
+        source = _KILL_SOURCE_WORDS[event.source]
+        if event.source is BaseKillSource.COMMAND and event.request is not None:
+            source = _KILL_REQUEST_WORDS[event.request].lower()
+        return mavlink.MAV_SEVERITY_CRITICAL, f"Base kill latched: {source}"  # one STATUSTEXT (50 chars)
+    return mavlink.MAV_SEVERITY_INFO, "Base kill cleared"
 
 
 class GcsEndpoint:
@@ -462,6 +484,11 @@ class GcsEndpoint:
                 result = v.arm(now_s, force=int(p[1]) == FORCE_ARM_MAGIC)
             else:
                 result = v.disarm(now_s, force=True, emergency=int(p[1]) == EMERGENCY_DISARM_MAGIC)
+        elif cmd == mavlink.MAV_CMD_DO_FLIGHTTERMINATION:
+            if p[0] >= 0.5:
+                result = v.kill(KillRequest.FLIGHT_TERMINATION)
+            else:
+                result = Result(DENIED, "Flight termination is cleared by arming, not by param1=0")
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             result = v.set_mode(int(p[1]), now_s)
         elif cmd == mavlink.MAV_CMD_MISSION_START:
@@ -492,11 +519,9 @@ class GcsEndpoint:
             self.commands_unsupported += 1
             result = Result(UNSUPPORTED)
         out = [Outbound(self._ack(msg, result), link)] + extra
-        events = v.take_events()
-        said = {ev.text for ev in events if isinstance(ev, StatusText)}
-        if result.text and not result.ok and result.text not in said:  # e.g. PreArm is said once, CRITICAL
+        if result.text and not result.ok and not result.announced:  # PreArm is said once, as its CRITICAL event
             out += self._statustext(mavlink.MAV_SEVERITY_WARNING, result.text)
-        out += self._events(events, now_s)
+        out += self._events(v.take_events(), now_s)
         return out
 
     def _set_current(self, seq: int, now_s: float, extra: list[Outbound]) -> Result:
@@ -578,6 +603,9 @@ class GcsEndpoint:
                 out.append(Outbound(self._msg_mission_current(now_s)))
             elif isinstance(ev, ModeChanged):
                 out.append(Outbound(self.heartbeat()))
+            elif isinstance(ev, KillRequested | BaseKillLatched | BaseKillCleared):
+                severity, text = kill_text(ev)
+                out += self._statustext(severity, text)
             elif isinstance(ev, HomeChanged):
                 # Home is in force whether or not the disk takes it (a full SD card never stops
                 # the loop): a refused write is a value, said once per change.
