@@ -808,9 +808,8 @@ class ParamService:
     def _accepted(self, name: str, change: ParamChanged | None) -> ParamOutput:
         texts: list[StatusText] = []
         if change is not None and self.save is not None:
-            try:
-                self.save(self.params)
-            except OSError as exc:
+            failed = self.save(self.params)
+            if failed is not None:
                 texts.append(StatusText(mavlink.MAV_SEVERITY_ERROR,
                                         f"Param {name} set but not saved: {failed.reason.value}"[:250]))
         defn = find_def(name)
