@@ -8,6 +8,8 @@
 #
 # The MAVLink C headers are generated into build-mavlink/c/ from ../dialect/rover_base.xml, with the
 # Python that has pymavlink (PYTHON=..., default: the project's .venv if present, else python3).
+# In a fresh clone, run `./dev test` once first (it installs the Debian packages and makes .venv);
+# without them this stops with one line saying so.
 
 FIRMWARE_DIR := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 REPO_DIR := $(patsubst %/,%,$(dir $(FIRMWARE_DIR)))
@@ -41,6 +43,9 @@ CPPFLAGS += -DDECIMAL_DIG=__DECIMAL_DIG__ -DARDUINO_AVR_MEGA2560 -I$(MAVLINK_DIR
 
 .DEFAULT_GOAL := firmware
 
+ifeq ($(wildcard $(ARDMK_DIR)/Arduino.mk),)
+$(error arduino-mk is not installed ($(ARDMK_DIR)/Arduino.mk): run tools/install-debian-deps.sh, or ./dev test, first)
+endif
 include $(ARDMK_DIR)/Arduino.mk
 
 .PHONY: firmware size-report host-test sim clean-all

@@ -81,8 +81,43 @@ def test_generated_python_module_is_from_the_xml() -> None:
     mav = base_dialect.dialect
     assert mav.MAVLINK_MSG_ID_BASE_MOTOR_COMMAND == 51200
     assert mav.WIRE_PROTOCOL_VERSION == "2.0"
+    # Loaded from the package (where the build puts it), not from beside the XML.
+    assert Path(mav.__file__).resolve() == REPO / GEN.PACKAGE_GENERATED_DIR / "rover_base.py"
+    assert GEN.PYTHON_OUT_DIR == REPO / GEN.PACKAGE_GENERATED_DIR
     stamp = GEN.PYTHON_OUT_DIR / GEN.STAMP_NAME
     assert stamp.read_text().strip() == GEN.source_fingerprint("Python3")
+
+
+def test_a_changed_xml_is_regenerated_and_an_unchanged_one_is_not(tmp_path: Path, monkeypatch) -> None:
+    """What keeps a checkout's module current after the XML is edited (no reinstall needed)."""
+    xml = tmp_path / "xml" / "rover_base.xml"
+    xml.parent.mkdir()
+    xml.write_bytes(DIALECT_XML.read_bytes())
+    monkeypatch.setattr(GEN, "DIALECT_XML", xml)
+    out = GEN.generate("Python3", tmp_path / "out")
+    module = out / "rover_base.py"
+    first = module.stat().st_mtime_ns
+    assert "BASE_TEST_PING" not in module.read_text()
+    assert GEN.generate("Python3", tmp_path / "out") == out
+    assert module.stat().st_mtime_ns == first, "regenerated although nothing changed"
+    text = xml.read_text()
+    ping = '<message id="51209" name="BASE_TEST_PING"><description>t</description>' \
+        '<field type="uint8_t" name="n">n</field></message>'
+    xml.write_text(text.replace("</messages>", ping + "</messages>", 1))
+    GEN.generate("Python3", tmp_path / "out")
+    assert "MAVLINK_MSG_ID_BASE_TEST_PING = 51209" in module.read_text()
+
+
+def test_generator_without_pymavlink_says_what_to_run_in_one_line(tmp_path: Path) -> None:
+    """`make -C firmware` in a fresh clone (no .venv) used to end in a Python traceback."""
+    proc = subprocess.run(
+        [sys.executable, "-S", str(REPO / "dialect" / "generate.py"), "--lang", "C", "--out", str(tmp_path / "c")],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert "pymavlink is not installed" in lines[0] and "./dev test" in lines[0]
 
 
 def test_regeneration_is_byte_identical(tmp_path: Path) -> None:

@@ -1,7 +1,10 @@
 """The base-link MAVLink dialect as a pymavlink module, generated from ``dialect/rover_base.xml``.
 
-Importing this module regenerates the pymavlink Python code from the XML when the XML (or the
-generator, or pymavlink) changed since the last generation, then loads it. The XML is the single
+The pymavlink code is generated when the package is built (``setup.py`` runs ``dialect/generate.py``)
+into ``companion/mavlink/_generated/``: in the wheel, or in the source tree for an editable
+install. In a source checkout (``dialect/generate.py`` beside the package) importing this module
+regenerates it first when the XML, the generator or pymavlink changed, so an edited XML is picked
+up without a reinstall; an installed package only loads what its build made. The XML is the single
 source for this module and for the firmware's C headers; nothing generated is committed.
 
 ``dialect`` is the generated module (message classes, ``MAVLink`` codec, enums). The constants
@@ -31,16 +34,17 @@ WATCHDOG_TIMEOUT_S = 0.5
 BASE_BAUD = 115200
 
 _MODULE_NAME = "companion.mavlink._rover_base_generated"
+#: The module the build generated into the package.
+_BUILT_MODULE = Path(__file__).resolve().parent / "_generated" / "rover_base.py"
+#: The source tree, when this package is one (editable install or a checkout on sys.path).
+_SOURCE_TREE = Path(__file__).resolve().parents[2]
 
 
-def _generator() -> Any:
-    """Load ``dialect/generate.py`` from the source tree (it is a script, not a package)."""
-    script = Path(__file__).resolve().parents[2] / "dialect" / "generate.py"
-    if not script.is_file():
-        raise ImportError(
-            f"base dialect generator not found at {script.name} beside the package: the base link needs "
-            "the project's source tree (dialect/rover_base.xml); install it with `pip install -e .`"
-        )
+def _source_generator() -> ModuleType | None:
+    """``dialect/generate.py`` of the source tree this package sits in, or None for an installed package."""
+    script = _SOURCE_TREE / "dialect" / "generate.py"
+    if not (script.is_file() and (_SOURCE_TREE / "dialect" / "rover_base.xml").is_file()):
+        return None
     spec = importlib.util.spec_from_file_location("_rover_base_dialect_generate", script)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
@@ -48,12 +52,26 @@ def _generator() -> Any:
     return module
 
 
+def module_path() -> Path:
+    """Path of the generated ``rover_base.py``: regenerated first if stale in a source checkout."""
+    generator = _source_generator()
+    if generator is not None:
+        return generator.python_module_path()
+    if not _BUILT_MODULE.is_file():
+        raise ImportError(
+            "the base-link dialect module was not built into this installation of rover-companion "
+            f"({_BUILT_MODULE.parent.name}/{_BUILT_MODULE.name} is missing): reinstall it from its wheel or source "
+            "(pip install .), whose build generates it from dialect/rover_base.xml"
+        )
+    return _BUILT_MODULE
+
+
 def load_dialect() -> ModuleType:
-    """Generate the pymavlink module for the dialect if stale and import it (cached in sys.modules)."""
+    """Import the generated pymavlink module for the dialect (cached in sys.modules)."""
     cached = sys.modules.get(_MODULE_NAME)
     if cached is not None:
         return cached
-    path = _generator().python_module_path()
+    path = module_path()
     spec = importlib.util.spec_from_file_location(_MODULE_NAME, path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
