@@ -9,6 +9,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.mavlink.gcs import GcsEndpoint
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
+from companion.safety import BaseAction, BaseKillSource
 from companion.vehicle import BaseState, CurrentChanged, FlightMode, HomeChanged, ItemReached
 from tests.test_vehicle import FRAME, HOME, build_endpoint, feed_sensors, make_vehicle
 
@@ -162,3 +163,41 @@ def test_current_moves_on_after_the_pivot_at_a_sharp_corner() -> None:
         if v.current_seq == 2:
             break
     assert v.current_seq == 2 and CurrentChanged(2) in events
+
+
+def _ack(out: list[Any]) -> list[int]:
+    return [m.result for m in out if m.get_type() == "COMMAND_ACK"]
+
+
+def test_emergency_stop_is_accepted_and_leaves_the_kill_to_the_runtime() -> None:
+    """Defect: the endpoint drained the vehicle's events and the runtime waited for a sentence; the
+    decision is now a value the endpoint leaves for the runtime (exactly one consumer)."""
+    ep = build_endpoint()
+    out = command(ep, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)
+    assert _ack(out) == [mavlink.MAV_RESULT_ACCEPTED]
+    assert texts(out) == ["Emergency stop: disarmed, killing the base"]
+    assert ep.vehicle.take_base_action() is BaseAction.KILL
+
+
+def test_flight_termination_kills_and_param1_0_is_refused_with_a_reason() -> None:
+    ep = build_endpoint()
+    out = command(ep, mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 0)
+    assert _ack(out) == [mavlink.MAV_RESULT_DENIED] and "arming" in texts(out)[0]
+    assert ep.vehicle.take_base_action() is BaseAction.NONE
+    out = command(ep, mavlink.MAV_CMD_DO_FLIGHTTERMINATION, 1)
+    assert _ack(out) == [mavlink.MAV_RESULT_ACCEPTED]
+    assert ep.vehicle.take_base_action() is BaseAction.KILL
+
+
+def test_the_latch_is_said_with_its_source_and_shown_in_sys_status() -> None:
+    ep = build_endpoint()
+    v = ep.vehicle
+    t = feed_sensors(v, 0.0, 3.0)
+    assert ep.build("SYS_STATUS", t).onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    v.on_base(BaseState(connected=True, killed=True, estop_input=True, kill_source=BaseKillSource.ESTOP_INPUT), t)
+    said = texts([o.message for o in ep.on_vehicle_events(v.take_events(), t)])
+    assert "Base kill latched: hardware e-stop input" in said
+    sys_status = ep.build("SYS_STATUS", t)
+    for mask in (sys_status.onboard_control_sensors_present, sys_status.onboard_control_sensors_enabled):
+        assert mask & mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    assert not sys_status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS

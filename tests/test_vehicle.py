@@ -13,7 +13,20 @@ from companion.mission.protocol import MissionProtocol
 from companion.mission.store import MissionStore
 from companion.nav.geo import LocalFrame
 from companion.params import Params, ParamService, estimator_config_from, follower_config_from
-from companion.vehicle import ACCEPTED, DENIED, UNSUPPORTED, BaseState, FlightMode, ItemReached, StatusText, Vehicle
+from companion.safety import BaseAction, BaseKillSource, KillRequest
+from companion.vehicle import (
+    ACCEPTED,
+    DENIED,
+    UNSUPPORTED,
+    BaseKillCleared,
+    BaseKillLatched,
+    BaseState,
+    FlightMode,
+    ItemReached,
+    KillRequested,
+    StatusText,
+    Vehicle,
+)
 
 HOME = (38.40645, -110.79192)
 FRAME = LocalFrame(*HOME)
@@ -174,3 +187,62 @@ def test_sys_status_reports_the_unenforced_fence_as_not_breached() -> None:
     assert not status.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_GEOFENCE
     assert not status.onboard_control_sensors_enabled & mavlink.MAV_SYS_STATUS_GEOFENCE
     assert status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_GEOFENCE
+
+
+def _driving_auto(params: Params) -> tuple[Vehicle, float]:
+    v = make_vehicle(params, mission=mission_with_speed_change())
+    t = feed_sensors(v, 0.0, 3.0)
+    assert v.arm(t).code == ACCEPTED and v.set_mode(int(FlightMode.AUTO), t).code == ACCEPTED
+    return v, t
+
+
+def _mode_after_gps_silence(v: Vehicle, last_fix_s: float, silence_s: float) -> FlightMode:
+    t = last_fix_s
+    while t < last_fix_s + silence_s:  # compass and base go on, no fix
+        t += 0.05
+        v.on_compass(0.0, t)
+        v.on_base(BaseState(connected=True), t)
+        v.step(t)
+    return v.mode
+
+
+@pytest.mark.parametrize("fs_timeout_s", [1.5, 5.0])
+def test_gps_lost_failsafe_waits_fs_timeout(fs_timeout_s: float) -> None:
+    """FS_TIMEOUT is how long the GPS must be gone before the rover holds (it was a fixed 2 s)."""
+    v, t = _driving_auto(Params(values={"FS_TIMEOUT": fs_timeout_s}))
+    last_fix_s = t - t % 0.2  # feed_sensors gives a fix every 0.2 s
+    assert _mode_after_gps_silence(v, last_fix_s, fs_timeout_s - 0.2) == FlightMode.AUTO
+    assert _mode_after_gps_silence(v, last_fix_s + fs_timeout_s - 0.2, 0.3) == FlightMode.HOLD
+
+
+def test_emergency_stop_decides_a_base_kill_and_only_an_accepted_arm_clears_it() -> None:
+    v = make_vehicle()
+    t = feed_sensors(v, 0.0, 3.0)
+    assert v.arm(t).code == ACCEPTED and v.take_base_action() is BaseAction.NONE
+    assert v.disarm(t, force=True, emergency=True).code == ACCEPTED
+    assert not v.armed and v.take_base_action() is BaseAction.KILL
+    assert [e for e in v.take_events() if isinstance(e, KillRequested)] == [KillRequested(KillRequest.EMERGENCY_STOP)]
+    assert v.take_base_action() is BaseAction.NONE  # taken once
+    v.on_base(BaseState(connected=True, killed=True, kill_source=BaseKillSource.COMMAND), t + 0.1)
+    assert BaseKillLatched(BaseKillSource.COMMAND, KillRequest.EMERGENCY_STOP) in v.take_events()
+    v.disarm(t + 0.2)  # a plain disarm clears nothing
+    assert v.step(t + 0.3).base_action is BaseAction.NONE
+    assert v.arm(t + 0.4).code == ACCEPTED
+    assert v.take_base_action() is BaseAction.CLEAR_KILL and v.kill_request is None
+    v.on_base(BaseState(connected=True), t + 0.5)
+    assert BaseKillCleared() in v.take_events()
+
+
+def test_emergency_stop_latches_the_base_even_when_disarmed() -> None:
+    v = make_vehicle()
+    assert v.disarm(0.0, emergency=True).code == ACCEPTED
+    assert v.take_base_action() is BaseAction.KILL
+
+
+def test_hardware_estop_refuses_arming_even_without_checks() -> None:
+    v = make_vehicle(Params(values={"ARMING_CHECK": 0}))
+    feed_sensors(v, 0.0, 3.0)
+    v.on_base(BaseState(connected=True, killed=True, estop_input=True, kill_source=BaseKillSource.ESTOP_INPUT), 3.1)
+    result = v.arm(3.2, force=True)
+    assert result.code == DENIED and "e-stop" in result.text
+    assert not v.armed and v.take_base_action() is BaseAction.NONE
