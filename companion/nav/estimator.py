@@ -1,11 +1,11 @@
-"""Pose estimation: a filterpy Kalman filter on GPS fixes plus a compass heading channel.
+"""Pose estimation: a Kalman filter on GPS fixes plus a compass heading channel.
 
 Owns the rover's belief of where it is. Inputs are GPS fixes (position, and the receiver's
 Doppler speed and course when it gives them) and compass headings, each with the time it
 arrived on the injected clock. Output is a ``Pose`` with covariance, extrapolated to any
 requested time.
 
-Position: a constant-velocity Kalman filter (filterpy) in the mission's local east-north frame,
+Position: a constant-velocity Kalman filter (``companion.nav.kalman``) in the mission's local east-north frame,
 state [e, n, ve, vn]. A fix measures position and velocity together. The receiver's fix is
 ``latency_s`` old when it arrives; it is moved forward along the estimated velocity before the
 update. Single-frequency GPS error is mostly a slowly drifting bias that no filter can separate
@@ -27,9 +27,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from companion.nav.geo import LocalFrame, wrap_180_deg, wrap_360_deg
+from companion.nav.kalman import KalmanFilter
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,8 +86,7 @@ _H_VN = [0.0, 0.0, 0.0, 1.0]
 
 
 def _update(kf: KalmanFilter, z: np.ndarray, r: np.ndarray, h: np.ndarray) -> None:
-    """filterpy's update with a measurement of any size: it checks z against ``dim_z``, which
-    is fixed at construction, so set it to this measurement's size first."""
+    """The filter's update with a measurement of any size (``dim_z`` follows the measurement)."""
     kf.dim_z = z.shape[0]
     kf.update(z, R=r, H=h)
 
