@@ -179,18 +179,34 @@ def test_go_to_location_then_return_to_launch(vehicle) -> None:
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == 0
 
 
-def test_emergency_stop_disarms_at_once_even_while_driving(vehicle) -> None:
+def test_emergency_stop_latches_the_base_until_an_arm(vehicle) -> None:
+    """QGC's Emergency Stop while driving: what the base did, as every ground station sees it.
+
+    SERVO_OUTPUT_RAW is the companion's own command (a plain disarm zeroes it too), so this checks
+    the base's side: the rover stops, the base confirms its latch (BASE_STATUS kill source, said as
+    STATUSTEXT), SYS_STATUS shows the motor outputs unhealthy for as long as it holds, and only an
+    arm clears it."""
     gcs, _, _ = vehicle
+    motors = mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     assert gcs.set_mode(0) == 0  # MANUAL
     gcs.arm_when_ready()
-    for _ in range(20):
+    assert gcs.wait_type("SYS_STATUS", 5).onboard_control_sensors_health & motors
+    deadline = time.monotonic() + 10.0
+    while gcs.wait_type("VFR_HUD", 5).groundspeed < 0.3:  # driving, so the stop is the base's doing
+        assert time.monotonic() < deadline, "the rover did not drive"
         gcs.mav.manual_control_send(1, 0, 0, 600, 0, 0)  # z: throttle forward
-        gcs.recv(0.05)
-    servo = gcs.wait_type("SERVO_OUTPUT_RAW", 5, lambda m: m.servo1_raw > 1700)
-    assert servo.servo3_raw > 1700
     assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == 0
-    gcs.wait_type("HEARTBEAT", 3, lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-    gcs.wait_type("SERVO_OUTPUT_RAW", 3, lambda m: m.servo1_raw == 1500 and m.servo3_raw == 1500)
+    gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Base kill latched: emergency stop", 3,
+             "the base to confirm its kill latch")
+    gcs.wait_type("VFR_HUD", 5, lambda m: m.groundspeed < 0.05)
+    for _ in range(3):  # about 3 s of simulated time at 5x: the latch holds, seen by every ground station
+        status = gcs.wait_type("SYS_STATUS", 5)
+        assert status.onboard_control_sensors_present & motors and status.onboard_control_sensors_enabled & motors
+        assert not status.onboard_control_sensors_health & motors
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0  # the arm clears it
+    gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Base kill cleared", 3, "the latch to clear")
+    gcs.wait_type("SYS_STATUS", 5, lambda m: m.onboard_control_sensors_health & motors)
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == 0
 
 
 def test_mission_and_parameters_persist_across_a_restart(vehicle, tmp_path) -> None:
