@@ -268,7 +268,8 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _p("FS_ACTION", INT8, 2, 0, 2, "", "failsafe",
        "What the vehicle does on a failsafe event.", values="0:Nothing,1:RTL,2:Hold"),
     _p("FS_TIMEOUT", REAL32, 1.5, 1.0, 100.0, "s", "failsafe",
-       "How long a failsafe condition (base link or GPS lost) must persist before FS_ACTION is taken."),
+       "GPS lost: with no valid fix for this long while driving, the rover holds (whatever FS_ACTION: RTL "
+       "needs a position). A lost base link holds at once (the base's own watchdog stops it in 0.5 s)."),
     _p("FS_GCS_ENABLE", INT8, 0, 0, 1, "", "failsafe",
        "Take FS_ACTION when no ground station heartbeat arrives for FS_GCS_TIMEOUT.",
        values="0:Disabled,1:Enabled"),
@@ -283,8 +284,9 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
        "Hold is the default: RTL drives a straight leg home, which may cross an exclusion area.",
        values="0:Report only,1:RTL,2:Hold"),
     _p("ARMING_CHECK", INT32, 1, 0, 1, "", "arming",
-       "Pre-arm checks (GPS fix, base link, valid mission): 1 runs them all, 0 skips them "
-       "(arming still refuses while the kill latch is set). Bits other than 'all' are not supported.",
+       "Pre-arm checks (GPS fix, base link, valid mission): 1 runs them all, 0 skips them. Arming is "
+       "refused while the base's hardware e-stop input is active, even with 0 or a force-arm; an accepted "
+       "arm clears the base's kill latch (docs/safety.md). Bits other than 'all' are not supported.",
        values="0:Disabled,1:All"),
 )
 
