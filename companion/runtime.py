@@ -33,6 +33,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.io.sensors import HeadingReader
 from companion.io.simclock import SharedSimClock
+from companion.io.storage import StateDir, WriteFailed
 from companion.io.tlog import TLOG_SUBDIR, TlogWriter
 from companion.io.transports import Transport, open_transport, parse_url
 from companion.io.ubx import GnssReader
@@ -135,7 +136,11 @@ class _GcsLink:
 class Runtime:
     def __init__(self, config: RuntimeConfig, clock: Callable[[], float] = time.monotonic,
                  wall_clock: Callable[[], float] = time.time, time_scale: float = 1.0,
-                 sim_clock: SharedSimClock | None = None) -> None:
+                 sim_clock: SharedSimClock | None = None, state_dir: StateDir | None = None) -> None:
+        """``state_dir`` is the IO port the mission, fence, rally, parameters and home are written
+        through (by default a ``StateDir`` on ``config.state_dir``); a state directory that is full,
+        read-only or cannot be created is said at start and never stops the program
+        (companion.io.storage)."""
         if not time_scale > 0.0:
             raise ValueError(f"time_scale must be positive: {time_scale}")
         self.config = config
@@ -148,13 +153,14 @@ class Runtime:
         else:
             self.clock = clock if time_scale == 1.0 else (lambda: clock() * time_scale)
         self.wall_clock = wall_clock
-        state = Path(config.state_dir)
-        state.mkdir(parents=True, exist_ok=True)
-        self.param_file = ParamFile(state / "params.json")
+        self.state_dir = state_dir if state_dir is not None else StateDir(config.state_dir)
+        state = self.state_dir.path
+        state_problem = self.state_dir.check()
+        self.param_file = ParamFile(state / "params.json", storage=self.state_dir)
         loaded = self.param_file.load()
         self.params = Params(values=loaded.values, defaults=config.param_defaults)
         self.system_id = int(self.params["SYSID_THISMAV"])
-        self.store = MissionStore(state)
+        self.store = MissionStore(state, storage=self.state_dir)
         store_problems = self.store.load()
         home = self.store.home
         home_tuple = (home.lat_deg, home.lon_deg, home.alt_m) if home is not None and (home.lat_deg or home.lon_deg) \
@@ -178,10 +184,19 @@ class Runtime:
         self.heading = HeadingReader(declination_deg=compass_declination_deg(self.params))
         self.base_link = BaseLink()  # system BASE_SYSTEM_ID whatever SYSID_THISMAV: the firmware accepts no other
         self.tlog: TlogWriter | None = None
+        startup: list[str] = []
+        if state_problem is not None:
+            startup.append(f"State dir refuses writes ({state_problem.reason.value}): mission, params, home not saved")
         if config.tlog:
-            self.tlog = TlogWriter.create(state / TLOG_SUBDIR, self.wall_clock())
+            opened = TlogWriter.open_in(state / TLOG_SUBDIR, self.wall_clock())
+            if isinstance(opened, WriteFailed):
+                startup.append(f"Telemetry log off: {opened.reason.value}")
+            else:
+                self.tlog = opened
+        for text in startup:
+            log.warning("%s (%s)", text, state)
         self._compass_params_version = self.params.version
-        self._startup_texts = list(loaded.warnings) + list(store_problems)
+        self._startup_texts = startup + list(loaded.warnings) + list(store_problems)
         self._stop = threading.Event()
         self._next_control_s = now
         self.cycles = 0
@@ -201,8 +216,7 @@ class Runtime:
             transports.append(self.compass_transport)
         for t in transports:
             sel.register(t.fileno(), selectors.EVENT_READ, t)
-        for text in self._startup_texts:
-            self._send_all(self.gcs.on_param_texts([_Text(4, text)]))
+        self._send_all(self._startup_outbound())
         try:
             while not self._stop.is_set():
                 now = self.clock()
@@ -220,6 +234,7 @@ class Runtime:
                 self._pump_base(now)
                 if self.tlog is not None:
                     self.tlog.maybe_flush(self.wall_clock())
+                    self._report_tlog_failure()
                 if self.sim_clock is not None:
                     self.sim_clock.set_companion_time_s(now)  # processed up to here: the world may go on
         finally:
@@ -266,11 +281,28 @@ class Runtime:
                     parser = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=COMPONENT_ID)
                     parser.robust_parsing = True
                     link.parsers[peer] = parser
+                    # A ground station heard for the first time hears what went wrong at start
+                    # (a state directory that refuses writes, a corrupt file): the first sending
+                    # went out before it was there.
+                    self._send_all([Outbound(o.message, id(t)) for o in self._startup_outbound()])
                 for msg in parser.parse_buffer(data) or []:
                     if self.tlog is not None:
                         self.tlog.write_packet(msg.get_msgbuf(), self.wall_clock())
                     self._send_all(self.gcs.receive(msg, id(t), now))
                     self._carry_out(self.vehicle.take_base_action(), now)  # a kill goes out on receipt
+
+    def _startup_outbound(self) -> list[Outbound]:
+        """The start-up problems as STATUSTEXT (WARNING), for every link."""
+        return self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_WARNING, text) for text in self._startup_texts])
+
+    def _report_tlog_failure(self) -> None:
+        """Say once, by STATUSTEXT, that the disk refused the telemetry log (it stops there; the
+        loop goes on)."""
+        failed = self.tlog.take_failure() if self.tlog is not None else None
+        if failed is not None:
+            log.error("telemetry log stopped: %s", failed.text)
+            self._send_all(self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_ERROR,
+                                                          f"Telemetry log stopped: {failed.reason.value}")]))
 
     def _send_all(self, outputs: list[Outbound]) -> None:
         for out in outputs:
