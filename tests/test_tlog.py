@@ -13,6 +13,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.io.storage import WriteFailed, WriteFailure
 from companion.io.tlog import TLOG_SUBDIR, TlogWriter, iter_records, packet_length, tlog_file_name
 
 T0 = 1_717_243_200.0  # 2024-06-01 12:00:00 UTC
@@ -169,3 +170,72 @@ def test_packet_length_of_signed_v2():
     v.signing.sign_outgoing = True
     packet = mavlink.MAVLink_heartbeat_message(10, 3, 0, 0, 3, 3).pack(v)
     assert packet_length(packet) == len(packet) == 12 + 9 + 13
+
+
+# ----- a disk that refuses the log ------------------------------------------------------------
+class RefusingFile:
+    """A log file on a disk that fills after ``room`` bytes: later writes, flushes and fsyncs fail."""
+
+    def __init__(self, path: Path, room: int, code: int = 28) -> None:
+        self._file = open(path, "xb")  # noqa: SIM115 - closed by the writer
+        self.room = room
+        self.code = code
+        self.raw = self._file
+
+    def write(self, data: bytes) -> int:
+        if len(data) > self.room:
+            raise OSError(self.code, os.strerror(self.code))
+        self.room -= len(data)
+        return self._file.write(data)
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def fileno(self) -> int:
+        return self._file.fileno()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def test_a_log_the_disk_stops_is_said_once_and_writing_goes_on_without_raising(tmp_path: Path):
+    packets = sample_packets()
+    record = 8 + len(packets[0][1])
+    log = TlogWriter.create(tmp_path, T0, opener=lambda path: RefusingFile(path, room=2 * record))
+    for _ in range(5):
+        log.write_packet(packets[0][1], T0)  # the third one does not fit: no exception
+    log.flush()
+    log.close()
+    failure = log.take_failure()
+    assert failure is not None and failure.reason is WriteFailure.NO_SPACE and failure.errno == 28
+    assert failure.what == f"{TLOG_SUBDIR}/{log.path.name}"
+    assert log.take_failure() is None  # said once
+    assert log.records == 2 and log.closed
+    assert [p for _, p in iter_records(log.path)] == [packets[0][1]] * 2  # what was written reads back
+
+
+def test_opening_a_log_where_the_disk_refuses_is_a_value_not_an_exception(tmp_path: Path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory\n")
+    opened = TlogWriter.open_in(blocker / TLOG_SUBDIR, T0)
+    assert isinstance(opened, WriteFailed) and opened.reason is WriteFailure.NO_DIRECTORY
+
+
+def test_a_log_on_a_real_full_file_system_stops_at_its_last_whole_record(tmp_path: Path):
+    mount_point = tmp_path / "small"
+    mount_point.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mount_point)], capture_output=True,
+                          text=True, check=False)
+    if done.returncode != 0:
+        pytest.skip(f"mounting a tmpfs needs root or CAP_SYS_ADMIN: {done.stderr.strip()}")
+    try:
+        log = TlogWriter.create(mount_point, T0, flush_interval_s=0.0)  # every record goes to the disk at once
+        packet = sample_packets()[1][1]
+        for k in range(20_000):  # about 1 MB: far beyond 64 KiB
+            log.write_packet(packet, T0 + k * 0.01)
+        assert log.failure is not None and log.failure.reason is WriteFailure.NO_SPACE
+        log.close()
+        got = list(iter_records(log.path))
+        assert 0 < len(got) <= log.records and all(p == packet for _, p in got)
+    finally:
+        subprocess.run(["umount", "-l", str(mount_point)], capture_output=True, check=False)
