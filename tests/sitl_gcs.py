@@ -1,4 +1,9 @@
-"""Test scaffolding: start ``rover-companion sitl`` as a process and talk to it as a real pymavlink GCS."""
+"""Test scaffolding: start ``rover-companion sitl`` as a process and talk to it as a real pymavlink GCS.
+
+Helpers, not fixtures (those are in tests/conftest.py). ``sitl_process`` runs only in a test
+marked ``sitl``: conftest sets ``SITL_ALLOWED`` before each test, so ``pytest -m "not sitl"``
+never starts a simulator by mistake.
+"""
 
 from __future__ import annotations
 
@@ -18,6 +23,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl.realtime import terminate
 
 REPO = Path(__file__).resolve().parent.parent
+SITL_ALLOWED = True
+"""False while a test without the ``sitl`` marker runs (set by tests/conftest.py)."""
 
 
 def free_udp_port() -> int:
@@ -29,6 +36,9 @@ def free_udp_port() -> int:
 @contextlib.contextmanager
 def sitl_process(state_dir: Path, port: int, plan: str | None = None, speedup: float = 5.0, seed: int = 1,
                  extra: list[str] | None = None) -> Iterator[subprocess.Popen]:
+    """``rover-companion sitl`` sending to the ground station at ``udpout:127.0.0.1:port``; stopped on exit."""
+    if not SITL_ALLOWED:
+        raise RuntimeError("this test starts a SITL: mark it @pytest.mark.sitl (see tests/conftest.py)")
     cmd = [sys.executable, "-m", "companion.cli", "sitl", "--gcs", f"udpout:127.0.0.1:{port}", "--speedup",
            str(speedup), "--seed", str(seed), "--state-dir", str(state_dir)]
     if plan:

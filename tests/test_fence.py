@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.mission.items import MissionItem
@@ -62,6 +63,7 @@ def test_a_return_point_alone_is_no_fence() -> None:
     assert not Fence.from_items([MissionItem(seq=0, command=5000, frame=0, lat_deg=HOME[0], lon_deg=HOME[1])]).present
 
 
+@pytest.mark.sitl
 def test_leaving_an_enforced_fence_in_guided_holds_the_rover(tmp_path) -> None:
     port = free_udp_port()
     with sitl_process(tmp_path / "state", port, speedup=5.0):

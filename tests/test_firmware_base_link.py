@@ -25,7 +25,7 @@ from companion.mavlink.base import (
     SerialBaseDriver,
 )
 from companion.mavlink.base_dialect import BASE_COMPONENT_ID, BASE_SYSTEM_ID, COMPANION_COMPONENT_ID, dialect
-from tests.test_firmware_sim import HANG_GUARD_S, Harness, build, harness_factory  # noqa: F401 (fixtures used by name)
+from sitl.harness import HANG_GUARD_S, Harness
 
 FLAG_KILLED = dialect.BASE_STATUS_FLAGS_KILLED
 
@@ -258,7 +258,7 @@ def driver_factory() -> Iterator[Callable[[Path], DriverThread]]:
 
 
 def test_base_link_drives_the_firmware_in_real_time(
-    harness_factory: Callable[..., Harness],  # noqa: F811
+    harness_factory: Callable[..., Harness],
     driver_factory: Callable[[Path], DriverThread],
 ) -> None:
     h = harness_factory(fast=False, open_port=False)
@@ -306,7 +306,7 @@ def test_base_link_drives_the_firmware_in_real_time(
 
 
 def test_driver_reconnects_when_the_device_comes_back(
-    harness_factory: Callable[..., Harness],  # noqa: F811
+    harness_factory: Callable[..., Harness],
     driver_factory: Callable[[Path], DriverThread],
     tmp_path: Path,
 ) -> None:

@@ -1,8 +1,8 @@
 """Build the base firmware with arduino-mk and the simavr harness; report flash and RAM use.
 
-Also home of :func:`firmware_build`, the build step the other firmware tests share. A missing
-toolchain is a failure, not a skip: ``tools/install-debian-deps.sh`` (run by ``./dev test``) is
-supposed to have installed it.
+The other firmware tests share the ``build`` fixture (tests/conftest.py, ``sitl.harness.build_firmware``);
+:func:`firmware_build` here also makes the size report. A missing toolchain is a failure, not a
+skip: ``tools/install-debian-deps.sh`` (run by ``./dev test``) is supposed to have installed it.
 """
 
 from __future__ import annotations

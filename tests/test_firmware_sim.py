@@ -13,11 +13,8 @@ from __future__ import annotations
 import re
 import subprocess
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
-
-import pytest
 
 from companion.mavlink.base_dialect import (
     BASE_COMPONENT_ID,
@@ -25,45 +22,13 @@ from companion.mavlink.base_dialect import (
     COMPANION_COMPONENT_ID,
     dialect,
 )
-from sitl.harness import HANG_GUARD_S, UART_BYTE_TIME_US, Harness, Out
-from tests.test_firmware_build import FirmwareBuild, firmware_build
-
-__all__ = ["HANG_GUARD_S", "Harness", "Out", "build", "harness_factory"]
+from sitl.harness import UART_BYTE_TIME_US, FirmwarePaths, Harness
 
 BYTE_TIME_US = UART_BYTE_TIME_US
 FLAG_ARMED = dialect.BASE_STATUS_FLAGS_ARMED
 FLAG_KILLED = dialect.BASE_STATUS_FLAGS_KILLED
 FLAG_WATCHDOG = dialect.BASE_STATUS_FLAGS_WATCHDOG_TRIPPED
 FLAG_ESTOP = dialect.BASE_STATUS_FLAGS_ESTOP_INPUT_ACTIVE
-
-
-@pytest.fixture(scope="session")
-def build() -> FirmwareBuild:
-    return firmware_build()
-
-
-@pytest.fixture
-def harness_factory(build: FirmwareBuild, tmp_path: Path) -> Iterator[Callable[..., Harness]]:
-    """Start harnesses (args as for :class:`Harness`); all are stopped after the test."""
-    started: list[Harness] = []
-
-    def start(*args: str, **kw: Any) -> Harness:
-        work = tmp_path / f"h{len(started)}"
-        work.mkdir()
-        h = Harness(build, work, *args, **kw)
-        started.append(h)
-        return h
-
-    yield start
-    for h in started:
-        h.close()
-
-
-@pytest.fixture
-def harness(harness_factory: Callable[..., Harness]) -> Harness:
-    h = harness_factory()
-    h.sync()
-    return h
 
 
 # ---------------------------------------------------------------------------------------------
@@ -304,7 +269,7 @@ def _symbol_address(elf: Path, name: str) -> int:
     return int(match.group(1), 16)
 
 
-def test_hardware_watchdog_resets_a_hung_main_loop(harness: Harness, build: FirmwareBuild) -> None:
+def test_hardware_watchdog_resets_a_hung_main_loop(harness: Harness, build: FirmwarePaths) -> None:
     """Hang the CPU in avr-libc's `_exit` (cli; rjmp .): the AVR watchdog (250 ms) must reset it."""
     start = harness.n_outs()
     harness.motor(300, 300)
@@ -332,7 +297,7 @@ def _lockstep_script(h: Harness) -> list[int]:
     return stops
 
 
-def test_lockstep_steps_on_request_and_is_deterministic(build: FirmwareBuild) -> None:
+def test_lockstep_steps_on_request_and_is_deterministic(build: FirmwarePaths) -> None:
     runs = []
     for _ in range(2):
         with Harness(build, None, lockstep=True) as h:

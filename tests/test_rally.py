@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.nav.geo import LocalFrame, haversine_m
 from tests.sitl_gcs import Gcs, free_udp_port, sitl_process, waypoint
 
 
+@pytest.mark.sitl
 def test_rtl_goes_to_a_rally_point_nearer_than_home(tmp_path) -> None:
     port = free_udp_port()
     with sitl_process(tmp_path / "state", port, speedup=5.0):

@@ -38,6 +38,7 @@ def test_a_file_of_the_wrong_size_is_refused(tmp_path: Path) -> None:
         SharedSimClock(tmp_path / "x.bin")
 
 
+@pytest.mark.sitl
 def test_freezing_the_companion_or_the_world_mid_drive_trips_nothing(tmp_path: Path) -> None:
     """SIGSTOP for 1 s of wall time (5 s simulated at 5x) while driving, first the companion, then
     the world: with separate clocks either trips the base's 500 ms watchdog and the companion's

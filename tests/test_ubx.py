@@ -116,6 +116,7 @@ def test_posllh_without_nav_sol_is_judged_by_its_accuracy_and_the_epoch_set_is_l
     assert not lost.valid
 
 
+@pytest.mark.sitl
 def test_the_companion_drives_on_ubx_from_the_receiver_pty(tmp_path) -> None:
     """rover-companion sitl --gps-protocol ubx: the real runtime reads the NEO-6M's UBX from its pty."""
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
