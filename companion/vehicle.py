@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.nav.estimator import EstimatorConfig, Pose, PoseEstimator
-from companion.nav.fence import Fence
+from companion.nav.fence import Fence, FenceBreach
 from companion.nav.follower import FollowerConfig, FollowerOutput, LegFollower, build_legs
 from companion.nav.geo import LocalFrame, haversine_m
 from companion.nav.mixer import MotorCommand
@@ -172,9 +172,9 @@ class Vehicle:
         self._gcs_failsafe = False
         self.fence = Fence()
         self.rally_points: tuple[tuple[float, float], ...] = ()  # RTL goes to the nearest of these and home
-        self._rtl_target_name = "home"  # what the current RTL drives to, for its messages
+        self._rtl_rally: int | None = None  # the rally point (from 1) the current RTL drives to; None: home
         self._now_s = 0.0  # the latest time the vehicle was told of (GPS fix or step)
-        self.fence_breach: str | None = None  # what is wrong while the rover is outside the fence
+        self.fence_breach: FenceBreach | None = None  # what is wrong while the rover is outside the fence
         self._last_nav: FollowerOutput | None = None
         self._heading_deg: float | None = None
 
@@ -253,15 +253,15 @@ class Vehicle:
 
     def _choose_rtl_target(self, now_s: float) -> MissionItem:
         home = self._home_item()
-        best, name = (home.lat_deg, home.lon_deg), "home"
+        best, rally = (home.lat_deg, home.lon_deg), None
         here = self.position_ll(now_s)
         if here is not None:
             best_m = haversine_m(*here, *best)
             for i, point in enumerate(self.rally_points, start=1):
                 dist_m = haversine_m(*here, *point)
                 if dist_m < best_m:
-                    best, best_m, name = point, dist_m, f"rally point {i}"
-        self._rtl_target_name = name
+                    best, best_m, rally = point, dist_m, i
+        self._rtl_rally = rally
         return dataclasses.replace(home, seq=1, lat_deg=best[0], lon_deg=best[1])
 
     def set_fence(self, fence: Fence) -> None:
@@ -546,8 +546,8 @@ class Vehicle:
             mission = dataclasses.replace(self.mission, home=home_item, items=items)
         elif mode == FlightMode.RTL:
             target = self._choose_rtl_target(self._now_s)
-            if self._rtl_target_name != "home":
-                self._say(INFO, f"RTL to {self._rtl_target_name}, nearer than home")
+            if self._rtl_rally is not None:
+                self._say(INFO, f"RTL to rally point {self._rtl_rally}, nearer than home")
             mission = Mission(home=home_item, items=(target,))
         else:
             if self.guided_target is None:
@@ -605,8 +605,7 @@ class Vehicle:
                 self._say(INFO, "Mission complete: stopped on the last waypoint")
                 self._enter(FlightMode.HOLD, "mission complete")
             elif self.mode == FlightMode.RTL:
-                self._say(INFO, "Home reached" if self._rtl_target_name == "home" else
-                          f"Reached {self._rtl_target_name}")
+                self._say(INFO, "Home reached" if self._rtl_rally is None else f"Reached rally point {self._rtl_rally}")
                 self._enter(FlightMode.HOLD, "home reached")
             elif self.mode == FlightMode.GUIDED:
                 self._say(INFO, "Reached the go-to point")
@@ -651,7 +650,7 @@ class Vehicle:
             self.fence_breach = None
             return
         ll = self.position_ll(now_s)
-        breach = self.fence.breach(*ll) if ll is not None else None
+        breach = self.fence.breach_of(*ll) if ll is not None else None
         was, self.fence_breach = self.fence_breach, breach  # also while disarmed: SYS_STATUS shows it
         if breach is None or was is not None or not self.armed:
             return

@@ -14,11 +14,32 @@ frame's error is far below GPS error. No IO and no clock: the vehicle calls ``br
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 from companion.mission.items import MissionItem
 from companion.nav.geo import LocalFrame, haversine_m
+
+
+class BreachKind(enum.Enum):
+    """Which kind of zone a position breaks (the words are for people, made by ``FenceBreach``)."""
+
+    OUTSIDE_INCLUSION_POLYGON = "outside inclusion polygon"
+    OUTSIDE_INCLUSION_CIRCLE = "outside inclusion circle"
+    INSIDE_EXCLUSION_POLYGON = "inside exclusion polygon"
+    INSIDE_EXCLUSION_CIRCLE = "inside exclusion circle"
+
+
+@dataclass(frozen=True, slots=True)
+class FenceBreach:
+    """A breach: the kind of zone and its number (from 1, per kind, in upload order)."""
+
+    kind: BreachKind
+    zone: int
+
+    def __str__(self) -> str:
+        return f"{self.kind.value} {self.zone}"
 
 __all__ = ["Fence", "point_in_polygon_en"]
 
@@ -80,19 +101,24 @@ class Fence:
         return bool(self.inclusion_polygons or self.exclusion_polygons or self.inclusion_circles
                     or self.exclusion_circles)
 
-    def breach(self, lat_deg: float, lon_deg: float) -> str | None:
-        """None inside the fence; else what is wrong, for a person ("outside inclusion polygon 1")."""
+    def breach_of(self, lat_deg: float, lon_deg: float) -> FenceBreach | None:
+        """None inside the fence; else which zone is broken, typed."""
         frame = LocalFrame(lat_deg, lon_deg)
         for i, poly in enumerate(self.inclusion_polygons, start=1):
             if not point_in_polygon_en([frame.to_en(*p) for p in poly]):
-                return f"outside inclusion polygon {i}"
+                return FenceBreach(BreachKind.OUTSIDE_INCLUSION_POLYGON, i)
         for i, (centre, radius_m) in enumerate(self.inclusion_circles, start=1):
             if haversine_m(lat_deg, lon_deg, *centre) > radius_m:
-                return f"outside inclusion circle {i}"
+                return FenceBreach(BreachKind.OUTSIDE_INCLUSION_CIRCLE, i)
         for i, poly in enumerate(self.exclusion_polygons, start=1):
             if point_in_polygon_en([frame.to_en(*p) for p in poly]):
-                return f"inside exclusion polygon {i}"
+                return FenceBreach(BreachKind.INSIDE_EXCLUSION_POLYGON, i)
         for i, (centre, radius_m) in enumerate(self.exclusion_circles, start=1):
             if haversine_m(lat_deg, lon_deg, *centre) < radius_m:
-                return f"inside exclusion circle {i}"
+                return FenceBreach(BreachKind.INSIDE_EXCLUSION_CIRCLE, i)
         return None
+
+    def breach(self, lat_deg: float, lon_deg: float) -> str | None:
+        """None inside the fence; else what is wrong, for a person ("outside inclusion polygon 1")."""
+        found = self.breach_of(lat_deg, lon_deg)
+        return None if found is None else str(found)
