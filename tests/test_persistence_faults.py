@@ -26,8 +26,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.io.storage import StateDir, WriteFailure
 from companion.mavlink.gcs import GcsEndpoint
-from companion.mission.items import MAV_CMD_NAV_WAYPOINT, MissionItem
-from companion.mission.plan_files import atomic_write_text
+from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
+from companion.mission.plan_files import atomic_write_text, save_plan
 from companion.mission.protocol import MissionProtocol
 from companion.mission.store import MissionStore
 from companion.nav.geo import LocalFrame
@@ -35,7 +35,7 @@ from companion.params import ParamFile, Params, ParamService, estimator_config_f
 from companion.runtime import Runtime, RuntimeConfig
 from companion.vehicle import BaseState, Vehicle
 from sitl.gps import _angle_fields, format_gga, format_rmc, time_field
-from tests.sitl_gcs import Gcs, free_udp_port
+from tests.sitl_gcs import Gcs, free_udp_port, sitl_process, waypoint
 
 HOME = (38.40645, -110.79192)
 FRAME = LocalFrame(*HOME)
@@ -445,3 +445,47 @@ def test_runtime_starts_when_the_state_dir_cannot_be_created(tmp_path: Path) -> 
         assert wait_text(r.gcs, "State dir refuses writes") == \
             "State dir refuses writes (no such directory): mission, params, home not saved"
         arm_drive_and_go_on(r, WriteFailure.NO_DIRECTORY)
+
+
+# ----- the real program: rover-companion sitl on a state directory that fills up ----------------
+@pytest.mark.sitl
+def test_the_real_program_on_a_disk_that_fills_up_drives_on_and_answers_truthfully(tmp_path: Path) -> None:
+    mount_point = tmp_path / "sd"
+    mount_point.mkdir()
+    why = _mount_tmpfs(mount_point, "size=1m")
+    if why is not None:
+        pytest.skip(why)
+    try:
+        state = mount_point / "state"
+        plan = tmp_path / "short.plan"
+        home = waypoints((0.0, 14.0), (9.0, 24.0))
+        save_plan(Mission(home=home[0], items=home[1:], cruise_speed_mps=0.75), plan)
+        port = free_udp_port()
+        with sitl_process(state, port, plan=str(plan)) as proc:
+            gcs = Gcs(port)
+            try:
+                gcs.wait_type("HEARTBEAT", 30)
+                gcs.wait_ready()
+                fill(mount_point)  # the SD card is full from here on
+                gcs.arm_when_ready()
+                assert wait_text(gcs, "Home set but not saved") == "Home set but not saved: disk full"
+                assert gcs.upload([waypoint(0, *HOME), waypoint(1, *FRAME.to_ll(0.0, 40.0))]) == \
+                    mavlink.MAV_MISSION_ERROR
+                assert wait_text(gcs, "Mission upload failed") == \
+                    "Mission upload failed: could not be saved (disk full); the old one is kept"
+                got = gcs.download()
+                assert [(m.x, m.y) for m in got[1:]] == [(round(i.lat_deg * 1e7), round(i.lon_deg * 1e7))
+                                                         for i in home[1:]]
+                gcs.mav.param_set_send(1, 1, b"WP_RADIUS", 2.5, mavlink.MAV_PARAM_TYPE_REAL32)
+                gcs.wait_type("PARAM_VALUE", 5, lambda m: m.param_id == "WP_RADIUS" and abs(m.param_value - 2.5) < 1e-6)
+                assert wait_text(gcs, "Param WP_RADIUS") == "Param WP_RADIUS set but not saved: disk full"
+                assert wait_text(gcs, "Telemetry log stopped", 15) == "Telemetry log stopped: disk full"
+                gcs.wait_type("HEARTBEAT", 5, lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                assert gcs.set_mode(10) == mavlink.MAV_RESULT_ACCEPTED  # AUTO: it drives the old mission
+                gcs.wait_type("MISSION_ITEM_REACHED", 60, lambda m: m.seq == 1)
+                assert proc.poll() is None
+                assert sum(texts_of(gcs.texts).count(t) for t in ("Telemetry log stopped: disk full",)) == 1
+            finally:
+                gcs.close()
+    finally:
+        _umount(mount_point)
