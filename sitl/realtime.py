@@ -57,7 +57,9 @@ def preload_plan(plan: str | os.PathLike[str], state_dir: Path) -> tuple[float, 
     mission = load_mission(plan)
     store = MissionStore(state_dir)
     store.load()
-    store.replace(MAV_MISSION_TYPE_MISSION, (mission.home, *mission.items), source=str(plan))
+    failed = store.replace(MAV_MISSION_TYPE_MISSION, (mission.home, *mission.items), source=str(plan))
+    if failed is not None:  # the companion starts without it, and says why the state directory refuses writes
+        print(f"rover-companion sitl: the plan could not be stored ({failed.text})", file=sys.stderr, flush=True)
     return mission.home.lat_deg, mission.home.lon_deg
 
 
