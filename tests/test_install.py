@@ -38,7 +38,7 @@ from pymavlink import mavutil
 REPO = Path(__file__).resolve().parents[1]
 GENERATED_MODULE = "companion/mavlink/_generated/rover_base.py"
 
-pytestmark = [pytest.mark.slow]
+pytestmark = [pytest.mark.slow, pytest.mark.install]
 
 
 @dataclass(frozen=True)
