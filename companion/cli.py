@@ -78,7 +78,8 @@ def write_json_atomic(path: str | Path, data: dict) -> None:
 
 
 def _summary_line(report: dict) -> str:
-    reached = "reached the last waypoint" if report["reached"] else "DID NOT reach the last waypoint"
+    reached = "reached the last waypoint" if report["reached"] else \
+        f"DID NOT reach the last waypoint ({report['end_reason']}, {report['mode_at_end']})"
     return (
         f"{report['follower']:>9}: {reached} in {report['sim_time_s']:.0f} s simulated "
         f"({report['sim_s_per_wall_s']}x real time); stop error {report['final_stop_error_m']:.2f} m "
@@ -87,13 +88,27 @@ def _summary_line(report: dict) -> str:
     )
 
 
+def parse_param_assignment(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` of ``sim --param``, as (NAME, value); the value is checked when the run starts."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=VALUE, e.g. FENCE_ENABLE=1")
+    try:
+        return name.strip().upper(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: {value!r} is not a number") from None
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
+    from companion.mission.plan_zones import load_plan_zones
     from sitl.lockstep import run_sim
 
     mission = load_mission(args.plan)
+    zones = load_plan_zones(args.plan)
     try:
-        result = run_sim(mission, seed=args.seed, follower=args.follower, gps_model=args.gps,
-                         plan_name=Path(args.plan).stem, base=args.base)
+        result = run_sim(mission, zones=zones, seed=args.seed, follower=args.follower, gps_model=args.gps,
+                         plan_name=Path(args.plan).stem, base=args.base, param_values=dict(args.param or []),
+                         max_time_s=args.max_time)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -116,7 +131,7 @@ def cmd_bench_nav(args: argparse.Namespace) -> int:
 
     plans = args.plan or [str(p) for p in bundled_courses()]
     result = run_bench(plans, args.seeds, gps_model=args.gps, workers=args.workers,
-                       progress=None if args.quiet else print_progress)
+                       progress=None if args.quiet else print_progress, param_values=dict(args.param or []))
     write_json_atomic(args.json, result)
     print(format_table(result))
     return 0
@@ -137,25 +152,45 @@ def cmd_bench_link(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from sitl.bench import run_bench
     from sitl.lockstep import run_sim
     from sitl.plot import plot_run
 
     plan = bundled_course("mdrs_urc.plan")
     out = Path(args.output)
     mission = load_mission(plan)
-    print(f"Driving the URC-style course at MDRS, Utah ({plan.name}), simulated u-blox NEO-6M GPS, seed {args.seed}")
+    print(f"Driving the URC-style course at MDRS, Utah ({plan.name}) in the lockstep simulator: the rover's own "
+          f"program (upload, arm, AUTO), a simulated u-blox NEO-6M GPS, {args.seeds} seeds per follower.")
+    pooled = run_bench([plan], args.seeds, gps_model="neo6m", workers=args.workers)
+    write_json_atomic(out / "pooled.json", pooled)
+    print(f"\nPooled over seeds 0-{args.seeds - 1} (median; the take-away):")
+    print(f"{'':>10}{'reached':>9}{'true stop':>11}{'own-estimate stop':>19}{'true xtrack RMS':>17}"
+          f"{'own xtrack RMS':>16}")
+    for follower in ("companion", "paper", "oracle"):
+        s = pooled[follower]
+        print(f"{follower:>10}{s['reached']:>5}/{s['runs']:<3}{s['final_stop_error_m']['median']:>9.2f} m"
+              f"{s['control_stop_error_m']['median']:>17.2f} m{s['xtrack_rms_m']['median']:>15.2f} m"
+              f"{s['control_xtrack_rms_m']['median']:>14.2f} m")
+    for follower in ("companion", "paper", "oracle"):
+        ends = ", ".join(f"{n} {reason}" for reason, n in pooled["end_reasons"][follower].items())
+        print(f"{follower:>10}: runs ended {ends}")
+    print("Stop errors are pooled over the runs that completed. A run that ended 'gps_lost' met one of the\n"
+          "simulated NEO-6M's 2-10 s dropouts (about one in ten minutes, as under trees): the rover's GPS failsafe\n"
+          "holds it there until the operator acts, as it would in the field.")
+    print("The true stop error of a NEO-6M rover is mostly the receiver's slowly drifting bias when it stops;\n"
+          "'own estimate' is how close each stopped to where it believed the waypoint was (what the controller\n"
+          "controls), and the oracle (perfect GPS and compass) is what the controller does on the physics alone.\n"
+          "One seed alone can say the opposite of the pooled figures: all 5 courses x 25 seeds are in\n"
+          "`rover-companion bench nav` and docs/benchmarks.md.")
+    print(f"\nSeed {args.seed}, for the plots:")
     for follower in ("companion", "paper", "oracle"):
         result = run_sim(mission, seed=args.seed, follower=follower, gps_model="neo6m", plan_name=plan.stem)
         stem = "report" if follower == "companion" else f"{follower}-report"
         write_json_atomic(out / f"{stem}.json", result.report)
         plot_run(result, out / f"{stem.replace('report', 'track')}.png")
         print(_summary_line(result.report))
-    print("The true stop error of a NEO-6M rover is mostly the receiver's slowly drifting bias when it stops\n"
-          "(one error process per seed, met at different times); 'own estimate' is how close each stopped to where it\n"
-          "believed the waypoint was, and the oracle (perfect GPS and compass) is what the controller does on\n"
-          "the physics alone. Pooled over 125 runs: rover-companion bench nav, and docs/benchmarks.md.")
-    print(f"Reports and plots are in {out}/ (report.json, track.png; paper-report.json, paper-track.png; "
-          "oracle-report.json, oracle-track.png)")
+    print(f"Reports and plots are in {out}/ (pooled.json; report.json, track.png; paper-report.json, "
+          "paper-track.png; oracle-report.json, oracle-track.png)")
     return 0
 
 
@@ -191,9 +226,13 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--gps", choices=GPS_CHOICES, default="neo6m")
     sim.add_argument("--report", required=True, help="where to write the JSON report")
     sim.add_argument("--plot", help="where to write a PNG of the track and cross-track error")
-    sim.add_argument("--base", choices=("direct", "sim", "simavr"), default="direct",
-                     help="direct: outputs straight to the physics; sim: the Python base stand-in in the loop; "
-                          "simavr: the real firmware in simavr (about 7-8x real time)")
+    sim.add_argument("--base", choices=("sim", "simavr"), default="sim",
+                     help="sim: the firmware's logic ported to Python (default); simavr: the real firmware in simavr "
+                          "(about 7-8x real time)")
+    sim.add_argument("--param", action="append", type=parse_param_assignment, metavar="NAME=VALUE",
+                     help="set a vehicle parameter, as on the rover (repeatable), e.g. --param FENCE_ENABLE=1")
+    sim.add_argument("--max-time", type=float, default=None,
+                     help="simulated seconds before the run is stopped (default: 300 s + the path at 0.15 m/s)")
     sim.set_defaults(func=cmd_sim)
 
     bench = sub.add_parser("bench", help="benchmarks")
@@ -205,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     nav.add_argument("--json", required=True, help="where to write the pooled JSON result")
     nav.add_argument("--workers", type=int, default=None, help="parallel runs (default: one per core)")
     nav.add_argument("--quiet", action="store_true", help="no progress line")
+    nav.add_argument("--param", action="append", type=parse_param_assignment, metavar="NAME=VALUE",
+                     help="set a vehicle parameter for every run (repeatable)")
     nav.set_defaults(func=cmd_bench_nav)
     link = bench_sub.add_parser("link", help="QGC-style mission upload and download through the SiK radio model")
     link.add_argument("--items", type=int, required=True, help="mission items to transfer (seq 0 is home)")
@@ -241,7 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_plot_arguments(plot)
 
     demo = sub.add_parser("demo", help="run the bundled MDRS course and write a report and plot")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=int, default=1, help="the seed whose runs are plotted (default 1)")
+    demo.add_argument("--seeds", type=int, default=6, help="seeds pooled per follower (default 6)")
+    demo.add_argument("--workers", type=int, default=None, help="parallel runs (default: one per core)")
     demo.add_argument("--output", default="demo-output")
     demo.set_defaults(func=cmd_demo)
     return parser

@@ -63,6 +63,7 @@ __all__ = [
     "LEG_PARAMS",
     "PARAM_DEFS",
     "PARAM_FILE_FORMAT",
+    "RECEIVER_PRESETS",
     "LoadResult",
     "Outgoing",
     "ParamChanged",
@@ -183,6 +184,11 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
     _p("CORNER_RATE", REAL32, _F.corner_turn_rate_dps, 1.0, 180.0, "deg/s", "mission",
        "Turn rate a drive-through corner is planned for: sets how early the turn onto the next leg "
        "starts (the tangent length of that arc)."),
+    _p("NAV_FOLLOWER", INT8, 0, 0, 1, "", "navigation",
+       "Which follower drives AUTO, RTL and GUIDED legs: 0 ours (cross-track PID on the Kalman pose, braking "
+       "stops, pivots), 1 the paper's published method (moving average of raw fixes, eq. 6-11), kept as a "
+       "baseline. A change takes effect at the next leg start (a driving mode restarts its leg at once).",
+       values="0:Companion,1:Paper"),
     # --- cross-track PID (paper eq. 8) ----------------------------------------------------------
     _p("XTRK_P", REAL32, _G.kp, 0.0, 5.0, "duty/m", "xtrack",
        "Cross-track PID proportional gain: left/right duty difference per metre off the line."),
@@ -293,6 +299,17 @@ PARAM_DEFS: tuple[ParamDef, ...] = (
 _BY_NAME: dict[str, int] = {d.name: i for i, d in enumerate(PARAM_DEFS)}
 if len(_BY_NAME) != len(PARAM_DEFS):
     raise RuntimeError("duplicate parameter names in PARAM_DEFS")
+
+#: Estimator settings per receiver, as a user sets them for the GPS fitted (docs/parameters.md):
+#: what the estimator assumes about the receiver comes from parameters, never from the simulator.
+RECEIVER_PRESETS: dict[str, dict[str, float]] = {
+    "neo6m": {},  # the defaults are the u-blox NEO-6M's (2.5 m CEP, slowly drifting bias)
+    "neo6m-sbas": {},
+    "rtk": {"GPS_POS_SIGMA": 0.015, "GPS_VEL_SIGMA": 0.03, "EST_DRIFT_PSD": 1e-5, "EST_GATE_CHI2": 40.0,
+            "EST_REACQ_DIST": 0.3},  # a ZED-F9P with an RTK fixed solution
+    "perfect": {"GPS_POS_SIGMA": 0.005, "GPS_VEL_SIGMA": 0.01, "EST_DRIFT_PSD": 1e-6, "EST_ACCEL_PSD": 4.0,
+                "EST_GATE_CHI2": 1e9},  # the simulator's error-free receiver (the oracle)
+}
 
 #: Parameters ``follower_config_from`` reads: rebuild the follower's config when one changes.
 FOLLOWER_PARAMS = frozenset(

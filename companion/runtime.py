@@ -128,6 +128,16 @@ class RuntimeConfig:
 
 
 @dataclass
+class RuntimeLinks:
+    """The byte transports the runtime talks through: ground stations, GPS, compass, base."""
+
+    gcs: list[Transport]
+    gps: Transport
+    base: Transport
+    compass: Transport | None = None
+
+
+@dataclass
 class _GcsLink:
     transport: Transport
     parsers: dict[Any, Any] = field(default_factory=dict)  # per peer (UDP can carry several)
@@ -136,11 +146,13 @@ class _GcsLink:
 class Runtime:
     def __init__(self, config: RuntimeConfig, clock: Callable[[], float] = time.monotonic,
                  wall_clock: Callable[[], float] = time.time, time_scale: float = 1.0,
-                 sim_clock: SharedSimClock | None = None, state_dir: StateDir | None = None) -> None:
-        """``state_dir`` is the IO port the mission, fence, rally, parameters and home are written
-        through (by default a ``StateDir`` on ``config.state_dir``); a state directory that is full,
-        read-only or cannot be created is said at start and never stops the program
-        (companion.io.storage)."""
+                 sim_clock: SharedSimClock | None = None, links: RuntimeLinks | None = None,
+                 state_dir: StateDir | None = None) -> None:
+        """``links`` replaces the transports the config's URLs would open (the lockstep simulator's
+        in-memory lines); everything else is built as on the rover. ``state_dir`` is the IO port
+        the mission, fence, rally, parameters and home are written through (by default a
+        ``StateDir`` on ``config.state_dir``); a state directory that is full, read-only or cannot
+        be created is said at start and never stops the program (companion.io.storage)."""
         if not time_scale > 0.0:
             raise ValueError(f"time_scale must be positive: {time_scale}")
         self.config = config
@@ -176,10 +188,19 @@ class Runtime:
                                system_id=self.system_id, boot_s=now, link_bytes_per_s=config.gcs_link_baud / 10.0)
         self.mav = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=COMPONENT_ID)
         self.mav.robust_parsing = True
-        self.gcs_links = [_GcsLink(open_transport(url, name=f"gcs{i}")) for i, url in enumerate(config.gcs_urls)]
-        self.gps_transport = open_transport(config.gps_url, name="gps")
-        self.compass_transport = open_transport(config.compass_url, name="compass") if config.compass_url else None
-        self.base_transport = open_transport(config.base_url, name="base")
+        if links is None:
+            links = RuntimeLinks(
+                gcs=[open_transport(url, name=f"gcs{i}") for i, url in enumerate(config.gcs_urls)],
+                gps=open_transport(config.gps_url, name="gps"),
+                compass=open_transport(config.compass_url, name="compass") if config.compass_url else None,
+                base=open_transport(config.base_url, name="base"))
+        self.gcs_links = [_GcsLink(t) for t in links.gcs]
+        self.gps_transport = links.gps
+        self.compass_transport = links.compass
+        self.base_transport = links.base
+        self.transports = [link.transport for link in self.gcs_links] + [self.gps_transport, self.base_transport]
+        if self.compass_transport is not None:
+            self.transports.append(self.compass_transport)
         self.gnss = GnssReader()  # NMEA, UBX, or both interleaved
         self.heading = HeadingReader(declination_deg=compass_declination_deg(self.params))
         self.base_link = BaseLink()  # system BASE_SYSTEM_ID whatever SYSID_THISMAV: the firmware accepts no other
@@ -209,36 +230,47 @@ class Runtime:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: self.stop())
 
+    def start(self) -> None:
+        """What happens once before the first ``service``: the start-up texts go out."""
+        self._send_all(self._startup_outbound())
+
+    def _startup_outbound(self) -> list[Outbound]:
+        """The start-up problems as STATUSTEXT (WARNING), for every link."""
+        return self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_WARNING, text) for text in self._startup_texts])
+
     def run(self) -> None:
         sel = selectors.DefaultSelector()
-        transports = [link.transport for link in self.gcs_links] + [self.gps_transport, self.base_transport]
-        if self.compass_transport is not None:
-            transports.append(self.compass_transport)
+        transports = self.transports
         for t in transports:
             sel.register(t.fileno(), selectors.EVENT_READ, t)
-        self._send_all(self._startup_outbound())
+        self.start()
         try:
             while not self._stop.is_set():
                 now = self.clock()
                 timeout = max(0.0, min(self._next_control_s - now, 0.05)) / self.time_scale
                 ready = {key.data for key, _ in sel.select(timeout)}
-                now = self.clock()
-                for t in transports:
-                    if t in ready or getattr(t, "needs_polling", False):
-                        self._read(t, now)
-                    t.reopen_if_needed(now)
-                if now >= self._next_control_s:
-                    self._control_cycle(now)
-                    self._next_control_s = max(self._next_control_s + 1.0 / CONTROL_HZ, now - 0.5)
-                self._send_all(self.gcs.tick(now))
-                self._pump_base(now)
-                if self.tlog is not None:
-                    self.tlog.maybe_flush(self.wall_clock())
-                    self._report_tlog_failure()
-                if self.sim_clock is not None:
-                    self.sim_clock.set_companion_time_s(now)  # processed up to here: the world may go on
+                self.service(self.clock(), ready)
         finally:
             self.close(sel, transports)
+
+    def service(self, now: float, ready: set[Transport] | None = None) -> None:
+        """One pass of the loop at ``now``: read what arrived (``ready``, or every link when None),
+        run the control cycle when due, send telemetry and the base's commands. ``run`` calls it
+        after each wait; the lockstep simulator calls it once per simulated step."""
+        for t in self.transports:
+            if ready is None or t in ready or t.needs_polling:
+                self._read(t, now)
+            t.reopen_if_needed(now)
+        if now >= self._next_control_s:
+            self._control_cycle(now)
+            self._next_control_s = max(self._next_control_s + 1.0 / CONTROL_HZ, now - 0.5)
+        self._send_all(self.gcs.tick(now))
+        self._pump_base(now)
+        if self.tlog is not None:
+            self.tlog.maybe_flush(self.wall_clock())
+            self._report_tlog_failure()
+        if self.sim_clock is not None:
+            self.sim_clock.set_companion_time_s(now)  # processed up to here: the world may go on
 
     def close(self, sel: selectors.BaseSelector | None = None, transports: list[Transport] | None = None) -> None:
         # Leave the base neutral and disarmed before the port closes, at once (not at the next
@@ -290,10 +322,6 @@ class Runtime:
                         self.tlog.write_packet(msg.get_msgbuf(), self.wall_clock())
                     self._send_all(self.gcs.receive(msg, id(t), now))
                     self._carry_out(self.vehicle.take_base_action(), now)  # a kill goes out on receipt
-
-    def _startup_outbound(self) -> list[Outbound]:
-        """The start-up problems as STATUSTEXT (WARNING), for every link."""
-        return self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_WARNING, text) for text in self._startup_texts])
 
     def _report_tlog_failure(self) -> None:
         """Say once, by STATUSTEXT, that the disk refused the telemetry log (it stops there; the
@@ -375,4 +403,5 @@ def run_from_config(path: str | os.PathLike[str], time_scale: float = 1.0,
     return 0
 
 
-__all__ = ["CONTROL_HZ", "DEFAULT_GCS_URL", "Runtime", "RuntimeConfig", "default_state_dir", "run_from_config"]
+__all__ = ["CONTROL_HZ", "DEFAULT_GCS_URL", "Runtime", "RuntimeConfig", "RuntimeLinks", "default_state_dir",
+           "run_from_config"]

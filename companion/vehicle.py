@@ -23,7 +23,8 @@ from dataclasses import dataclass
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.nav.estimator import EstimatorConfig, Pose, PoseEstimator
 from companion.nav.fence import Fence, FenceBreach
-from companion.nav.follower import FollowerConfig, FollowerOutput, LegFollower, build_legs
+from companion.nav.follower import Follower, FollowerConfig, FollowerOutput
+from companion.nav.followers import FollowerKind, make_follower
 from companion.nav.geo import LocalFrame, haversine_m
 from companion.nav.mixer import MotorCommand
 from companion.safety import BaseAction, BaseKillSource, KillRequest
@@ -156,7 +157,8 @@ class Vehicle:
         self.home_locked = False  # set by a ground station (DO_SET_HOME): arming no longer moves it
         self.frame: LocalFrame | None = None
         self.estimator: PoseEstimator | None = None
-        self.follower: LegFollower | None = None
+        self.follower: Follower | None = None
+        self._follower_kind = FollowerKind.COMPANION  # the kind of the follower built last
         self.guided_target: tuple[float, float] | None = None
         self.speed_override_mps: float | None = None
         self.base = BaseState(connected=False)
@@ -193,11 +195,23 @@ class Vehicle:
             if self._heading_deg is not None and self.estimator.heading_deg is None:
                 self.estimator.on_compass(self._heading_deg, now_s)
             self.estimator.on_gps(lat_deg, lon_deg, speed_mps, course_deg, valid, now_s)
+        if self.follower is not None:
+            self.follower.on_fix(lat_deg, lon_deg, valid, now_s)
 
     def on_compass(self, heading_deg: float, now_s: float) -> None:
         self._heading_deg = heading_deg
         if self.estimator is not None:
             self.estimator.on_compass(heading_deg, now_s)
+        if self.follower is not None:
+            self.follower.on_heading(heading_deg, now_s)
+
+    @property
+    def follower_kind(self) -> FollowerKind:
+        """The follower NAV_FOLLOWER asks for (built at the next leg start)."""
+        try:
+            return FollowerKind(int(self.params.get("NAV_FOLLOWER", 0.0)))
+        except ValueError:
+            return FollowerKind.COMPANION
 
     def on_base(self, state: BaseState, now_s: float) -> None:
         was = self.base
@@ -241,10 +255,10 @@ class Vehicle:
             self.estimator_config = estimator_config
             if self.estimator is not None:
                 self.estimator.config = estimator_config
+        kind_changed = self.follower is not None and self._follower_kind != self.follower_kind
         if self.follower is not None:
-            self.follower.config = follower_config
-            self.follower.pid.gains = follower_config.xtrack_gains
-            if legs_changed and self.mode in DRIVING_MODES:
+            self.follower.set_config(follower_config)
+            if (legs_changed or kind_changed) and self.mode in DRIVING_MODES:
                 self._start_follower(self.mode)
 
     def set_rally(self, points: tuple[tuple[float, float], ...]) -> None:
@@ -555,10 +569,11 @@ class Vehicle:
             lat, lon = self.guided_target
             target = MissionItem(seq=1, command=MAV_CMD_NAV_WAYPOINT, lat_deg=lat, lon_deg=lon)
             mission = Mission(home=home_item, items=(target,))
-        legs = build_legs(mission, self.frame, self.follower_config)
-        if not legs:
+        self._follower_kind = self.follower_kind
+        self.follower = make_follower(self._follower_kind, mission, self.frame, self.follower_config)
+        if self.follower is None:
             return
-        self.follower = LegFollower(legs, self.follower_config)
+        legs = self.follower.legs
         self.follower.speed_override_mps = self.speed_override_mps
         if mode == FlightMode.AUTO:
             first = legs[0].seq
@@ -589,7 +604,7 @@ class Vehicle:
             if nav.reached_seq is not None:
                 self._events.append(ItemReached(nav.reached_seq))
             assert self.follower is not None
-            next_seq = self.follower.leg.seq
+            next_seq = self.follower.legs[nav.leg_index].seq
             # The next leg is current at once past a drive-through corner, and only once the pivot
             # (or hold) is done at a stop waypoint: the follower moves on then, with no reached_seq.
             if not nav.finished and next_seq != self.current_seq:

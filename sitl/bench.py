@@ -1,9 +1,12 @@
 """The navigation benchmark: the same seeds on every plan through several followers, side by side.
 
 ``rover-companion bench nav`` runs ``companion``, ``paper`` and ``oracle`` (the companion fed a
-perfect GPS and compass) on identical seeds, pools the runs per follower and per plan, and writes
-medians, 95th percentiles and maxima. Runs go to a process pool (one worker per core); each run's
-own simulated-seconds-per-wall-second is measured inside its worker.
+perfect GPS and compass) on identical seeds, each run the rover's own program in the lockstep
+simulator (``sitl.lockstep``), pools the runs per follower and per plan, and writes medians, 95th
+percentiles and maxima, and how each run ended. Runs go to a process pool (one worker per core);
+the figures do not depend on the number of workers (every run is seeded on its own); each run's
+own simulated-seconds-per-wall-second is measured inside its worker, and ``wall_s`` is the
+whole bench's.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 from companion.mission.plan_files import load_mission
+from companion.mission.plan_zones import load_plan_zones
 from sitl.lockstep import FOLLOWERS, run_sim
 
 POOLED_KEYS = (
@@ -40,10 +44,23 @@ def percentile(values: list[float], q: float) -> float:
     return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
 
 
+def _count(values: Iterable[str]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for v in values:
+        out[v] = out.get(v, 0) + 1
+    return dict(sorted(out.items()))
+
+
+#: Pooled over the runs that completed only: a run a failsafe stopped mid-course is counted in
+#: ``reached`` and ``end_reasons``, not scored as a stop metres short of the last waypoint.
+STOP_KEYS = frozenset({"final_stop_error_m", "control_stop_error_m"})
+
+
 def summarize(reports: list[dict]) -> dict:
     out: dict = {"runs": len(reports), "reached": sum(1 for r in reports if r["reached"])}
     for key in POOLED_KEYS:
-        vals = [r[key] for r in reports if r[key] is not None and not math.isnan(r[key])]
+        runs = [r for r in reports if r["reached"]] if key in STOP_KEYS else reports
+        vals = [r[key] for r in runs if r[key] is not None and not math.isnan(r[key])]
         out[key] = {
             "median": round(percentile(vals, 50), 4),
             "p95": round(percentile(vals, 95), 4),
@@ -55,10 +72,11 @@ def summarize(reports: list[dict]) -> dict:
     return out
 
 
-def _one_run(plan_path: str, seed: int, follower: str, gps_model: str) -> dict:
+def _one_run(plan_path: str, seed: int, follower: str, gps_model: str,
+             param_values: dict[str, float] | None = None) -> dict:
     mission = load_mission(plan_path)
-    return run_sim(mission, seed=seed, follower=follower, gps_model=gps_model, plan_name=Path(plan_path).stem,
-                   record_track=False).report
+    return run_sim(mission, zones=load_plan_zones(plan_path), seed=seed, follower=follower, gps_model=gps_model,
+                   plan_name=Path(plan_path).stem, record_track=False, param_values=param_values).report
 
 
 def run_bench(
@@ -68,6 +86,7 @@ def run_bench(
     followers: Iterable[str] = FOLLOWERS,
     workers: int | None = None,
     progress: Callable[[int, int, dict], None] | None = None,
+    param_values: dict[str, float] | None = None,
 ) -> dict:
     plan_paths = [str(p) for p in plans]
     followers = list(followers)
@@ -78,7 +97,7 @@ def run_bench(
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(_one_run, p, s, f, gps_model) for p, s, f in tasks]
+        futures = [pool.submit(_one_run, p, s, f, gps_model, param_values) for p, s, f in tasks]
         for done, fut in enumerate(as_completed(futures), start=1):
             report = fut.result()
             reports.append(report)
@@ -88,7 +107,9 @@ def run_bench(
         "gps": gps_model,
         "seeds": seeds,
         "plans": [Path(p).stem for p in plan_paths],
-        "wall_time_s": round(time.perf_counter() - t0, 2),
+        "workers": workers,
+        "wall_s": round(time.perf_counter() - t0, 2),
+        "end_reasons": {f: _count(r["end_reason"] for r in reports if r["follower"] == f) for f in followers},
     }
     for f in followers:
         mine = [r for r in reports if r["follower"] == f]

@@ -1,60 +1,56 @@
-"""Lockstep runner: the companion's navigator and the simulator on one injected clock.
+"""Lockstep runner: the rover's own program and the simulated world on one injected clock.
 
-Each 50 ms step: the physics advances with the motor outputs of the previous cycle; the GPS
-model emits NMEA bytes (with its latency) that the companion's own NMEA reader parses, exactly
-as from the receiver's serial port; the compass is sampled; the navigator computes the next
-motor outputs. Nothing sleeps, so a run goes as fast as the CPU allows.
+The companion here is the program the rover runs: a ``companion.runtime.Runtime`` built from the
+same parameters (a receiver preset for the estimator, then the user's ``--param`` values), with
+its GNSS reader, compass reader, vehicle (modes, arming, failsafes, fence), mission store and
+protocol, ground-station endpoint and base link. Only its transports (in-memory lines,
+``sitl.memline``) and its clock (the simulated time) differ from the rover's. The world is the
+SITL's (``sitl.world.World``: physics, the GPS model's NMEA or UBX bytes, the compass's
+``$HCHDT`` lines, and the base: the Python stand-in of the firmware, or the firmware itself in
+simavr), and a scripted ground station (``sitl.lockstep_gcs``) starts the mission as an operator
+does: upload the fence, rally points and mission, arm when the pre-arm checks pass, AUTO.
 
-The base (``base=``): ``direct`` (default) hands the navigator's outputs straight to the physics.
-``sim`` and ``simavr`` put a base in the loop (:mod:`sitl.base_models`: the Python stand-in, or the
-real firmware in simavr stepped in lockstep): the companion's own ``BaseLink`` turns the outputs
-into BASE_MOTOR_COMMAND frames at its rate (25 Hz), the base runs on the same simulated clock and
-answers with its status, and the physics takes the duty the base actually applies (its ramp,
-watchdog, kill latch), averaged over each step.
+Each 50 ms step the world advances (the physics with the duty the base applies), its bytes go to
+the companion's lines, the companion's loop runs one pass (``Runtime.service``: a control cycle
+every 50 ms), and what it wrote goes to the base and the ground station. Nothing sleeps, so a run
+goes as fast as the CPU allows.
 
-The runner also scores the run against the truth (``SimResult.report``: the keys of
-``rover-companion sim --report``) and records the track for plots.
+The runner scores the run against the truth (``SimResult.report``: the keys of ``rover-companion
+sim --report``) and records the track for plots.
 """
 
 from __future__ import annotations
 
 import math
 import random
+import tempfile
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
 
-from companion.io.nmea import NmeaReader
-from companion.mavlink.base import BaseLink
-from companion.mavlink.base_dialect import MOTOR_PERMILLE_MAX
 from companion.mission.items import Mission
-from companion.nav.estimator import estimator_config_for_gps
-from companion.nav.follower import FollowerOutput, Leg
+from companion.mission.plan_zones import PlanZones
+from companion.nav.follower import FollowerConfig, Leg, LegFollower, build_legs
+from companion.nav.followers import FollowerKind
 from companion.nav.geo import LocalFrame, haversine_m, leg_offsets_m
-from companion.nav.navigator import CompanionNavigator, GpsInput
-from companion.nav.paper import PaperNavigator
-from sitl.base_models import BASE_CHOICES, BaseModel, make_base_model
+from companion.params import RECEIVER_PRESETS, Params
+from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
+from companion.vehicle import FlightMode
+from sitl.base_models import BASE_CHOICES, SimavrBase
+from sitl.base_standin import BaseStandin
 from sitl.compass import Compass
-from sitl.gps import GpsReceiver, gps_error_stats
-from sitl.physics import RoverParams, RoverPhysics, RoverState
+from sitl.gps import gps_error_stats
+from sitl.lockstep_gcs import LockstepGcs, Phase
+from sitl.memline import MemoryLine
+from sitl.physics import RoverParams
+from sitl.world import World
 
 FOLLOWERS = ("companion", "paper", "oracle")
-BASES = ("direct", *BASE_CHOICES)
+BASES = BASE_CHOICES
 GPS_MODEL_NAMES = ("neo6m", "neo6m-sbas", "rtk", "perfect")
 STEP_S = 0.05
 SAMPLE_EVERY = 4  # score and record at 5 Hz
-
-
-class Navigator(Protocol):
-    name: str
-    legs: list[Leg]
-
-    def on_gps(self, fix: GpsInput, now_s: float) -> None: ...
-    def on_compass(self, heading_deg: float, now_s: float) -> None: ...
-    def update(self, now_s: float) -> FollowerOutput: ...
-    def estimate_en(self, now_s: float) -> tuple[float, float] | None: ...
-    @property
-    def pivoting(self) -> bool: ...
+REST_WAIT_S = 10.0  # after the end, how long to wait for the rover to stand still
 
 
 @dataclass(slots=True)
@@ -125,156 +121,90 @@ def _rms(values: list[float]) -> float:
     return math.sqrt(sum(v * v for v in values) / len(values)) if values else math.nan
 
 
-class _BaseLoop:
-    """The companion's ``BaseLink`` and a base model on the lockstep clock, for one run.
-
-    ``advance(t_s)`` runs the base from the last stop to ``t_s``, stopping wherever the link has a
-    command due in between (BaseLink's 25 Hz against the 20 Hz steps), and returns the duty the
-    base applied, averaged over the interval. ``command(...)`` then hands the navigator's outputs
-    to the link, whose bytes go in at the start of the next interval.
-    """
-
-    def __init__(self, model: BaseModel, *, kill_at_s: float | None = None,
-                 outage_s: tuple[float, float] | None = None) -> None:
-        self.model = model
-        self.link = BaseLink()
-        self.kill_at_s = kill_at_s
-        self.outage_s = outage_s
-        self._t_s = 0.0
-        self._pending = b""
-        self.bytes_to_base = 0
-        self.bytes_from_base = 0
-        self.bytes_lost = 0
-        self.killed_at_s: float | None = None
-
-    def _send(self, t_s: float) -> None:
-        due = self.link.next_deadline_s()
-        if due is not None and t_s < due <= t_s + 1e-6:
-            t_s = due  # on the grid, short of it by a rounding error
-        data = self.link.poll(t_s)
-        if self.outage_s is not None and self.outage_s[0] <= t_s < self.outage_s[1]:
-            self.bytes_lost += len(data)  # the cable is out: what the companion writes is lost
-            data = b""
-        self._pending += data
-
-    def advance(self, t_s: float) -> tuple[float, float]:
-        span_s = t_s - self._t_s
-        sum_left = sum_right = 0.0
-        while self._t_s < t_s - 1e-9:
-            due = self.link.next_deadline_s()
-            if due is not None and due <= self._t_s + 1e-6:  # a command is due at this stop
-                self._send(self._t_s)
-                due = self.link.next_deadline_s()
-            stop_s = due if due is not None and due < t_s - 1e-6 else t_s
-            data, (left, right) = self.model.exchange(self._pending, stop_s)
-            self.bytes_to_base += len(self._pending)
-            self._pending = b""
-            dt_s = stop_s - self._t_s
-            sum_left += left * dt_s
-            sum_right += right * dt_s
-            self._t_s = stop_s
-            if data:
-                self.bytes_from_base += len(data)
-                self.link.receive_data(data, stop_s)
-        if span_s <= 0:
-            return self.model.outputs
-        return sum_left / span_s, sum_right / span_s
-
-    def command(self, left: float, right: float, t_s: float) -> None:
-        if self.kill_at_s is not None and t_s >= self.kill_at_s and self.killed_at_s is None:
-            self.killed_at_s = t_s
-            self.link.request_kill()
-        self.link.set_motors(_permille(left), _permille(right), armed=True)
-        self._send(t_s)
-
-    def stats(self) -> dict:
-        """What the base and the link said: from the last BASE_STATUS and the link's own counters."""
-        health = self.link.health(self._t_s)
-        status = self.link.status
-        out: dict = {
-            "link_connected": health.connected,
-            "commands_sent": health.commands_sent,
-            "statuses_received": health.statuses_received,
-            "heartbeats_received": health.heartbeats_received,
-            "bad_frames": health.bad_frames,
-            "bytes_to_base": self.bytes_to_base,
-            "bytes_from_base": self.bytes_from_base,
-            "bytes_lost": self.bytes_lost,
-            "kill_requested_at_s": self.killed_at_s,
-        }
-        if status is not None:
-            out.update({
-                "firmware_version": status.firmware_version_str,
-                "watchdog_trips": status.watchdog_trips,
-                "killed": status.killed,
-                "kill_source": status.kill_source,
-                "watchdog_tripped": status.watchdog_tripped,
-                "rejected_cmds": status.rejected_cmds,
-                "rx_errors": status.rx_errors,
-                "last_seq": status.last_seq,
-                "last_seq_sent": self.link.last_seq_sent,
-                "battery_mv": status.battery_mv,
-            })
-        return out
+def sim_param_values(follower: str, gps_model: str, overrides: Mapping[str, float] | None = None) -> dict[str, float]:
+    """The vehicle parameters of a run: the receiver's preset (``companion.params.RECEIVER_PRESETS``:
+    what a user sets for the GPS fitted; the oracle's perfect receiver has its own), NAV_FOLLOWER
+    for the follower asked for, then ``overrides`` (``sim --param``). Bad names or values raise
+    ``companion.params.ParamError`` (a ValueError) naming them."""
+    if follower not in FOLLOWERS:
+        raise ValueError(f"unknown follower {follower!r}: choose one of {', '.join(FOLLOWERS)}")
+    if gps_model not in RECEIVER_PRESETS:
+        raise ValueError(f"unknown GPS model {gps_model!r}: choose one of {', '.join(GPS_MODEL_NAMES)}")
+    values = dict(RECEIVER_PRESETS["perfect" if follower == "oracle" else gps_model])
+    values["NAV_FOLLOWER"] = float(FollowerKind.PAPER if follower == "paper" else FollowerKind.COMPANION)
+    values.update(overrides or {})
+    Params(defaults=values)  # validates every name and value
+    return values
 
 
-def _permille(duty: float) -> int:
-    return max(-MOTOR_PERMILLE_MAX, min(MOTOR_PERMILLE_MAX, int(round(duty * 1000))))
-
-
-def make_navigator(follower: str, mission: Mission, frame: LocalFrame, gps_model: str) -> Navigator:
-    if follower == "companion":
-        return CompanionNavigator(mission, frame, estimator_config=estimator_config_for_gps(gps_model))
-    if follower == "oracle":
-        return CompanionNavigator(mission, frame, estimator_config=estimator_config_for_gps("perfect"))
-    if follower == "paper":
-        return PaperNavigator(mission, frame)
-    raise ValueError(f"unknown follower {follower!r}: choose one of {', '.join(FOLLOWERS)}")
+def _end_reason(vehicle, now_s: float) -> str:  # noqa: ANN001 - companion.vehicle.Vehicle
+    """Why a started mission stopped before it was complete (the mode the vehicle left AUTO for)."""
+    if vehicle.fence_breach is not None:
+        return "fence"
+    if vehicle.kill_request is not None or vehicle.base.killed:
+        return "kill"
+    if not vehicle.base.connected:
+        return "base_link_lost"
+    if not vehicle.gps_ok(now_s):
+        return "gps_lost"
+    if getattr(vehicle, "_gcs_failsafe", False):
+        return "gcs_lost"
+    if not vehicle.armed:
+        return "disarmed"
+    return "mode_change"
 
 
 def run_sim(
     mission: Mission,
     *,
+    zones: PlanZones | None = None,
     seed: int = 0,
     follower: str = "companion",
     gps_model: str = "neo6m",
     gps_rate_hz: float = 5.0,
     params: RoverParams | None = None,
+    param_values: Mapping[str, float] | None = None,
     plan_name: str = "",
     max_time_s: float | None = None,
     record_track: bool = True,
-    base: str = "direct",
+    base: str = "sim",
     base_kill_at_s: float | None = None,
     base_outage_s: tuple[float, float] | None = None,
 ) -> SimResult:
-    """Run one mission to its end (or a time limit) and score it.
+    """Run one mission on the rover's program until it ends (or a time limit) and score it.
 
-    :param base: ``direct`` (outputs straight to the physics), ``sim`` or ``simavr`` (a base in
-        the loop, see the module docstring).
-    :param base_kill_at_s: with a base: the companion sends BASE_KILL from this time on (until
-        the base confirms), as on an emergency stop.
-    :param base_outage_s: with a base: (start, end) of an interval in which every byte the
-        companion writes to the base is lost.
+    :param zones: the plan's fence and rally points, uploaded before the mission.
+    :param follower: ``companion``, ``paper`` (NAV_FOLLOWER 1), or ``oracle`` (ours with a perfect
+        receiver and compass, and the perfect receiver's estimator preset).
+    :param params: the rover's physics (``sitl.physics.RoverParams``).
+    :param param_values: vehicle parameters, as ``sim --param NAME=VALUE`` (over the presets).
+    :param base: ``sim`` (the firmware's logic ported to Python) or ``simavr`` (the firmware).
+    :param base_kill_at_s: the ground station sends QGC's Emergency Stop at this time.
+    :param base_outage_s: (start, end) of an interval in which every byte the companion writes to
+        the base is lost (a pulled cable).
     """
     if base not in BASES:
         raise ValueError(f"unknown base {base!r}: choose one of {', '.join(BASES)}")
-    if base == "direct" and (base_kill_at_s is not None or base_outage_s is not None):
-        raise ValueError("base_kill_at_s and base_outage_s need a base in the loop (sim or simavr)")
+    values = sim_param_values(follower, gps_model, param_values)
     if follower == "oracle":
         gps_model = "perfect"
+    zones = zones if zones is not None else PlanZones()
     home = mission.home
     frame = LocalFrame(home.lat_deg, home.lon_deg)
-    nav = make_navigator(follower, mission, frame, gps_model)
-    legs = nav.legs
+    plan_legs = build_legs(mission, frame, FollowerConfig())
+    if not plan_legs:
+        raise ValueError("the mission has no waypoint to drive")
+    leg_by_seq = {leg.seq: leg for leg in plan_legs}
     rng = random.Random(f"start-{seed}")
-    start_heading = (legs[0].geometry.bearing_deg + rng.uniform(-25.0, 25.0)) % 360.0
-    physics = RoverPhysics(params, seed=seed, state=RoverState(heading_deg=start_heading))
-    gps = GpsReceiver(gps_model, seed=seed, rate_hz=gps_rate_hz,
-                      origin_lat_deg=home.lat_deg, origin_lon_deg=home.lon_deg)
+    start_heading = (plan_legs[0].geometry.bearing_deg + rng.uniform(-25.0, 25.0)) % 360.0
     compass = Compass(seed, noise_deg=0.0, bias_deg=0.0) if follower == "oracle" else Compass(seed)
-    reader = NmeaReader()
+    world = World(home.lat_deg, home.lon_deg, seed=seed, gps_model=gps_model, gps_rate_hz=gps_rate_hz,
+                  start_heading_deg=start_heading, params=params, compass=compass,
+                  base=SimavrBase() if base == "simavr" else BaseStandin())
+    gps_line, compass_line, base_line, gcs_line = (MemoryLine(n) for n in ("gps", "compass", "base", "gcs"))
+    gcs = LockstepGcs(mission, fence=zones.fence, rally=zones.rally, kill_at_s=base_kill_at_s)
 
-    waypoints_ll = [(home.lat_deg, home.lon_deg)] + [(leg.lat_deg, leg.lon_deg) for leg in legs]
+    waypoints_ll = [(home.lat_deg, home.lon_deg)] + [(leg.lat_deg, leg.lon_deg) for leg in plan_legs]
     path_m = planned_path_m(waypoints_ll)
     if max_time_s is None:
         max_time_s = 300.0 + path_m / 0.15
@@ -283,62 +213,72 @@ def run_sim(
     xt_ctrl: list[float] = []
     est_err: list[float] = []
     track = Track()
-    for leg in legs:
+    for leg in plan_legs:
         g = leg.geometry
         track.legs_en.append((g.start_e_m, g.start_n_m, g.end_e_m, g.end_n_m))
 
+    clock_s = [0.0]
     t = 0.0
     step = 0
-    finished_at: float | None = None
-    rest: tuple[float, float, tuple[float, float] | None] | None = None
-    next_duty = (0.0, 0.0)
-    base_loop = None
-    if base != "direct":
-        base_loop = _BaseLoop(make_base_model(base), kill_at_s=base_kill_at_s, outage_s=base_outage_s)
+    end_reason: str | None = None
+    ended_at: float | None = None
+    driving = False
+    active = None  # the follower that drove the mission (the vehicle drops it when the mission ends)
+    bytes_lost = 0
+    state_dir = tempfile.TemporaryDirectory(prefix="rover-sim-")
+    runtime = None
     wall0 = time.perf_counter()
     try:
+        config = RuntimeConfig(gcs_urls=[], state_dir=state_dir.name, param_defaults=values, tlog=False)
+        runtime = Runtime(config, clock=lambda: clock_s[0], wall_clock=lambda: clock_s[0],
+                          links=RuntimeLinks(gcs=[gcs_line], gps=gps_line, base=base_line, compass=compass_line))
+        runtime.start()
+        vehicle = runtime.vehicle
         while t < max_time_s:
             step += 1
-            t = step * STEP_S
-            if base_loop is not None:
-                duty = base_loop.advance(t)  # what the base applied over the step
-                physics.set_duty(*duty)
-            else:
-                duty = next_duty
-            state = physics.step(STEP_S)
-            lat, lon = frame.to_ll(state.e_m, state.n_m)
-            ve, vn = state.velocity_en_mps()
-            data = gps.step(t, lat, lon, 0.0, ve, vn)
-            if data:
-                for fix in reader.feed(data):
-                    nav.on_gps(GpsInput(fix.lat_deg, fix.lon_deg, fix.speed_mps, fix.course_deg, fix.valid), t)
-            heading = compass.sample(t, state.heading_deg)
-            if heading is not None:
-                nav.on_compass(heading, t)
-            out = nav.update(t)
-            if base_loop is None:
-                physics.set_duty(out.command.left, out.command.right)
-                next_duty = (out.command.left, out.command.right)
-            else:
-                base_loop.command(out.command.left, out.command.right, t)
-            if out.reached_seq is not None:
-                leg = next(leg for leg in legs if leg.seq == out.reached_seq)
-                arrivals[leg.seq] = haversine_m(lat, lon, leg.lat_deg, leg.lon_deg)
-            if out.finished and finished_at is None:
-                finished_at = t
-            if finished_at is not None and (physics.at_rest or t - finished_at > 10.0):
-                rest = (state.e_m, state.n_m, nav.estimate_en(t))
+            t = clock_s[0] = step * STEP_S
+            world.step(STEP_S)
+            gps_line.feed(world.gps_bytes())
+            compass_line.feed(world.compass_bytes())
+            base_line.feed(world.base_bytes())
+            gcs_line.feed(gcs.poll(t))
+            base_line.up = base_outage_s is None or not base_outage_s[0] <= t < base_outage_s[1]
+            dropped = base_line.dropped_bytes
+            runtime.service(t)
+            bytes_lost += base_line.dropped_bytes - dropped
+            world.base_receive(base_line.take())
+            gcs.receive(gcs_line.take(), t)
+            if gcs.phase == Phase.FAILED:
+                end_reason = "upload_refused"
+                break
+            in_auto = vehicle.mode == FlightMode.AUTO and vehicle.armed
+            if in_auto and vehicle.follower is not None:
+                driving = True
+                active = vehicle.follower
+            nav = vehicle.last_nav if in_auto else None
+            state = world.state
+            if nav is not None and nav.reached_seq is not None and nav.reached_seq in leg_by_seq:
+                leg = leg_by_seq[nav.reached_seq]
+                arrivals[leg.seq] = haversine_m(*world.position_ll(), leg.lat_deg, leg.lon_deg)
+            if driving and ended_at is None and not in_auto:
+                end_reason = "completed" if vehicle.mission_finished else _end_reason(vehicle, t)
+                ended_at = t
+            if ended_at is not None and (world.physics.at_rest or t - ended_at > REST_WAIT_S):
                 break
             if step % SAMPLE_EVERY:
                 continue
-            est = nav.estimate_en(t)
-            scored = not nav.pivoting and not out.finished and est is not None and out.mode.value == "drive"
+            est = _estimate_world_en(vehicle, world, active, t)
+            scored = nav is not None and nav.mode.value == "drive" and not nav.finished and active is not None
             xt = xc = None
             if scored:
-                xt = path_offset_true_m(waypoints_ll, out.leg_index, lat, lon)
-                xc = path_offset_en_m(legs, out.leg_index, *est)
-                xt_true.append(xt)
-                xt_ctrl.append(xc)
+                lat, lon = world.position_ll()
+                ctrl = active.control_position_en()
+                if ctrl is not None:
+                    xt = path_offset_true_m(waypoints_ll, _plan_leg_index(plan_legs, active, nav.leg_index),
+                                            lat, lon)
+                    xc = path_offset_en_m(active.legs, nav.leg_index, *ctrl)
+                    xt_true.append(xt)
+                    xt_ctrl.append(xc)
             if est is not None:
                 est_err.append(math.hypot(est[0] - state.e_m, est[1] - state.n_m))
             if record_track:
@@ -347,29 +287,32 @@ def run_sim(
                 track.est_en.append(est)
                 track.xtrack_true_m.append(xt)
                 track.xtrack_control_m.append(xc)
-                track.mode.append(out.mode.value)
-                track.leg_index.append(out.leg_index)
-                track.duty.append(duty)
+                track.mode.append(nav.mode.value if nav is not None else vehicle.mode.name.lower())
+                track.leg_index.append(nav.leg_index if nav is not None else -1)
+                track.duty.append(world.outputs)
         wall_s = time.perf_counter() - wall0
-        base_stats = base_loop.stats() if base_loop is not None else None
+        base_stats = _base_stats(runtime, bytes_lost, gcs)
+        mode_at_end = vehicle.mode.name
+        last = plan_legs[-1]
+        rest_e, rest_n = world.position_en()
+        final_stop_m = math.hypot(rest_e - last.geometry.end_e_m, rest_n - last.geometry.end_n_m)
+        control_stop_m = _control_stop_m(vehicle, active, t)
+        glitches = vehicle.estimator.glitches_rejected if vehicle.estimator is not None else 0
     finally:
-        if base_loop is not None:
-            base_loop.model.close()
+        if runtime is not None:
+            runtime.close(transports=runtime.transports)
+        if isinstance(world.base, SimavrBase):
+            world.base.close()
+        state_dir.cleanup()
 
-    last = legs[-1]
-    last_e, last_n = last.geometry.end_e_m, last.geometry.end_n_m
-    state = physics.state
-    if rest is None:
-        rest = (state.e_m, state.n_m, nav.estimate_en(t))
-    rest_e, rest_n, rest_est = rest
-    reached = finished_at is not None
-    final_stop_m = math.hypot(rest_e - last_e, rest_n - last_n)
-    control_stop_m = math.hypot(rest_est[0] - last_e, rest_est[1] - last_n) if rest_est else math.nan
+    if end_reason is None:
+        end_reason = "time_limit" if driving else "not_started"
+    reached = end_reason == "completed"
     if reached:
         arrivals[last.seq] = final_stop_m
-    gps_rms, gps_cep = gps_error_stats(gps.fixes)
+    gps_rms, gps_cep = gps_error_stats(world.gps.fixes)
     if record_track:
-        for f in gps.fixes:
+        for f in world.gps.fixes:
             if f.valid and f.meas_lat_deg is not None and f.meas_lon_deg is not None:
                 track.gps_en.append(frame.to_en(f.meas_lat_deg, f.meas_lon_deg))
     report = {
@@ -378,6 +321,9 @@ def run_sim(
         "gps": gps_model,
         "seed": seed,
         "reached": reached,
+        "end_reason": end_reason,
+        "mode_at_end": mode_at_end,
+        "mission_started_at_s": gcs.started_at_s,
         "sim_time_s": round(t, 3),
         "wall_time_s": round(wall_s, 4),
         "sim_s_per_wall_s": round(t / wall_s, 1) if wall_s > 0 else None,
@@ -387,7 +333,7 @@ def run_sim(
         "waypoints": [
             {"seq": leg.seq, "lat": leg.lat_deg, "lon": leg.lon_deg,
              "arrival_error_m": round(arrivals[leg.seq], 4) if leg.seq in arrivals else None}
-            for leg in legs
+            for leg in plan_legs
         ],
         "xtrack_rms_m": round(_rms(xt_true), 4),
         "xtrack_max_m": round(max((abs(v) for v in xt_true), default=math.nan), 4),
@@ -395,10 +341,89 @@ def run_sim(
         "estimate_rms_m": round(_rms(est_err), 4),
         "gps_rms_m": round(gps_rms, 4),
         "gps_cep_m": round(gps_cep, 4),
-        "gps_fixes": len(gps.fixes),
-        "glitches_rejected": nav.glitches_rejected,
-        "distance_driven_m": round(physics.distance_m, 2),
+        "gps_fixes": len(world.gps.fixes),
+        "glitches_rejected": glitches,
+        "distance_driven_m": round(world.distance_m, 2),
+        "params": {k: v for k, v in sorted(values.items())},
         "base": base,
         "base_stats": base_stats,
+        "gcs_texts": gcs.texts,
     }
     return SimResult(report, track)
+
+
+def _plan_leg_index(plan_legs: list[Leg], follower, leg_index: int) -> int:  # noqa: ANN001
+    """The plan's index of the follower's leg (its legs start at the mission's current item)."""
+    seq = follower.legs[leg_index].seq
+    for i, leg in enumerate(plan_legs):
+        if leg.seq == seq:
+            return i
+    return min(leg_index, len(plan_legs) - 1)
+
+
+def _own_position(follower) -> bool:  # noqa: ANN001 - a companion.nav.follower.Follower
+    """True for a follower that steers on a position of its own (the paper's average of raw fixes)."""
+    return follower is not None and not isinstance(follower, LegFollower)
+
+
+def _estimate_world_en(vehicle, world: World, follower, now_s: float) -> tuple[float, float] | None:  # noqa: ANN001
+    """Where the rover believes it is, in the world's frame: the estimator's pose, or the paper's
+    own average while the paper's method drives."""
+    if vehicle.frame is None:
+        return None
+    if _own_position(follower) and follower is vehicle.follower:
+        en = follower.control_position_en()
+    else:
+        pose = vehicle.pose(now_s)
+        en = (pose.e_m, pose.n_m) if pose is not None else None
+    if en is None:
+        return None
+    return world.frame.to_en(*vehicle.frame.to_ll(*en))
+
+
+def _control_stop_m(vehicle, follower, now_s: float) -> float:  # noqa: ANN001
+    """How far from the last waypoint the rover believes it stopped: its estimate at rest (the
+    paper's average when it declared the stop)."""
+    if follower is None or not follower.legs:
+        return math.nan
+    g = follower.legs[-1].geometry
+    if _own_position(follower):
+        where = follower.control_position_en()
+    else:
+        pose = vehicle.pose(now_s)
+        where = (pose.e_m, pose.n_m) if pose is not None else None
+    if where is None:
+        return math.nan
+    return math.hypot(where[0] - g.end_e_m, where[1] - g.end_n_m)
+
+
+def _base_stats(runtime: Runtime, bytes_lost: int, gcs: LockstepGcs) -> dict:
+    """What the base and the link said: the last BASE_STATUS and the companion's link counters."""
+    link = runtime.base_link
+    health = link.health(runtime.clock())
+    status = link.status
+    out: dict = {
+        "link_connected": health.connected,
+        "commands_sent": health.commands_sent,
+        "statuses_received": health.statuses_received,
+        "heartbeats_received": health.heartbeats_received,
+        "bad_frames": health.bad_frames,
+        "bytes_to_base": runtime.base_transport.bytes_out,
+        "bytes_from_base": runtime.base_transport.bytes_in,
+        "bytes_lost": bytes_lost,
+        "kill_requested_at_s": gcs.killed_at_s,
+    }
+    if status is not None:
+        out.update({
+            "firmware_version": status.firmware_version_str,
+            "watchdog_trips": status.watchdog_trips,
+            "killed": status.killed,
+            "kill_source": status.kill_source,
+            "watchdog_tripped": status.watchdog_tripped,
+            "rejected_cmds": status.rejected_cmds,
+            "rx_errors": status.rx_errors,
+            "last_seq": status.last_seq,
+            "last_seq_sent": link.last_seq_sent,
+            "battery_mv": status.battery_mv,
+        })
+    return out

@@ -15,7 +15,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.io.storage import WriteFailed, WriteFailure
-from companion.nav.estimator import EstimatorConfig, estimator_config_for_gps
+from companion.nav.estimator import EstimatorConfig
 from companion.nav.follower import FollowerConfig
 from companion.params import (
     ESTIMATOR_PARAMS,
@@ -23,6 +23,7 @@ from companion.params import (
     LEG_PARAMS,
     PARAM_DEFS,
     PARAM_VALUE_WIRE_BYTES,
+    RECEIVER_PRESETS,
     Outgoing,
     ParamError,
     ParamFile,
@@ -142,7 +143,7 @@ def test_gains_reach_the_pid():
 
 @pytest.mark.parametrize("model", ["neo6m", "rtk", "perfect"])
 def test_configs_round_trip_through_parameter_values(model: str):
-    est = estimator_config_for_gps(model)
+    est = estimator_config_from(Params(values=RECEIVER_PRESETS[model]))
     fol = FollowerConfig(cruise_speed_mps=0.6, pivot_angle_deg=45.0)
     p = Params(defaults=param_values_from_configs(fol, est))
     assert estimator_config_from(p) == est

@@ -14,15 +14,17 @@ from sitl.lockstep import run_sim
 REPORT_KEYS = {
     "reached", "sim_time_s", "wall_time_s", "path_length_m", "final_stop_error_m", "control_stop_error_m",
     "waypoints", "xtrack_rms_m", "xtrack_max_m", "control_xtrack_rms_m", "estimate_rms_m", "gps_rms_m",
-    "gps_cep_m",
+    "gps_cep_m", "end_reason", "mode_at_end", "params",
 }
+# Seeds 1, 3 and 5 have no NEO-6M dropout before these courses end: on seeds 0, 2 and 4 the rover's
+# GPS-lost failsafe holds it (tests/test_sim_vehicle.py), which is not what these tests look at.
 
 
 @pytest.mark.parametrize("plan", [p.name for p in bundled_courses()])
 def test_companion_completes_every_bundled_course(plan: str) -> None:
     mission = load_mission(bundled_course(plan))
-    report = run_sim(mission, seed=11, follower="companion", gps_model="neo6m", record_track=False).report
-    assert report["reached"]
+    report = run_sim(mission, seed=3, follower="companion", gps_model="neo6m", record_track=False).report
+    assert report["reached"] and report["end_reason"] == "completed" and report["mode_at_end"] == "HOLD"
     # It stops where it believes the waypoint is...
     assert report["control_stop_error_m"] < 0.6
     # ...and where it truly is, the receiver's slowly drifting bias is the limit (a few metres).
@@ -47,8 +49,8 @@ def test_rtk_is_close_to_the_oracle() -> None:
 
 def test_same_seed_same_run_and_scores_are_consistent() -> None:
     mission = load_mission(bundled_course("purbachal_square.plan"))
-    a = run_sim(mission, seed=4, record_track=False).report
-    b = run_sim(mission, seed=4, record_track=False).report
+    a = run_sim(mission, seed=5, record_track=False).report
+    b = run_sim(mission, seed=5, record_track=False).report
     for key in ("final_stop_error_m", "xtrack_rms_m", "gps_cep_m", "sim_time_s"):
         assert a[key] == b[key]
     assert a["xtrack_max_m"] >= a["xtrack_rms_m"]
@@ -61,9 +63,9 @@ def test_same_seed_same_run_and_scores_are_consistent() -> None:
 
 def test_paper_misreads_hairpins_but_the_companion_pivots() -> None:
     mission = load_mission(bundled_course("mdrs_hairpins.plan"))
-    companion = run_sim(mission, seed=2, follower="companion", record_track=False).report
+    companion = run_sim(mission, seed=3, follower="companion", record_track=False).report
     assert companion["reached"]
-    paper = run_sim(mission, seed=2, follower="paper", record_track=False, max_time_s=900).report
+    paper = run_sim(mission, seed=3, follower="paper", record_track=False, max_time_s=900).report
     # Eq. 11 calls a 165-degree hairpin a 15-degree bend: no pivot. The paper's rover swings round
     # in a loop at each hairpin, drives further, and holds its own line far worse.
     assert paper["distance_driven_m"] > 1.1 * companion["distance_driven_m"]

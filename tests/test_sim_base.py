@@ -111,29 +111,26 @@ def _check_base_stats(report: dict) -> None:
     assert stats["link_connected"] and not stats["killed"]
     assert stats["watchdog_trips"] == 0 and stats["rejected_cmds"] == 0 and stats["rx_errors"] == 0
     assert stats["bad_frames"] == 0 and stats["bytes_lost"] == 0
-    assert stats["commands_sent"] == pytest.approx(25.0 * sim_s, abs=2)  # BaseLink's 25 Hz
+    # BaseLink sends when the companion's loop passes: every 50 ms in lockstep (its 20 Hz floor).
+    assert stats["commands_sent"] == pytest.approx(20.0 * sim_s, abs=2)
     assert stats["statuses_received"] == pytest.approx(10.0 * sim_s, abs=2)  # the base's 10 Hz
     assert stats["firmware_version"] == "0.1.0"
 
 
 def test_course_with_the_stand_in_in_the_loop(tmp_path: Path) -> None:
-    reports = _course_reports(tmp_path, 0, ("direct", "sim"))
-    direct, sim = reports["direct"], reports["sim"]
-    assert direct["base"] == "direct" and direct["base_stats"] is None
-    assert sim["base"] == "sim" and sim["reached"]
-    assert abs(sim["final_stop_error_m"] - direct["final_stop_error_m"]) < 0.5
-    assert abs(sim["xtrack_rms_m"] - direct["xtrack_rms_m"]) < 0.2
+    sim = _course_reports(tmp_path, 3, ("sim",))["sim"]
+    assert sim["base"] == "sim" and sim["reached"] and sim["end_reason"] == "completed"
+    assert sim["final_stop_error_m"] < 3.0 * max(sim["gps_cep_m"], 1.0)
     _check_base_stats(sim)
 
 
 @pytest.mark.parametrize(("follower", "gps"), [("paper", "neo6m"), ("oracle", "perfect"), ("companion", "rtk")])
 def test_base_in_the_loop_composes_with_follower_and_gps(follower: str, gps: str) -> None:
     mission = load_mission(bundled_course(SHORTEST_COURSE))
-    direct = run_sim(mission, seed=2, follower=follower, gps_model=gps, record_track=False).report
-    sim = run_sim(mission, seed=2, follower=follower, gps_model=gps, record_track=False, base="sim").report
-    assert sim["follower"] == follower and sim["gps"] == direct["gps"]
-    assert sim["reached"] == direct["reached"]
-    assert abs(sim["final_stop_error_m"] - direct["final_stop_error_m"]) < 1.0
+    sim = run_sim(mission, seed=3, follower=follower, gps_model=gps, record_track=False, base="sim").report
+    assert sim["follower"] == follower and sim["gps"] == gps
+    assert sim["params"]["NAV_FOLLOWER"] == (1.0 if follower == "paper" else 0.0)
+    assert sim["reached"] and sim["end_reason"] == "completed" and sim["mode_at_end"] == "HOLD"
     assert sim["base_stats"]["watchdog_trips"] == 0
 
 
@@ -143,12 +140,11 @@ def test_course_completes_with_the_firmware_in_the_loop(tmp_path: Path) -> None:
     """The shortest bundled course, end to end, with the ATmega2560 firmware under simavr (about 80 s)."""
     needs_simavr()
     build_firmware()
-    reports = _course_reports(tmp_path, 0, ("direct", "sim", "simavr"))
-    direct, sim, simavr = reports["direct"], reports["sim"], reports["simavr"]
+    reports = _course_reports(tmp_path, 3, ("sim", "simavr"))
+    sim, simavr = reports["sim"], reports["simavr"]
     assert simavr["base"] == "simavr" and simavr["reached"] is True
-    assert abs(simavr["final_stop_error_m"] - direct["final_stop_error_m"]) < 0.5
     assert abs(simavr["final_stop_error_m"] - sim["final_stop_error_m"]) < 0.2  # same logic, ms apart
-    assert abs(simavr["xtrack_rms_m"] - direct["xtrack_rms_m"]) < 0.2
+    assert abs(simavr["xtrack_rms_m"] - sim["xtrack_rms_m"]) < 0.2
     assert all(wp["arrival_error_m"] is not None for wp in simavr["waypoints"])
     _check_base_stats(simavr)
     assert 11000 < simavr["base_stats"]["battery_mv"] < 13000  # the firmware's own ADC reading
@@ -179,18 +175,14 @@ def test_kill_latch_stops_the_rover_and_holds(base_name: str) -> None:
     assert report["reached"] is False
     assert stats["killed"] and stats["kill_source"] == dialect.BASE_KILL_SOURCE_COMMAND
     assert stats["watchdog_trips"] == 0 and stats["kill_requested_at_s"] == pytest.approx(6.0)
+    assert report["end_reason"] == "kill"  # the run goes on until the rover stands still
     track = result.track
     first = next(i for i, t in enumerate(track.t_s) if t > 6.3)
-    assert all(d == (0.0, 0.0) for d in track.duty[first:])  # commands keep coming; the latch holds
-    e0, n0 = track.true_en[first + 10]
-    e1, n1 = track.true_en[-1]
-    assert math.hypot(e1 - e0, n1 - n0) < 0.01
+    assert track.t_s[-1] > 6.5 and all(d == (0.0, 0.0) for d in track.duty[first:])  # the latch holds
 
 
-def test_fault_injection_needs_a_base() -> None:
+def test_an_unknown_base_is_refused() -> None:
     mission = load_mission(bundled_course(SHORTEST_COURSE))
-    with pytest.raises(ValueError, match="need a base"):
-        run_sim(mission, base_kill_at_s=1.0, max_time_s=1.0)
     with pytest.raises(ValueError, match="unknown base"):
         run_sim(mission, base="arduino", max_time_s=1.0)
 

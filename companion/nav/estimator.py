@@ -66,19 +66,6 @@ class Pose:
         return math.hypot(self.ve_mps, self.vn_mps)
 
 
-def estimator_config_for_gps(model: str) -> EstimatorConfig:
-    """The estimator settings a user would choose for a given receiver (the GPS_TYPE of a real set-up)."""
-    if model in ("neo6m", "neo6m-sbas"):
-        return EstimatorConfig()
-    if model == "rtk":
-        return EstimatorConfig(gps_pos_sigma_m=0.015, gps_vel_sigma_mps=0.03, pos_drift_psd_m2_per_s=1e-5,
-                               gate_chi2=40.0, reacquire_agree_m=0.3)
-    if model == "perfect":
-        return EstimatorConfig(gps_pos_sigma_m=0.005, gps_vel_sigma_mps=0.01, pos_drift_psd_m2_per_s=1e-6,
-                               accel_psd_m2_per_s3=4.0, gate_chi2=1e9)
-    raise ValueError(f"unknown GPS model {model!r}")
-
-
 _H_E = [1.0, 0.0, 0.0, 0.0]
 _H_N = [0.0, 1.0, 0.0, 0.0]
 _H_VE = [0.0, 0.0, 1.0, 0.0]

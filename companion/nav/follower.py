@@ -1,9 +1,13 @@
-"""The leg follower: which leg is active, cross-track PID, arrival, pivots, slow-down and stop.
+"""The follower interface, and ours: which leg is active, cross-track PID, arrival, pivots, slow-down, stop.
 
-Owns the decision of what the motors should do given a pose. It is sans-IO: ``update(pose,
-now_s)`` returns a ``FollowerOutput`` with the motor command and what the follower believes
-(cross-track and along-track distance, distance to the waypoint, mode), and never touches a clock
-or a port.
+Owns the decision of what the motors should do given a pose. ``Follower`` is the one interface the
+vehicle drives every follower through (ours here, the paper's in ``companion.nav.paper``; the
+vehicle picks one by the NAV_FOLLOWER parameter, see ``companion.nav.followers``). It is sans-IO:
+``update(pose, now_s)`` returns a ``FollowerOutput`` with the motor command and what the follower
+believes (cross-track and along-track distance, distance to the waypoint, mode), and never touches
+a clock or a port. Raw receiver fixes and compass readings also reach the follower
+(``on_fix``/``on_heading``): ours steers on the estimator's pose and ignores them, the paper's
+method averages the raw fixes itself.
 
 Arrival at a waypoint one drives through: inside its acceptance radius (mission item param2, else
 ``wp_radius_m``) or past the line through the waypoint perpendicular to the leg. A waypoint the
@@ -17,6 +21,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 from companion.mission.items import (
     MAV_CMD_DO_CHANGE_SPEED,
@@ -96,6 +101,28 @@ class FollowerOutput:
     finished: bool
 
 
+class Follower(Protocol):
+    """What the vehicle asks of a follower (ours, the paper's, and any peer's)."""
+
+    legs: list[Leg]
+    speed_override_mps: float | None
+
+    def on_fix(self, lat_deg: float | None, lon_deg: float | None, valid: bool, now_s: float) -> None:
+        """A raw receiver fix, as it arrived."""
+
+    def on_heading(self, heading_deg: float, now_s: float) -> None:
+        """A raw compass reading (true heading), as it arrived."""
+
+    def update(self, pose: Pose, now_s: float) -> FollowerOutput:
+        """The motor command for this control cycle, from the estimator's pose."""
+
+    def set_config(self, config: FollowerConfig) -> None:
+        """New tuning (parameters changed): gains act on the next cycle, legs are not rebuilt."""
+
+    def control_position_en(self) -> tuple[float, float] | None:
+        """Where the follower believed the rover was on its last update (local frame), if anywhere."""
+
+
 def build_legs(mission: Mission, frame: LocalFrame, config: FollowerConfig) -> list[Leg]:
     """Turn a mission into straight legs in ``frame``, starting from home."""
     points: list[tuple[int, float, float, float, float, float]] = []  # seq, lat, lon, radius, hold, speed
@@ -140,13 +167,29 @@ class LegFollower:
         self._mode_since_s = 0.0
         self._last_heading_deg: float | None = None
         self._heading_rate_dps = 0.0
+        self._last_pose_en: tuple[float, float] | None = None
 
     @property
     def leg(self) -> Leg:
         return self.legs[self.leg_index]
 
+    def on_fix(self, lat_deg: float | None, lon_deg: float | None, valid: bool, now_s: float) -> None:
+        """Ours steers on the estimator's pose, which has already taken this fix."""
+
+    def on_heading(self, heading_deg: float, now_s: float) -> None:
+        """Ours steers on the estimator's heading."""
+
+    def set_config(self, config: FollowerConfig) -> None:
+        self.config = config
+        self.pid.gains = config.xtrack_gains
+
+    def control_position_en(self) -> tuple[float, float] | None:
+        return self._last_pose_en
+
     def update(self, pose: Pose, now_s: float) -> FollowerOutput:
         c = self.config
+        if pose.valid:
+            self._last_pose_en = (pose.e_m, pose.n_m)
         dt = 0.0 if self._last_t_s is None else max(0.0, now_s - self._last_t_s)
         self._last_t_s = now_s
         self._track_heading_rate(pose.heading_deg, dt)

@@ -36,10 +36,10 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from companion.mission.items import Mission
+from companion.nav.estimator import Pose
 from companion.nav.follower import FollowerConfig, FollowerOutput, Mode, build_legs
 from companion.nav.geo import LocalFrame, haversine_m, initial_bearing_deg, wrap_180_deg
 from companion.nav.mixer import MixerLimits, MotorCommand, clamp_each, pivot
-from companion.nav.navigator import GpsInput
 
 METRES_PER_DEGREE = 111_320.0
 
@@ -95,8 +95,13 @@ class _Waypoint:
     lon_deg: float
 
 
-class PaperNavigator:
-    name = "paper"
+class PaperFollower:
+    """The paper's method behind the vehicle's ``Follower`` interface (NAV_FOLLOWER = 1).
+
+    It steers on its own moving average of the raw fixes and on the raw compass, never on the
+    estimator's pose; its tuning is its own (``PaperConfig``) and the vehicle's parameters do not
+    change it, nor does DO_CHANGE_SPEED (the paper drove at one duty).
+    """
 
     def __init__(self, mission: Mission, frame: LocalFrame, config: PaperConfig | None = None) -> None:
         self.config = config if config is not None else PaperConfig()
@@ -121,22 +126,26 @@ class PaperNavigator:
         self._deviation_m = 0.0
         self._new_fix = False
         self._mode_since_s = 0.0
-        self.glitches_rejected = 0  # the paper has no glitch rejection
+        self.speed_override_mps: float | None = None  # part of the interface; the paper ignores it
 
     # ----- inputs -------------------------------------------------------------------------
-    def on_gps(self, fix: GpsInput, now_s: float) -> None:
-        if not fix.valid or fix.lat_deg is None or fix.lon_deg is None:
+    def on_fix(self, lat_deg: float | None, lon_deg: float | None, valid: bool, now_s: float) -> None:
+        if not valid or lat_deg is None or lon_deg is None:
             return
-        self._fixes.append((fix.lat_deg, fix.lon_deg))
+        self._fixes.append((lat_deg, lon_deg))
         n = len(self._fixes)
         self._avg = (sum(p[0] for p in self._fixes) / n, sum(p[1] for p in self._fixes) / n)
         self._new_fix = True
 
-    def on_compass(self, heading_deg: float, now_s: float) -> None:
+    def on_heading(self, heading_deg: float, now_s: float) -> None:
         self._heading_deg = heading_deg
 
+    def set_config(self, config: FollowerConfig) -> None:
+        """The paper's tuning is fixed (``PaperConfig``): the vehicle's parameters do not reach it."""
+
     # ----- control ------------------------------------------------------------------------
-    def update(self, now_s: float) -> FollowerOutput:
+    def update(self, pose: Pose, now_s: float) -> FollowerOutput:
+        """``pose`` (the estimator's) is not used: the paper steers on its own average of raw fixes."""
         c = self.config
         reached = None
         command = MotorCommand.neutral()
@@ -184,14 +193,10 @@ class PaperNavigator:
         return FollowerOutput(command, self.mode, self.leg_index, self._deviation_m, 0.0, dist, bearing_leg,
                               reached, self.mode == Mode.DONE)
 
-    def estimate_en(self, now_s: float) -> tuple[float, float] | None:
+    def control_position_en(self) -> tuple[float, float] | None:
         if self._avg is None:
             return None
         return self.frame.to_en(*self._avg)
-
-    @property
-    def pivoting(self) -> bool:
-        return self.mode in (Mode.PIVOT, Mode.SETTLE)
 
     # ----- internals ----------------------------------------------------------------------
     def _is_sharp_corner(self, leg_index: int) -> bool:

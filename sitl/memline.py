@@ -1,0 +1,69 @@
+"""An in-memory serial line: the lockstep simulator's stand-in for a pty, behind the companion's Transport API.
+
+The companion's runtime reads and writes it exactly as it does a serial port (``read``,
+``read_chunks``, ``write``); the simulator on the other end puts the device's bytes in with
+``feed`` and takes what the companion wrote with ``take``. Nothing is buffered in an OS, so a
+lockstep run moves bytes between the two without syscalls.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from companion.io.transports import Transport, TransportSpec
+
+__all__ = ["MemoryLine"]
+
+
+class MemoryLine(Transport):
+    needs_polling = True  # no descriptor signals input: the runtime reads it every pass
+
+    def __init__(self, name: str) -> None:
+        super().__init__(TransportSpec(url=f"mem:{name}", kind="serial", device=f"mem:{name}"), name, 1 << 20)
+        self._inbox: list[bytes] = []
+        self._outbox: list[bytes] = []
+        self.up = True  # False: the line is cut (a pulled cable): writes are lost, counted as dropped
+
+    # ---- the simulator's end ----
+    def feed(self, data: bytes) -> None:
+        """Bytes the device sent, for the companion's next read."""
+        if data and not self.closed:
+            self._inbox.append(data)
+
+    def take(self) -> bytes:
+        """Bytes the companion wrote since the last call."""
+        if not self._outbox:
+            return b""
+        data = b"".join(self._outbox)
+        self._outbox.clear()
+        return data
+
+    # ---- the companion's end (Transport) ----
+    def read_chunks(self) -> list[tuple[Any, bytes]]:
+        if not self._inbox:
+            return []
+        data = b"".join(self._inbox)
+        self._inbox.clear()
+        self.bytes_in += len(data)
+        return [(None, data)]
+
+    def write(self, data: bytes) -> None:
+        if not data:
+            return
+        if self.closed or not self.up:
+            self._drop(1, len(data))
+            return
+        self._outbox.append(bytes(data))
+        self.bytes_out += len(data)
+
+    @property
+    def connected(self) -> bool:
+        return not self.closed and self.up
+
+    @property
+    def pending_bytes(self) -> int:
+        return 0
+
+    def _close_io(self) -> None:
+        self._inbox.clear()
+        self._outbox.clear()
