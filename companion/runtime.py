@@ -75,9 +75,9 @@ def default_state_dir() -> Path:
 @dataclass
 class RuntimeConfig:
     gcs_urls: list[str] = field(default_factory=lambda: [DEFAULT_GCS_URL])
-    gps_url: str = "/dev/ttyACM0:9600"
+    gps_url: str = "/dev/serial0:9600"  # the Pi's UART, where a NEO-6M module is usually wired
     compass_url: str | None = None
-    base_url: str = "/dev/ttyUSB0:115200"
+    base_url: str = "/dev/ttyACM0:115200"  # the Arduino Mega's USB port (docs/hardware.md)
     state_dir: Path = field(default_factory=default_state_dir)
     param_defaults: dict[str, float] = field(default_factory=dict)
     gcs_link_baud: int = 57600  # the telemetry budget assumes a SiK radio at this rate

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 from companion.mission.items import Mission
 from companion.mission.plan_zones import PlanZones
-from companion.nav.follower import FollowerConfig, Leg, LegFollower, build_legs
+from companion.nav.follower import FollowerConfig, Leg, LegFollower, Mode, build_legs
 from companion.nav.followers import FollowerKind
 from companion.nav.geo import LocalFrame, haversine_m, leg_offsets_m
 from companion.params import RECEIVER_PRESETS, Params
@@ -268,7 +268,7 @@ def run_sim(
             if step % SAMPLE_EVERY:
                 continue
             est = _estimate_world_en(vehicle, world, active, t)
-            scored = nav is not None and nav.mode.value == "drive" and not nav.finished and active is not None
+            scored = nav is not None and nav.mode is Mode.DRIVE and not nav.finished and active is not None
             xt = xc = None
             if scored:
                 lat, lon = world.position_ll()
