@@ -3,7 +3,11 @@
 This module owns everything a ground station can tune:
 
 * ``PARAM_DEFS``, the table of definitions (name of at most 16 characters, MAV_PARAM_TYPE, default,
-  range, units, description). Names are ArduPilot Rover's where the meaning (and unit) is the same,
+  range, units, description), assembled from the declarations: each parameter is declared once, beside
+  what it feeds (``companion.param_decl``): on the field of ``FollowerConfig`` / ``EstimatorConfig`` it
+  feeds, or, when a module reads it directly, in ``DIRECT_PARAMS`` below with that module as its
+  ``consumer``; only the protocol's index order is kept here. Names are ArduPilot Rover's where the
+  meaning (and unit) is the same,
   so QGroundControl, MAVProxy and Mission Planner show them with their own ArduRover metadata:
   SYSID_THISMAV, WP_RADIUS, WP_SPEED, CRUISE_SPEED, WP_PIVOT_ANGLE, MOT_THR_MIN/MAX (percent),
   FS_ACTION, FS_TIMEOUT, FS_GCS_ENABLE, FS_GCS_TIMEOUT, ARMING_CHECK, COMPASS_DEC (radians). Our own
@@ -11,7 +15,8 @@ This module owns everything a ground station can tune:
   SETTLE_*, CORNER_RATE, GPS_* and EST_* (the pose estimator).
 * ``Params``, the current values (a read-only ``Mapping[str, float]``) with validation and a
   ``version`` counter that goes up on every change.
-* ``follower_config_from`` / ``estimator_config_from``, which turn values into the navigation
+* ``follower_config_from`` / ``estimator_config_from`` (and the inverse ``param_values_from_configs``),
+  derived from the same declarations, which turn values into the navigation
   core's ``FollowerConfig`` / ``EstimatorConfig``: the vehicle rebuilds them when a change event
   arrives (or ``Params.version`` moves), so a new gain takes effect on the next control cycle.
 * ``ParamFile``, the JSON file in the state directory, written atomically; loading it never fails
@@ -51,13 +56,16 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion import param_decl
 from companion.io.storage import StateDir, StateWriter, WriteFailed
 from companion.nav.estimator import EstimatorConfig
-from companion.nav.follower import FollowerConfig
-from companion.nav.mixer import MixerLimits
-from companion.nav.pid import PidGains
+from companion.nav.follower import LEG_CONFIG_FIELDS, FollowerConfig
+from companion.param_decl import ParamDef, config_from, declared_defs, declared_fields, fmt_number, values_from_config
 
 __all__ = [
+    "CONFIG_PARAMS",
+    "CONFIG_TYPES",
+    "DIRECT_PARAMS",
     "ESTIMATOR_PARAMS",
     "FOLLOWER_PARAMS",
     "LEG_PARAMS",
@@ -91,10 +99,9 @@ INT8 = mavlink.MAV_PARAM_TYPE_INT8
 INT16 = mavlink.MAV_PARAM_TYPE_INT16
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
 REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
-_INT_LIMITS = {INT8: (-(2**7), 2**7 - 1), INT16: (-(2**15), 2**15 - 1), INT32: (-(2**31), 2**31 - 1)}
-_TYPE_NAMES = {INT8: "INT8", INT16: "INT16", INT32: "INT32", REAL32: "REAL32"}
-PARAM_ID_MAX_CHARS = 16
-_NAME_CHARS = frozenset("ABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_")
+if (INT8, INT16, INT32, REAL32) != (param_decl.INT8, param_decl.INT16, param_decl.INT32, param_decl.REAL32):
+    raise RuntimeError("companion.param_decl's type numbers are not MAVLink's MAV_PARAM_TYPE")
+PARAM_ID_MAX_CHARS = param_decl.PARAM_ID_MAX_CHARS
 
 PARAM_FILE_FORMAT = "rover-companion-params"
 PARAM_FILE_VERSION = 1
@@ -112,189 +119,90 @@ DEFAULT_MAX_PER_TICK = 5
 # Definitions
 
 
-@dataclass(frozen=True, slots=True)
-class ParamDef:
-    """One parameter. ``min_value``/``max_value`` bound what PARAM_SET and the file may set;
-    ``values`` lists the meaning of enumerated values (docs and status texts only)."""
-
-    name: str
-    param_type: int
-    default: float
-    min_value: float
-    max_value: float
-    units: str
-    description: str
-    group: str
-    values: str = ""
-    reboot_required: bool = False
-
-    def __post_init__(self) -> None:
-        if not 0 < len(self.name) <= PARAM_ID_MAX_CHARS or not set(self.name) <= _NAME_CHARS:
-            raise ValueError(f"parameter name {self.name!r}: 1..16 characters of A-Z, 0-9, _")
-        if self.param_type not in _TYPE_NAMES:
-            raise ValueError(f"{self.name}: unsupported MAV_PARAM_TYPE {self.param_type}")
-        if not self.min_value <= self.default <= self.max_value:
-            raise ValueError(f"{self.name}: default {self.default} outside [{self.min_value}, {self.max_value}]")
-        if self.is_integer:
-            lo, hi = _INT_LIMITS[self.param_type]
-            if not lo <= self.min_value <= self.max_value <= hi:
-                raise ValueError(f"{self.name}: range does not fit {_TYPE_NAMES[self.param_type]}")
-            if any(v != math.floor(v) for v in (self.default, self.min_value, self.max_value)):
-                raise ValueError(f"{self.name}: an integer parameter needs whole default and range")
-
-    @property
-    def is_integer(self) -> bool:
-        return self.param_type != REAL32
-
-    @property
-    def type_name(self) -> str:
-        return _TYPE_NAMES[self.param_type]
-
-    def range_text(self) -> str:
-        return f"{_fmt(self.min_value)}..{_fmt(self.max_value)}"
+def _direct(name: str, param_type: int, default: float, lo: float, hi: float, units: str, group: str,
+            consumer: str, description: str, values: str = "", reboot: bool = False) -> ParamDef:
+    return ParamDef(name, param_type, default, lo, hi, units, description, group, values, reboot, consumer)
 
 
-def _p(name: str, param_type: int, default: float, lo: float, hi: float, units: str, group: str,
-       description: str, values: str = "", reboot: bool = False) -> ParamDef:
-    return ParamDef(name, param_type, default, lo, hi, units, description, group, values, reboot)
-
-
-_F = FollowerConfig()
-_G = _F.xtrack_gains
-_E = EstimatorConfig()
-
-# The order is the protocol's index order: append new parameters at the end of their group only
-# when no ground station caches by index across versions (QGC and MAVProxy do not).
-PARAM_DEFS: tuple[ParamDef, ...] = (
-    # --- system ---------------------------------------------------------------------------
-    _p("SYSID_THISMAV", INT16, 1, 1, 255, "", "system",
-       "MAVLink system id of this vehicle. Takes effect when the companion restarts.", reboot=True),
-    # --- mission speed and waypoints (ArduPilot names) -------------------------------------
-    _p("CRUISE_SPEED", REAL32, _F.cruise_speed_mps, 0.1, 10.0, "m/s", "mission",
-       "Target speed in AUTO, RTL and GUIDED when WP_SPEED is 0 and the mission sets none "
-       "(a mission's cruise speed or DO_CHANGE_SPEED takes precedence)."),
-    _p("WP_SPEED", REAL32, 0.0, 0.0, 10.0, "m/s", "mission",
-       "Waypoint speed default; 0 means use CRUISE_SPEED."),
-    _p("WP_RADIUS", REAL32, _F.wp_radius_m, 0.0, 100.0, "m", "mission",
-       "Acceptance radius of a waypoint a mission item gives none for (item param2 = 0). Passing the "
-       "line through the waypoint perpendicular to the leg also counts as arriving."),
-    _p("WP_PIVOT_ANGLE", INT16, _F.pivot_angle_deg, 0, 360, "deg", "mission",
-       "At a corner sharper than this the rover stops on the waypoint and turns on the spot; "
-       "0 disables pivot turns (every corner is driven through)."),
-    _p("CORNER_RATE", REAL32, _F.corner_turn_rate_dps, 1.0, 180.0, "deg/s", "mission",
-       "Turn rate a drive-through corner is planned for: sets how early the turn onto the next leg "
-       "starts (the tangent length of that arc)."),
-    _p("NAV_FOLLOWER", INT8, 0, 0, 1, "", "navigation",
-       "Which follower drives AUTO, RTL and GUIDED legs: 0 ours (cross-track PID on the Kalman pose, braking "
-       "stops, pivots), 1 the paper's published method (moving average of raw fixes, eq. 6-11), kept as a "
-       "baseline. A change takes effect at the next leg start (a driving mode restarts its leg at once).",
-       values="0:Companion,1:Paper"),
-    # --- cross-track PID (paper eq. 8) ----------------------------------------------------------
-    _p("XTRK_P", REAL32, _G.kp, 0.0, 5.0, "duty/m", "xtrack",
-       "Cross-track PID proportional gain: left/right duty difference per metre off the line."),
-    _p("XTRK_I", REAL32, _G.ki, 0.0, 2.0, "duty/(m.s)", "xtrack",
-       "Cross-track PID integral gain (trims out a steady pull, e.g. one weaker side)."),
-    _p("XTRK_D", REAL32, _G.kd, 0.0, 10.0, "duty.s/m", "xtrack",
-       "Cross-track PID derivative gain, on the cross-track rate from speed and heading."),
-    _p("XTRK_IMAX", REAL32, _G.integral_limit, 0.0, 1.0, "duty", "xtrack",
-       "Bound on the integral term (anti-windup)."),
-    _p("XTRK_I_BAND", REAL32, _G.integral_band, 0.0, 100.0, "m", "xtrack",
-       "The integral only accumulates while the rover is closer to the line than this."),
-    _p("XTRK_OUT_MAX", REAL32, _G.output_limit, 0.0, 1.0, "duty", "xtrack",
-       "Bound on the PID output (the steering compensation)."),
-    _p("XTRK_APPR_ANG", REAL32, _F.max_approach_angle_deg, 1.0, 90.0, "deg", "xtrack",
-       "Far from the line, the rover approaches it at no more than this angle."),
-    _p("XTRK_SCHED_MAX", REAL32, _F.max_gain_schedule, 1.0, 10.0, "", "xtrack",
-       "Largest factor the cross-track gains are scaled up by when the rover is slower than "
-       "CRUISE_SPEED (for example braking for a stop)."),
-    # --- motors and speed (mixer, paper eq. 9) ---------------------------------------------
-    _p("MOT_THR_MIN", INT8, round(MixerLimits().min_duty * 100), 0, 20, "%", "motor",
-       "Smallest duty the autopilot applies while driving: what overcomes the motors' starting torque."),
-    _p("MOT_THR_MAX", INT8, round(MixerLimits().max_duty * 100), 30, 100, "%", "motor",
-       "Largest duty the autopilot applies."),
-    _p("MOT_FULL_SPEED", REAL32, _F.full_speed_mps, 0.1, 20.0, "m/s", "motor",
-       "Speed at 100 % duty on flat ground (the rover's calibration): converts target speeds to duty."),
-    _p("BRAKE_DECEL", REAL32, _F.brake_decel_mps2, 0.01, 5.0, "m/s/s", "motor",
-       "Deceleration the speed profile plans for when slowing for a stop or a corner."),
-    _p("STOP_LEAD", REAL32, _F.stop_lead_s, 0.0, 5.0, "s", "motor",
-       "How long the rover keeps rolling after the motors go neutral; a stop waypoint is declared "
-       "reached this long before the rover gets there."),
-    _p("SETTLE_SPEED", REAL32, _F.settle_speed_mps, 0.0, 1.0, "m/s", "motor",
-       "Below this speed (and turning slower than 5 deg/s) a stopped rover counts as standing still."),
-    _p("SETTLE_TIMEOUT", REAL32, _F.settle_timeout_s, 0.0, 30.0, "s", "motor",
-       "Longest wait for the rover to stand still on a stop waypoint before it carries on."),
-    # --- pivot turns ------------------------------------------------------------------------
-    _p("PIVOT_P", REAL32, _F.pivot_gain_per_deg, 0.0, 0.2, "duty/deg", "pivot",
-       "Pivot turn duty per degree of heading error."),
-    _p("PIVOT_DUTY_MIN", REAL32, _F.pivot_min_duty, 0.0, 1.0, "duty", "pivot",
-       "Smallest duty of a pivot turn (turning on the spot needs more than driving)."),
-    _p("PIVOT_DUTY_MAX", REAL32, _F.pivot_max_duty, 0.0, 1.0, "duty", "pivot",
-       "Largest duty of a pivot turn."),
-    _p("PIVOT_DONE_ANG", REAL32, _F.pivot_done_deg, 0.1, 45.0, "deg", "pivot",
-       "A pivot turn ends when the heading is this close to the next leg's bearing."),
-    _p("PIVOT_LEAD", REAL32, _F.pivot_lead_s, 0.0, 5.0, "s", "pivot",
-       "A pivot turn ends early by what the rover still turns in this time (its turn-rate lag)."),
-    # --- pose estimator -----------------------------------------------------------------------
-    _p("GPS_POS_SIGMA", REAL32, _E.gps_pos_sigma_m, 0.001, 50.0, "m", "estimator",
-       "White part of the receiver's position noise, per axis (NEO-6M 0.7, RTK 0.015)."),
-    _p("GPS_VEL_SIGMA", REAL32, _E.gps_vel_sigma_mps, 0.001, 10.0, "m/s", "estimator",
-       "Noise of the receiver's Doppler velocity, per axis."),
-    _p("GPS_LATENCY", REAL32, _E.latency_s, 0.0, 2.0, "s", "estimator",
-       "Age of a fix when it arrives; the fix is moved forward along the velocity by this much."),
-    _p("EST_DRIFT_PSD", REAL32, _E.pos_drift_psd_m2_per_s, 0.0, 1.0, "m^2/s", "estimator",
-       "Random-walk density of the position state: how fast the estimate follows the receiver's slowly "
-       "drifting bias."),
-    _p("EST_ACCEL_PSD", REAL32, _E.accel_psd_m2_per_s3, 0.0001, 100.0, "m^2/s^3", "estimator",
-       "Acceleration noise density of the constant-velocity model."),
-    _p("EST_GATE_CHI2", REAL32, _E.gate_chi2, 1.0, 1e9, "", "estimator",
-       "Innovation gate: a fix whose squared Mahalanobis distance (2 dof) is above this is rejected as a "
-       "glitch (18.4 is p = 1e-4)."),
-    _p("EST_REACQ_TIME", REAL32, _E.reacquire_after_s, 0.1, 60.0, "s", "estimator",
-       "Fixes that keep failing the gate for this long while agreeing with each other re-initialise the "
-       "filter there."),
-    _p("EST_REACQ_DIST", REAL32, _E.reacquire_agree_m, 0.01, 100.0, "m", "estimator",
-       "How close consecutive gated-out fixes must be to count as agreeing."),
-    _p("EST_NHC_ENABLE", INT8, int(_E.use_nhc), 0, 1, "", "estimator",
-       "Use the non-holonomic constraint (a skid-steer rover moves along its heading).",
-       values="0:Disabled,1:Enabled"),
-    _p("EST_NHC_HDG_SIG", REAL32, _E.nhc_heading_sigma_deg, 0.01, 90.0, "deg", "estimator",
-       "Compass heading error assumed by the non-holonomic constraint."),
-    _p("EST_NHC_SLIP", REAL32, _E.nhc_slip_sigma_mps, 0.0, 5.0, "m/s", "estimator",
-       "Sideways slip the non-holonomic constraint allows."),
-    _p("EST_HDG_BIAS_TAU", REAL32, _E.compass_bias_tau_s, 0.1, 3600.0, "s", "estimator",
-       "Time constant of the compass bias learnt from the GPS course while driving straight."),
-    _p("EST_HDG_MIN_SPD", REAL32, _E.compass_bias_min_speed_mps, 0.0, 10.0, "m/s", "estimator",
-       "Compass bias is learnt only above this speed."),
-    _p("EST_HDG_MAX_YAW", REAL32, _E.compass_bias_max_yaw_rate_dps, 0.0, 90.0, "deg/s", "estimator",
-       "Compass bias is learnt only while turning slower than this."),
-    _p("COMPASS_DEC", REAL32, 0.0, -math.pi, math.pi, "rad", "compass",
-       "Magnetic declination (east positive), added to the compass heading to give true heading. "
-       "Radians, as in ArduPilot."),
-    # --- failsafes and arming (ArduPilot names) ----------------------------------------------
-    _p("FS_ACTION", INT8, 2, 0, 2, "", "failsafe",
-       "What the vehicle does on a failsafe event.", values="0:Nothing,1:RTL,2:Hold"),
-    _p("FS_TIMEOUT", REAL32, 1.5, 1.0, 100.0, "s", "failsafe",
-       "GPS lost: with no valid fix for this long while driving, the rover holds (whatever FS_ACTION: RTL "
-       "needs a position). A lost base link holds at once (the base's own watchdog stops it in 0.5 s)."),
-    _p("FS_GCS_ENABLE", INT8, 0, 0, 1, "", "failsafe",
-       "Take FS_ACTION when no ground station heartbeat arrives for FS_GCS_TIMEOUT.",
-       values="0:Disabled,1:Enabled"),
-    _p("FS_GCS_TIMEOUT", REAL32, 5.0, 2.0, 120.0, "s", "failsafe",
-       "Time without a ground station heartbeat before the GCS failsafe triggers."),
-    _p("FENCE_ENABLE", INT8, 0, 0, 1, "", "fence",
-       "Enforce the uploaded geofence (inclusion and exclusion polygons and circles): arming is refused "
-       "outside it, and leaving it in AUTO or GUIDED takes FENCE_ACTION.",
-       values="0:Disabled,1:Enabled"),
-    _p("FENCE_ACTION", INT8, 2, 0, 2, "", "fence",
-       "What the rover does when it leaves the fence in AUTO or GUIDED (MANUAL is left to the driver). "
-       "Hold is the default: RTL drives a straight leg home, which may cross an exclusion area.",
-       values="0:Report only,1:RTL,2:Hold"),
-    _p("ARMING_CHECK", INT32, 1, 0, 1, "", "arming",
-       "Pre-arm checks (GPS fix, base link, valid mission): 1 runs them all, 0 skips them. Arming is "
-       "refused while the base's hardware e-stop input is active, even with 0 or a force-arm; an accepted "
-       "arm clears the base's kill latch (docs/safety.md). Bits other than 'all' are not supported.",
-       values="0:Disabled,1:All"),
+#: Parameters no config field declares: settings of the vehicle as a whole (identity, follower choice,
+#: compass, failsafes, fence, arming), each read by the module ``consumer`` names. They are declared here,
+#: in one list, rather than in those modules: the vehicle and the runtime hold no config dataclass these
+#: could sit beside, and a test (tests/test_param_consumers.py) proves each is read by the module named.
+DIRECT_PARAMS: tuple[ParamDef, ...] = (
+    _direct("SYSID_THISMAV", INT16, 1, 1, 255, "", "system", "companion.runtime",
+            "MAVLink system id of this vehicle. Takes effect when the companion restarts.", reboot=True),
+    _direct("NAV_FOLLOWER", INT8, 0, 0, 1, "", "navigation", "companion.vehicle",
+            "Which follower drives AUTO, RTL and GUIDED legs: 0 ours (cross-track PID on the Kalman pose, braking "
+            "stops, pivots), 1 the paper's published method (moving average of raw fixes, eq. 6-11), kept as a "
+            "baseline. A change takes effect at the next leg start (a driving mode restarts its leg at once).",
+            values="0:Companion,1:Paper"),
+    _direct("COMPASS_DEC", REAL32, 0.0, -math.pi, math.pi, "rad", "compass", "companion.runtime",
+            "Magnetic declination (east positive), added to the compass heading to give true heading. "
+            "Radians, as in ArduPilot."),
+    _direct("FS_ACTION", INT8, 2, 0, 2, "", "failsafe", "companion.vehicle",
+            "What the vehicle does on a failsafe event.", values="0:Nothing,1:RTL,2:Hold"),
+    _direct("FS_TIMEOUT", REAL32, 1.5, 1.0, 100.0, "s", "failsafe", "companion.vehicle",
+            "GPS lost: with no valid fix for this long while driving, the rover holds (whatever FS_ACTION: RTL "
+            "needs a position). A lost base link holds at once (the base's own watchdog stops it in 0.5 s)."),
+    _direct("FS_GCS_ENABLE", INT8, 0, 0, 1, "", "failsafe", "companion.vehicle",
+            "Take FS_ACTION when no ground station heartbeat arrives for FS_GCS_TIMEOUT.",
+            values="0:Disabled,1:Enabled"),
+    _direct("FS_GCS_TIMEOUT", REAL32, 5.0, 2.0, 120.0, "s", "failsafe", "companion.vehicle",
+            "Time without a ground station heartbeat before the GCS failsafe triggers."),
+    _direct("FENCE_ENABLE", INT8, 0, 0, 1, "", "fence", "companion.vehicle",
+            "Enforce the uploaded geofence (inclusion and exclusion polygons and circles): arming is refused "
+            "outside it, and leaving it in AUTO or GUIDED takes FENCE_ACTION.",
+            values="0:Disabled,1:Enabled"),
+    _direct("FENCE_ACTION", INT8, 2, 0, 2, "", "fence", "companion.vehicle",
+            "What the rover does when it leaves the fence in AUTO or GUIDED (MANUAL is left to the driver). "
+            "Hold is the default: RTL drives a straight leg home, which may cross an exclusion area.",
+            values="0:Report only,1:RTL,2:Hold"),
+    _direct("ARMING_CHECK", INT32, 1, 0, 1, "", "arming", "companion.vehicle",
+            "Pre-arm checks (GPS fix, base link, valid mission): 1 runs them all, 0 skips them. Arming is "
+            "refused while the base's hardware e-stop input is active, even with 0 or a force-arm; an accepted "
+            "arm clears the base's kill latch (docs/safety.md). Bits other than 'all' are not supported.",
+            values="0:Disabled,1:All"),
 )
+
+#: The configs the vehicle builds from parameters, and the parameters each one's fields declare.
+CONFIG_TYPES: tuple[type, ...] = (FollowerConfig, EstimatorConfig)
+
+# The protocol's index order, which ground stations see (the order of the table before the declarations
+# moved beside their configs). Only the order lives here: a declaration missing from it, or a name here
+# that nothing declares, stops the import. Append new parameters at the end of their group only when no
+# ground station caches by index across versions (QGC and MAVProxy do not).
+_INDEX_ORDER = (
+    "SYSID_THISMAV",
+    "CRUISE_SPEED", "WP_SPEED", "WP_RADIUS", "WP_PIVOT_ANGLE", "CORNER_RATE", "NAV_FOLLOWER",
+    "XTRK_P", "XTRK_I", "XTRK_D", "XTRK_IMAX", "XTRK_I_BAND", "XTRK_OUT_MAX", "XTRK_APPR_ANG", "XTRK_SCHED_MAX",
+    "MOT_THR_MIN", "MOT_THR_MAX", "MOT_FULL_SPEED", "BRAKE_DECEL", "STOP_LEAD", "SETTLE_SPEED", "SETTLE_TIMEOUT",
+    "PIVOT_P", "PIVOT_DUTY_MIN", "PIVOT_DUTY_MAX", "PIVOT_DONE_ANG", "PIVOT_LEAD",
+    "GPS_POS_SIGMA", "GPS_VEL_SIGMA", "GPS_LATENCY", "EST_DRIFT_PSD", "EST_ACCEL_PSD", "EST_GATE_CHI2",
+    "EST_REACQ_TIME", "EST_REACQ_DIST", "EST_NHC_ENABLE", "EST_NHC_HDG_SIG", "EST_NHC_SLIP", "EST_HDG_BIAS_TAU",
+    "EST_HDG_MIN_SPD", "EST_HDG_MAX_YAW",
+    "COMPASS_DEC",
+    "FS_ACTION", "FS_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FENCE_ENABLE", "FENCE_ACTION", "ARMING_CHECK",
+)
+
+
+def _ordered_defs(declared: Iterable[ParamDef], order: Iterable[str]) -> tuple[ParamDef, ...]:
+    by_name: dict[str, ParamDef] = {}
+    for d in declared:
+        if d.name in by_name:
+            raise RuntimeError(f"parameter {d.name} is declared twice")
+        by_name[d.name] = d
+    names = list(order)
+    if len(set(names)) != len(names) or set(names) != set(by_name):
+        raise RuntimeError(f"the index order and the declarations differ: {sorted(set(names) ^ set(by_name))}")
+    return tuple(by_name[n] for n in names)
+
+
+#: Parameters each config's fields declare (its "from parameters" mapping reads exactly these).
+CONFIG_PARAMS: dict[type, frozenset[str]] = {
+    t: frozenset(d.name for d in declared_defs(t)) for t in CONFIG_TYPES
+}
+PARAM_DEFS: tuple[ParamDef, ...] = _ordered_defs(
+    (*(d for t in CONFIG_TYPES for d in declared_defs(t)), *DIRECT_PARAMS), _INDEX_ORDER)
 
 _BY_NAME: dict[str, int] = {d.name: i for i, d in enumerate(PARAM_DEFS)}
 if len(_BY_NAME) != len(PARAM_DEFS):
@@ -312,13 +220,13 @@ RECEIVER_PRESETS: dict[str, dict[str, float]] = {
 }
 
 #: Parameters ``follower_config_from`` reads: rebuild the follower's config when one changes.
-FOLLOWER_PARAMS = frozenset(
-    d.name for d in PARAM_DEFS if d.group in ("mission", "xtrack", "motor", "pivot")
-)
+FOLLOWER_PARAMS = CONFIG_PARAMS[FollowerConfig]
 #: Parameters that ``build_legs`` bakes into the legs: rebuild the legs when one changes.
-LEG_PARAMS = frozenset({"CRUISE_SPEED", "WP_SPEED", "WP_RADIUS", "WP_PIVOT_ANGLE"})
+LEG_PARAMS = frozenset(
+    p.name for path, decl in declared_fields(FollowerConfig) if path[0] in LEG_CONFIG_FIELDS for p in decl.params
+)
 #: Parameters ``estimator_config_from`` reads.
-ESTIMATOR_PARAMS = frozenset(d.name for d in PARAM_DEFS if d.group == "estimator")
+ESTIMATOR_PARAMS = CONFIG_PARAMS[EstimatorConfig]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -333,10 +241,7 @@ class ParamError(ValueError):
         self.error = error
 
 
-def _fmt(value: float) -> str:
-    if value == math.floor(value) and abs(value) < 1e15:
-        return str(int(value))
-    return f"{value:.7g}"
+_fmt = fmt_number
 
 
 def _shortest_float32(value: float) -> float:
@@ -471,64 +376,14 @@ def _get(params: Mapping[str, float], name: str) -> float:
 
 
 def follower_config_from(params: Mapping[str, float], base: FollowerConfig | None = None) -> FollowerConfig:
-    """The follower's config for these values (missing names read as defaults). Fields no parameter
-    covers keep ``base``'s value."""
-    b = base if base is not None else FollowerConfig()
-
-    def g(name: str) -> float:
-        return _get(params, name)
-
-    wp_speed = g("WP_SPEED")
-    pivot_angle = g("WP_PIVOT_ANGLE")
-    return dataclasses.replace(
-        b,
-        cruise_speed_mps=wp_speed if wp_speed > 0.0 else g("CRUISE_SPEED"),
-        full_speed_mps=g("MOT_FULL_SPEED"),
-        wp_radius_m=g("WP_RADIUS"),
-        # ArduPilot: 0 disables pivots. A turn is never more than 180 degrees.
-        pivot_angle_deg=pivot_angle if pivot_angle > 0.0 else 180.0,
-        xtrack_gains=PidGains(kp=g("XTRK_P"), ki=g("XTRK_I"), kd=g("XTRK_D"), integral_limit=g("XTRK_IMAX"),
-                              output_limit=g("XTRK_OUT_MAX"), integral_band=g("XTRK_I_BAND")),
-        corner_turn_rate_dps=g("CORNER_RATE"),
-        max_approach_angle_deg=g("XTRK_APPR_ANG"),
-        max_gain_schedule=g("XTRK_SCHED_MAX"),
-        limits=MixerLimits(min_duty=g("MOT_THR_MIN") / 100.0, max_duty=g("MOT_THR_MAX") / 100.0),
-        brake_decel_mps2=g("BRAKE_DECEL"),
-        stop_lead_s=g("STOP_LEAD"),
-        settle_speed_mps=g("SETTLE_SPEED"),
-        settle_timeout_s=g("SETTLE_TIMEOUT"),
-        pivot_gain_per_deg=g("PIVOT_P"),
-        pivot_max_duty=g("PIVOT_DUTY_MAX"),
-        pivot_min_duty=g("PIVOT_DUTY_MIN"),
-        pivot_done_deg=g("PIVOT_DONE_ANG"),
-        pivot_lead_s=g("PIVOT_LEAD"),
-    )
+    """The follower's config for these values (missing names read as defaults), from the parameters its
+    fields declare. Fields no parameter covers keep ``base``'s value."""
+    return config_from(FollowerConfig, lambda name: _get(params, name), base)
 
 
 def estimator_config_from(params: Mapping[str, float], base: EstimatorConfig | None = None) -> EstimatorConfig:
     """The estimator's config for these values (missing names read as defaults)."""
-    b = base if base is not None else EstimatorConfig()
-
-    def g(name: str) -> float:
-        return _get(params, name)
-
-    return dataclasses.replace(
-        b,
-        gps_pos_sigma_m=g("GPS_POS_SIGMA"),
-        gps_vel_sigma_mps=g("GPS_VEL_SIGMA"),
-        pos_drift_psd_m2_per_s=g("EST_DRIFT_PSD"),
-        accel_psd_m2_per_s3=g("EST_ACCEL_PSD"),
-        latency_s=g("GPS_LATENCY"),
-        gate_chi2=g("EST_GATE_CHI2"),
-        reacquire_after_s=g("EST_REACQ_TIME"),
-        reacquire_agree_m=g("EST_REACQ_DIST"),
-        nhc_heading_sigma_deg=g("EST_NHC_HDG_SIG"),
-        nhc_slip_sigma_mps=g("EST_NHC_SLIP"),
-        use_nhc=g("EST_NHC_ENABLE") != 0.0,
-        compass_bias_tau_s=g("EST_HDG_BIAS_TAU"),
-        compass_bias_min_speed_mps=g("EST_HDG_MIN_SPD"),
-        compass_bias_max_yaw_rate_dps=g("EST_HDG_MAX_YAW"),
-    )
+    return config_from(EstimatorConfig, lambda name: _get(params, name), base)
 
 
 def compass_declination_deg(params: Mapping[str, float]) -> float:
@@ -539,33 +394,11 @@ def compass_declination_deg(params: Mapping[str, float]) -> float:
 def param_values_from_configs(follower: FollowerConfig | None = None,
                               estimator: EstimatorConfig | None = None) -> dict[str, float]:
     """The parameter values that give these configs (the inverse of the two functions above), e.g.
-    as ``Params(defaults=...)`` for a simulated receiver. WP_SPEED is left at 0."""
+    as ``Params(defaults=...)`` for a simulated receiver. WP_SPEED is 0 (the speed is CRUISE_SPEED)."""
     out: dict[str, float] = {}
-    if follower is not None:
-        f, xg = follower, follower.xtrack_gains
-        out.update({
-            "CRUISE_SPEED": f.cruise_speed_mps, "MOT_FULL_SPEED": f.full_speed_mps, "WP_RADIUS": f.wp_radius_m,
-            "WP_PIVOT_ANGLE": float(round(f.pivot_angle_deg)) if f.pivot_angle_deg < 180.0 else 0.0,
-            "XTRK_P": xg.kp, "XTRK_I": xg.ki, "XTRK_D": xg.kd, "XTRK_IMAX": xg.integral_limit,
-            "XTRK_OUT_MAX": xg.output_limit, "XTRK_I_BAND": xg.integral_band,
-            "CORNER_RATE": f.corner_turn_rate_dps, "XTRK_APPR_ANG": f.max_approach_angle_deg,
-            "XTRK_SCHED_MAX": f.max_gain_schedule, "MOT_THR_MIN": float(round(f.limits.min_duty * 100.0)),
-            "MOT_THR_MAX": float(round(f.limits.max_duty * 100.0)), "BRAKE_DECEL": f.brake_decel_mps2,
-            "STOP_LEAD": f.stop_lead_s, "SETTLE_SPEED": f.settle_speed_mps, "SETTLE_TIMEOUT": f.settle_timeout_s,
-            "PIVOT_P": f.pivot_gain_per_deg, "PIVOT_DUTY_MAX": f.pivot_max_duty, "PIVOT_DUTY_MIN": f.pivot_min_duty,
-            "PIVOT_DONE_ANG": f.pivot_done_deg, "PIVOT_LEAD": f.pivot_lead_s,
-        })
-    if estimator is not None:
-        e = estimator
-        out.update({
-            "GPS_POS_SIGMA": e.gps_pos_sigma_m, "GPS_VEL_SIGMA": e.gps_vel_sigma_mps,
-            "EST_DRIFT_PSD": e.pos_drift_psd_m2_per_s, "EST_ACCEL_PSD": e.accel_psd_m2_per_s3,
-            "GPS_LATENCY": e.latency_s, "EST_GATE_CHI2": e.gate_chi2, "EST_REACQ_TIME": e.reacquire_after_s,
-            "EST_REACQ_DIST": e.reacquire_agree_m, "EST_NHC_HDG_SIG": e.nhc_heading_sigma_deg,
-            "EST_NHC_SLIP": e.nhc_slip_sigma_mps, "EST_NHC_ENABLE": 1.0 if e.use_nhc else 0.0,
-            "EST_HDG_BIAS_TAU": e.compass_bias_tau_s, "EST_HDG_MIN_SPD": e.compass_bias_min_speed_mps,
-            "EST_HDG_MAX_YAW": e.compass_bias_max_yaw_rate_dps,
-        })
+    for config in (follower, estimator):
+        if config is not None:
+            out.update(values_from_config(config))
     return out
 
 

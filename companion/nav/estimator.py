@@ -24,30 +24,69 @@ over ground while the rover drives straight and fast enough for the course to me
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from companion.nav.geo import LocalFrame, wrap_180_deg, wrap_360_deg
 from companion.nav.kalman import KalmanFilter
+from companion.param_decl import FLAG, INT8, REAL32, param
 
 
 @dataclass(frozen=True, slots=True)
 class EstimatorConfig:
-    gps_pos_sigma_m: float = 0.7  # white part of the receiver's position noise, per axis
-    gps_vel_sigma_mps: float = 0.1
-    pos_drift_psd_m2_per_s: float = 0.0002  # see docs/navigation.md: smooth the unobservable bias, do not chase it
-    accel_psd_m2_per_s3: float = 0.05
-    latency_s: float = 0.1
-    gate_chi2: float = 18.4  # 2 dof, p = 1e-4
-    reacquire_after_s: float = 3.0
-    reacquire_agree_m: float = 3.0
-    nhc_heading_sigma_deg: float = 1.5  # compass error left after averaging and bias learning
-    nhc_slip_sigma_mps: float = 0.02  # sideways slip a skid-steer rover still has
-    use_nhc: bool = True
-    compass_bias_tau_s: float = 30.0
-    compass_bias_min_speed_mps: float = 0.4
-    compass_bias_max_yaw_rate_dps: float = 4.0
+    """What the estimator assumes about the receiver and the rover. Every field is fed by the parameter
+    declared beside it (``companion.param_decl``); receiver presets are sets of these parameters."""
+
+    # white part of the receiver's position noise, per axis
+    gps_pos_sigma_m: float = field(default=0.7, metadata=param(
+        "GPS_POS_SIGMA", REAL32, 0.001, 50.0, "m", "estimator",
+        "White part of the receiver's position noise, per axis (NEO-6M 0.7, RTK 0.015)."))
+    gps_vel_sigma_mps: float = field(default=0.1, metadata=param(
+        "GPS_VEL_SIGMA", REAL32, 0.001, 10.0, "m/s", "estimator",
+        "Noise of the receiver's Doppler velocity, per axis."))
+    # see docs/navigation.md: smooth the unobservable bias, do not chase it
+    pos_drift_psd_m2_per_s: float = field(default=0.0002, metadata=param(
+        "EST_DRIFT_PSD", REAL32, 0.0, 1.0, "m^2/s", "estimator",
+        "Random-walk density of the position state: how fast the estimate follows the receiver's slowly "
+        "drifting bias."))
+    accel_psd_m2_per_s3: float = field(default=0.05, metadata=param(
+        "EST_ACCEL_PSD", REAL32, 0.0001, 100.0, "m^2/s^3", "estimator",
+        "Acceleration noise density of the constant-velocity model."))
+    latency_s: float = field(default=0.1, metadata=param(
+        "GPS_LATENCY", REAL32, 0.0, 2.0, "s", "estimator",
+        "Age of a fix when it arrives; the fix is moved forward along the velocity by this much."))
+    # 2 dof, p = 1e-4
+    gate_chi2: float = field(default=18.4, metadata=param(
+        "EST_GATE_CHI2", REAL32, 1.0, 1e9, "", "estimator",
+        "Innovation gate: a fix whose squared Mahalanobis distance (2 dof) is above this is rejected as a "
+        "glitch (18.4 is p = 1e-4)."))
+    reacquire_after_s: float = field(default=3.0, metadata=param(
+        "EST_REACQ_TIME", REAL32, 0.1, 60.0, "s", "estimator",
+        "Fixes that keep failing the gate for this long while agreeing with each other re-initialise the "
+        "filter there."))
+    reacquire_agree_m: float = field(default=3.0, metadata=param(
+        "EST_REACQ_DIST", REAL32, 0.01, 100.0, "m", "estimator",
+        "How close consecutive gated-out fixes must be to count as agreeing."))
+    # compass error left after averaging and bias learning
+    nhc_heading_sigma_deg: float = field(default=1.5, metadata=param(
+        "EST_NHC_HDG_SIG", REAL32, 0.01, 90.0, "deg", "estimator",
+        "Compass heading error assumed by the non-holonomic constraint."))
+    # sideways slip a skid-steer rover still has
+    nhc_slip_sigma_mps: float = field(default=0.02, metadata=param(
+        "EST_NHC_SLIP", REAL32, 0.0, 5.0, "m/s", "estimator", "Sideways slip the non-holonomic constraint allows."))
+    use_nhc: bool = field(default=True, metadata=param(
+        "EST_NHC_ENABLE", INT8, 0, 1, "", "estimator",
+        "Use the non-holonomic constraint (a skid-steer rover moves along its heading).",
+        values="0:Disabled,1:Enabled", convert=FLAG))
+    compass_bias_tau_s: float = field(default=30.0, metadata=param(
+        "EST_HDG_BIAS_TAU", REAL32, 0.1, 3600.0, "s", "estimator",
+        "Time constant of the compass bias learnt from the GPS course while driving straight."))
+    compass_bias_min_speed_mps: float = field(default=0.4, metadata=param(
+        "EST_HDG_MIN_SPD", REAL32, 0.0, 10.0, "m/s", "estimator", "Compass bias is learnt only above this speed."))
+    compass_bias_max_yaw_rate_dps: float = field(default=4.0, metadata=param(
+        "EST_HDG_MAX_YAW", REAL32, 0.0, 90.0, "deg/s", "estimator",
+        "Compass bias is learnt only while turning slower than this."))
 
 
 @dataclass(frozen=True, slots=True)

@@ -33,6 +33,7 @@ from companion.nav.estimator import Pose
 from companion.nav.geo import LegGeometry, LocalFrame, wrap_180_deg
 from companion.nav.mixer import MixerLimits, MotorCommand, mix, pivot
 from companion.nav.pid import Pid, PidGains, clamp
+from companion.param_decl import INT8, INT16, PERCENT, REAL32, Conversion, Param, nested, param, params
 
 
 @dataclass(frozen=True, slots=True)
@@ -53,30 +54,120 @@ class Leg:
         return self.is_last or self.pivot_after or self.hold_s > 0.0
 
 
+def _pivot_angle_deg(angle_deg: float) -> float:
+    """WP_PIVOT_ANGLE 0 turns pivots off, as in ArduPilot: a turn is never sharper than 180 degrees."""
+    return angle_deg if angle_deg > 0.0 else 180.0
+
+
+def _pivot_angle_param(angle_deg: float) -> float:
+    return float(round(angle_deg)) if angle_deg < 180.0 else 0.0
+
+
+_PIVOT_ANGLE = Conversion(_pivot_angle_deg, _pivot_angle_param)
+
+
+def _cruise_speed_mps(cruise_speed_mps: float, wp_speed_mps: float) -> float:
+    """WP_SPEED, when not 0, replaces CRUISE_SPEED (ArduPilot's WP_SPEED)."""
+    return wp_speed_mps if wp_speed_mps > 0.0 else cruise_speed_mps
+
+
+_XTRK_GAINS = nested(
+    kp=param("XTRK_P", REAL32, 0.0, 5.0, "duty/m", "xtrack",
+             "Cross-track PID proportional gain: left/right duty difference per metre off the line."),
+    ki=param("XTRK_I", REAL32, 0.0, 2.0, "duty/(m.s)", "xtrack",
+             "Cross-track PID integral gain (trims out a steady pull, e.g. one weaker side)."),
+    kd=param("XTRK_D", REAL32, 0.0, 10.0, "duty.s/m", "xtrack",
+             "Cross-track PID derivative gain, on the cross-track rate from speed and heading."),
+    integral_limit=param("XTRK_IMAX", REAL32, 0.0, 1.0, "duty", "xtrack",
+                         "Bound on the integral term (anti-windup)."),
+    integral_band=param("XTRK_I_BAND", REAL32, 0.0, 100.0, "m", "xtrack",
+                        "The integral only accumulates while the rover is closer to the line than this."),
+    output_limit=param("XTRK_OUT_MAX", REAL32, 0.0, 1.0, "duty", "xtrack",
+                       "Bound on the PID output (the steering compensation)."),
+)
+_MOTOR_LIMITS = nested(
+    min_duty=param("MOT_THR_MIN", INT8, 0, 20, "%", "motor",
+                   "Smallest duty the autopilot applies while driving: what overcomes the motors' starting torque.",
+                   convert=PERCENT),
+    max_duty=param("MOT_THR_MAX", INT8, 30, 100, "%", "motor", "Largest duty the autopilot applies.",
+                   convert=PERCENT),
+)
+
+
 @dataclass(frozen=True, slots=True)
 class FollowerConfig:
-    cruise_speed_mps: float = 0.75
-    full_speed_mps: float = 0.94  # speed at 100 % duty on flat ground (the rover's calibration)
-    wp_radius_m: float = 2.0
+    """Our follower's tuning. Each field a parameter feeds declares it here (``companion.param_decl``):
+    ``companion.params`` builds the table, the docs and the mapping from these declarations."""
+
+    cruise_speed_mps: float = field(default=0.75, metadata=params(
+        Param("CRUISE_SPEED", REAL32, 0.1, 10.0, "m/s", "mission",
+              "Target speed in AUTO, RTL and GUIDED when WP_SPEED is 0 and the mission sets none "
+              "(a mission's cruise speed or DO_CHANGE_SPEED takes precedence)."),
+        Param("WP_SPEED", REAL32, 0.0, 10.0, "m/s", "mission", "Waypoint speed default; 0 means use CRUISE_SPEED."),
+        to_field=_cruise_speed_mps, to_params=lambda speed_mps: (float(speed_mps), 0.0)))
+    # speed at 100 % duty on flat ground (the rover's calibration)
+    full_speed_mps: float = field(default=0.94, metadata=param(
+        "MOT_FULL_SPEED", REAL32, 0.1, 20.0, "m/s", "motor",
+        "Speed at 100 % duty on flat ground (the rover's calibration): converts target speeds to duty."))
+    wp_radius_m: float = field(default=2.0, metadata=param(
+        "WP_RADIUS", REAL32, 0.0, 100.0, "m", "mission",
+        "Acceptance radius of a waypoint a mission item gives none for (item param2 = 0). Passing the "
+        "line through the waypoint perpendicular to the leg also counts as arriving."))
     start_pos_sigma_m: float = 0.35  # wait for the estimate to settle this far before driving off
-    pivot_angle_deg: float = 60.0
+    pivot_angle_deg: float = field(default=60.0, metadata=param(
+        "WP_PIVOT_ANGLE", INT16, 0, 360, "deg", "mission",
+        "At a corner sharper than this the rover stops on the waypoint and turns on the spot; "
+        "0 disables pivot turns (every corner is driven through).", convert=_PIVOT_ANGLE))
     xtrack_gains: PidGains = field(
         default_factory=lambda: PidGains(kp=0.45, ki=0.03, kd=1.1, integral_limit=0.1, output_limit=0.6,
-                                         integral_band=1.0)
+                                         integral_band=1.0),
+        metadata=_XTRK_GAINS,
     )
-    corner_turn_rate_dps: float = 25.0  # turn rate a drive-through corner is planned for
-    max_approach_angle_deg: float = 40.0
-    max_gain_schedule: float = 3.0  # cross-track term never asks for a steeper approach to the line
-    limits: MixerLimits = field(default_factory=MixerLimits)
-    brake_decel_mps2: float = 0.25
-    stop_lead_s: float = 0.3  # how long the rover keeps rolling after neutral (motor lag)
-    settle_speed_mps: float = 0.05
-    settle_timeout_s: float = 2.0
-    pivot_gain_per_deg: float = 0.012
-    pivot_max_duty: float = 0.5
-    pivot_min_duty: float = 0.22
-    pivot_done_deg: float = 3.0
-    pivot_lead_s: float = 0.3
+    # turn rate a drive-through corner is planned for
+    corner_turn_rate_dps: float = field(default=25.0, metadata=param(
+        "CORNER_RATE", REAL32, 1.0, 180.0, "deg/s", "mission",
+        "Turn rate a drive-through corner is planned for: sets how early the turn onto the next leg "
+        "starts (the tangent length of that arc)."))
+    max_approach_angle_deg: float = field(default=40.0, metadata=param(
+        "XTRK_APPR_ANG", REAL32, 1.0, 90.0, "deg", "xtrack",
+        "Far from the line, the rover approaches it at no more than this angle."))
+    # the cross-track term never asks for a steeper approach to the line
+    max_gain_schedule: float = field(default=3.0, metadata=param(
+        "XTRK_SCHED_MAX", REAL32, 1.0, 10.0, "", "xtrack",
+        "Largest factor the cross-track gains are scaled up by when the rover is slower than "
+        "CRUISE_SPEED (for example braking for a stop)."))
+    limits: MixerLimits = field(default_factory=MixerLimits, metadata=_MOTOR_LIMITS)
+    brake_decel_mps2: float = field(default=0.25, metadata=param(
+        "BRAKE_DECEL", REAL32, 0.01, 5.0, "m/s/s", "motor",
+        "Deceleration the speed profile plans for when slowing for a stop or a corner."))
+    # how long the rover keeps rolling after neutral (motor lag)
+    stop_lead_s: float = field(default=0.3, metadata=param(
+        "STOP_LEAD", REAL32, 0.0, 5.0, "s", "motor",
+        "How long the rover keeps rolling after the motors go neutral; a stop waypoint is declared "
+        "reached this long before the rover gets there."))
+    settle_speed_mps: float = field(default=0.05, metadata=param(
+        "SETTLE_SPEED", REAL32, 0.0, 1.0, "m/s", "motor",
+        "Below this speed (and turning slower than 5 deg/s) a stopped rover counts as standing still."))
+    settle_timeout_s: float = field(default=2.0, metadata=param(
+        "SETTLE_TIMEOUT", REAL32, 0.0, 30.0, "s", "motor",
+        "Longest wait for the rover to stand still on a stop waypoint before it carries on."))
+    pivot_gain_per_deg: float = field(default=0.012, metadata=param(
+        "PIVOT_P", REAL32, 0.0, 0.2, "duty/deg", "pivot", "Pivot turn duty per degree of heading error."))
+    pivot_max_duty: float = field(default=0.5, metadata=param(
+        "PIVOT_DUTY_MAX", REAL32, 0.0, 1.0, "duty", "pivot", "Largest duty of a pivot turn."))
+    pivot_min_duty: float = field(default=0.22, metadata=param(
+        "PIVOT_DUTY_MIN", REAL32, 0.0, 1.0, "duty", "pivot",
+        "Smallest duty of a pivot turn (turning on the spot needs more than driving)."))
+    pivot_done_deg: float = field(default=3.0, metadata=param(
+        "PIVOT_DONE_ANG", REAL32, 0.1, 45.0, "deg", "pivot",
+        "A pivot turn ends when the heading is this close to the next leg's bearing."))
+    pivot_lead_s: float = field(default=0.3, metadata=param(
+        "PIVOT_LEAD", REAL32, 0.0, 5.0, "s", "pivot",
+        "A pivot turn ends early by what the rover still turns in this time (its turn-rate lag)."))
+
+
+#: The config fields ``build_legs`` bakes into the legs: a change to one rebuilds the legs.
+LEG_CONFIG_FIELDS = ("cruise_speed_mps", "wp_radius_m", "pivot_angle_deg")
 
 
 class Mode(enum.Enum):
