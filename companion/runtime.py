@@ -50,6 +50,7 @@ from companion.params import (
     follower_config_from,
 )
 from companion.safety import BaseAction, BaseKillSource
+from companion.status_light import status_light
 from companion.vehicle import BaseState, Vehicle
 
 log = logging.getLogger(__name__)
@@ -376,6 +377,7 @@ class Runtime:
                           kill_source=status.kill_source_kind if status else BaseKillSource.NONE)
         self.vehicle.on_base(state, now)
         out = self.vehicle.step(now)
+        self.base_link.set_led(status_light(self.vehicle.mode, out.armed, self.vehicle.mission_finished))
         left = int(round(out.command.left * 1000))
         right = int(round(out.command.right * 1000))
         self.base_link.set_motors(left, right, armed=out.armed)

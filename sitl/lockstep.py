@@ -51,6 +51,7 @@ GPS_MODEL_NAMES = ("neo6m", "neo6m-sbas", "rtk", "perfect")
 STEP_S = 0.05
 SAMPLE_EVERY = 4  # score and record at 5 Hz
 REST_WAIT_S = 10.0  # after the end, how long to wait for the rover to stand still
+SETTLE_REPORT_S = 1.0  # and at least this long, so the base and the ground station have reported the end
 
 
 @dataclass(slots=True)
@@ -67,7 +68,9 @@ class Track:
     gps_en: list[tuple[float, float]] = field(default_factory=list)
     legs_en: list[tuple[float, float, float, float]] = field(default_factory=list)
     duty: list[tuple[float, float]] = field(default_factory=list)
-    """(left, right) duty applied to the physics (from the base, or the navigator's with ``direct``)."""
+    """(left, right) duty the base applied to the physics."""
+    led_pattern: list[int | None] = field(default_factory=list)
+    """The status light the base reports (BASE_STATUS led_pattern: BASE_LED_PATTERN values)."""
 
 
 @dataclass(slots=True)
@@ -263,7 +266,8 @@ def run_sim(
             if driving and ended_at is None and not in_auto:
                 end_reason = "completed" if vehicle.mission_finished else _end_reason(vehicle, t)
                 ended_at = t
-            if ended_at is not None and (world.physics.at_rest or t - ended_at > REST_WAIT_S):
+            if ended_at is not None and ((world.physics.at_rest and t - ended_at >= SETTLE_REPORT_S)
+                                         or t - ended_at > REST_WAIT_S):
                 break
             if step % SAMPLE_EVERY:
                 continue
@@ -290,6 +294,8 @@ def run_sim(
                 track.mode.append(nav.mode.value if nav is not None else vehicle.mode.name.lower())
                 track.leg_index.append(nav.leg_index if nav is not None else -1)
                 track.duty.append(world.outputs)
+                status = runtime.base_link.status
+                track.led_pattern.append(status.led_pattern if status is not None else None)
         wall_s = time.perf_counter() - wall0
         base_stats = _base_stats(runtime, bytes_lost, gcs)
         mode_at_end = vehicle.mode.name
@@ -425,5 +431,6 @@ def _base_stats(runtime: Runtime, bytes_lost: int, gcs: LockstepGcs) -> dict:
             "last_seq": status.last_seq,
             "last_seq_sent": link.last_seq_sent,
             "battery_mv": status.battery_mv,
+            "led_pattern": status.led_pattern,
         })
     return out

@@ -131,3 +131,17 @@ def test_bench_figures_do_not_depend_on_the_number_of_workers() -> None:
 
     assert figures(one) == figures(two)
     assert one["workers"] == 1 and two["workers"] == 2 and one["wall_s"] > 0 and two["wall_s"] > 0
+
+
+def test_the_status_light_follows_the_urc_rule() -> None:
+    """Red while driving autonomously, flashing green once the mission is complete (what the base reports)."""
+    from companion.mavlink.base import LedPattern
+
+    result = run_sim(load_mission(bundled_course(SQUARE)), seed=CLEAR_SEED)
+    report, track = result.report, result.track
+    assert report["reached"]
+    started = report["mission_started_at_s"]
+    driving = [p for t, p, mode in zip(track.t_s, track.led_pattern, track.mode, strict=True)
+               if t > started + 2.0 and mode == "drive"]
+    assert driving and all(p == LedPattern.AUTONOMOUS for p in driving)
+    assert report["base_stats"]["led_pattern"] == LedPattern.ARRIVED
