@@ -285,9 +285,13 @@ def encode_param_value(defn: ParamDef, value: float) -> float:
 
 def decode_param_value(defn: ParamDef, wire_value: float) -> float:
     """A received C-cast ``param_value`` as the value to check: integers as whole numbers, reals as
-    the shortest decimal of the float32 (so 0.45 stays 0.45, not 0.44999998807907104)."""
+    the shortest decimal of the float32 (so 0.45 stays 0.45, not 0.44999998807907104), and a bound of the
+    range as the bound itself (COMPASS_DEC's pi reaches us as float32 3.1415927, above the double pi)."""
     if defn.is_integer or not math.isfinite(wire_value):
         return float(wire_value)
+    for bound in (defn.min_value, defn.max_value):
+        if np.float32(wire_value) == np.float32(bound):
+            return bound
     return _shortest_float32(wire_value)
 
 

@@ -175,6 +175,14 @@ def test_float32_values_keep_the_decimal_a_person_typed():
     assert decode_param_value(d, received) == 0.45
 
 
+@pytest.mark.parametrize("bound", [math.pi, -math.pi])
+def test_a_range_bound_sent_as_float32_is_accepted(bound: float, wire: Wire):
+    """COMPASS_DEC's range is +-pi; pi as a float32 (3.1415927) is above the double pi and was refused."""
+    service = ParamService(Params())
+    out = service.handle(wire.up(param_set("COMPASS_DEC", bound)), 0.0)
+    assert out.changes and service.params["COMPASS_DEC"] == bound and not out.texts
+
+
 def test_docs_table_is_current():
     assert markdown_table() in DOCS.read_text(encoding="utf-8"), "regenerate docs/parameters.md's table"
 
