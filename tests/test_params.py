@@ -127,6 +127,33 @@ def test_every_follower_and_estimator_field_has_a_parameter():
     assert LEG_PARAMS <= FOLLOWER_PARAMS
 
 
+def test_each_config_field_declares_its_parameter_beside_it():
+    """The table is built from the configs' field declarations: every estimator field has a parameter, every
+    follower field but the start settle threshold; each parameter is declared once."""
+    import dataclasses as dc
+
+    from companion.param_decl import declared_fields
+
+    assert {f.name for f in dc.fields(EstimatorConfig)} == {p[0] for p, _ in declared_fields(EstimatorConfig)}
+    assert {f.name for f in dc.fields(FollowerConfig)} - {p[0] for p, _ in declared_fields(FollowerConfig)} == {
+        "start_pos_sigma_m"}
+    assert [p for p, _ in declared_fields(FollowerConfig) if len(p) == 2][:2] == [("xtrack_gains", "kp"),
+                                                                                  ("xtrack_gains", "ki")]
+    declared = [p.name for t in (FollowerConfig, EstimatorConfig) for _, d in declared_fields(t) for p in d.params]
+    assert len(declared) == len(set(declared)) == len(FOLLOWER_PARAMS | ESTIMATOR_PARAMS)
+
+
+def test_the_index_order_must_name_every_declaration_once():
+    from companion.params import _ordered_defs
+
+    a, b = PARAM_DEFS[:2]
+    assert _ordered_defs((a, b), (b.name, a.name)) == (b, a)
+    for declared, order in (((a, b), (a.name,)), ((a,), (a.name, b.name)), ((a, a), (a.name,)),
+                            ((a, b), (a.name, b.name, a.name))):
+        with pytest.raises(RuntimeError):
+            _ordered_defs(declared, order)
+
+
 def test_wp_speed_overrides_cruise_speed_and_zero_pivot_angle_disables_pivots():
     assert follower_config_from(Params(values={"WP_SPEED": 0.5})).cruise_speed_mps == 0.5
     assert follower_config_from(Params(values={"CRUISE_SPEED": 0.6})).cruise_speed_mps == 0.6
