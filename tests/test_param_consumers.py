@@ -287,3 +287,14 @@ def test_a_directly_read_parameter_changes_what_the_vehicle_does(name: str) -> N
     before = scenario({**settings, name: default})
     after = scenario({**settings, name: other})
     assert before != after, f"{name} {default} -> {other}: {before} both times"
+
+
+def test_leg_fields_are_the_config_fields_build_legs_reads() -> None:
+    """LEG_PARAMS (what a leg bakes in) comes from LEG_CONFIG_FIELDS: keep that list what build_legs reads."""
+    from companion.nav import follower
+
+    tree = ast.parse(Path(follower.__file__).read_text(encoding="utf-8"))
+    (fn,) = (n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "build_legs")
+    read = {n.attr for n in ast.walk(fn) if isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name)
+            and n.value.id == "config"}
+    assert read == set(follower.LEG_CONFIG_FIELDS)
