@@ -199,6 +199,8 @@ class Runtime:
         self.gps_transport = links.gps
         self.compass_transport = links.compass
         self.base_transport = links.base
+        if sim_clock is not None:  # the world waits until we have read what it wrote (companion.io.simclock)
+            sim_clock.watch_lines(gps=self.gps_transport, compass=self.compass_transport, base=self.base_transport)
         self.transports = [link.transport for link in self.gcs_links] + [self.gps_transport, self.base_transport]
         if self.compass_transport is not None:
             self.transports.append(self.compass_transport)

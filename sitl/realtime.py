@@ -35,7 +35,6 @@ from companion.io.simclock import SharedSimClock
 from companion.io.transports import open_transport
 from companion.mission.plan_files import load_mission
 from companion.mission.store import MissionStore
-from companion.runtime import DEFAULT_GCS_URL, default_state_dir
 from sitl.base_models import BASE_CHOICES, SimavrBase
 from sitl.radio import RadioLink, parse_radio_spec
 from sitl.world import World, make_pty, run_world_realtime
@@ -128,8 +127,13 @@ def run_sitl(
     ready_file: str | None = None,
     base: str = "sim",
 ) -> int:
-    gcs_urls = gcs_urls or [DEFAULT_GCS_URL]
-    state = Path(state_dir) if state_dir else default_state_dir() / "sitl"
+    if not gcs_urls or not state_dir:
+        # Only for the defaults: companion.runtime brings the estimator's filterpy and scipy, seconds of
+        # imports that this process (the world) does not need and that would delay the companion's start.
+        from companion.runtime import DEFAULT_GCS_URL, default_state_dir
+        gcs_urls = gcs_urls or [DEFAULT_GCS_URL]
+        state_dir = state_dir or default_state_dir() / "sitl"
+    state = Path(state_dir)
     state.mkdir(parents=True, exist_ok=True)
     radio = None
     if radio_spec:

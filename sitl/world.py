@@ -12,9 +12,9 @@ speed-up and pumps its bytes to and from given file descriptors (pty masters fro
 it creates nothing itself). The companion opens the pty slaves as it opens /dev/ttyACM0 on the
 rover. It sleeps in ``select`` between steps, so bytes from the companion are taken as they come.
 
-Clock note: the base's 500 ms watchdog runs in simulated time. A companion sending motor
-commands at 25 Hz of wall time keeps it fed only up to a speed-up of about 10; faster runs need
-the companion's clock scaled by the same speed-up.
+Clock note: the base's 500 ms watchdog runs in simulated time. In ``rover-companion sitl`` the
+companion runs on the world's time through a shared clock (``companion.io.simclock``), and the
+world waits for a companion that has not processed its time or read its bytes.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Protocol
 
-from companion.io.simclock import SharedSimClock
+from companion.io.simclock import LINES, SharedSimClock
 from companion.nav.geo import LocalFrame
 from sitl.base_models import SteppedBase
 from sitl.base_standin import BaseStandin
@@ -293,7 +293,8 @@ class RealtimeStats:
     """Bytes the pty did not take (nobody reading), per stream."""
     base_bytes_in: int = 0
     companion_waits: int = 0
-    """Passes in which the world waited for the companion to catch up (shared clock only)."""
+    """Passes in which the world waited for the companion to catch up (shared clock only): for its
+    time, or for it to read what the world wrote."""
 
 
 def _write(fd: int, data: bytes) -> int:
@@ -327,8 +328,9 @@ def run_world_realtime(
     same fd as ``gps_fd`` mixes both on one line), ``base_fd`` carries the base's MAVLink both
     ways. Runs until ``stop_event.is_set()`` or ``max_sim_s`` of simulated time; returns stats.
     The descriptors are set non-blocking and are not closed. With ``shared_clock`` the world
-    publishes its time after every step (the companion's clock) and waits while it is more than
-    ``MAX_WORLD_LEAD_S`` ahead of the time the companion has processed up to.
+    publishes its time and the bytes written per line after every step (the companion's clock)
+    and waits while it is more than ``MAX_WORLD_LEAD_S`` ahead of the time the companion has
+    processed up to, or of a byte the companion has not read yet (``companion.io.simclock``).
     """
     if not (speedup > 0.0 and math.isfinite(speedup)):
         raise ValueError(f"speedup must be positive: {speedup}")
@@ -348,6 +350,10 @@ def run_world_realtime(
         ("compass", compass_fd, world.compass_bytes),
         ("base", base_fd, world.base_bytes),
     ]
+    # The streams on each of the companion's serial lines (LINES): the compass may share the GPS's.
+    lines = [("gps", "compass") if compass_fd == gps_fd else ("gps",), () if compass_fd == gps_fd else ("compass",),
+             ("base",)]
+    assert len(lines) == len(LINES)
     wall0 = now()
     sim0 = world.t_s
     steps0 = world.steps
@@ -380,8 +386,6 @@ def run_world_realtime(
             if not base_open:
                 base_open = read_base()
             world.step(step_s)
-            if shared_clock is not None:
-                shared_clock.set_world_time_s(world.t_s)
             n += 1
             for name, fd, take in outputs:
                 data = take()
@@ -389,6 +393,9 @@ def run_world_realtime(
                     sent = _write(fd, data)
                     stats.bytes_out[name] += sent
                     stats.dropped_bytes[name] += len(data) - sent
+            if shared_clock is not None:
+                # After the bytes: the companion's clock never shows a time whose bytes were not yet written.
+                shared_clock.set_world_time_s(world.t_s, [sum(stats.bytes_out[n] for n in names) for names in lines])
         stats.max_lag_s = max(stats.max_lag_s, target_sim_s - world.t_s)
         next_wall_s = wall0 + (world.t_s + step_s - sim0) / speedup
         wait_s = min(MAX_WAIT_S, max(0.0, next_wall_s - now()))

@@ -4,11 +4,19 @@ In ``rover-companion sitl`` the world and the companion are separate processes. 
 own clock (the wall clock times the speed-up), a process the operating system leaves waiting for
 0.1 s of wall time would, at a speed-up of 5, miss half a second of the other's time: the base
 link's 0.5 s status timeout trips, the base's watchdog stops the motors, and a mission that
-would have run on the rover fails in the simulator. So the two share one clock through a
-16-byte memory-mapped file: the world writes its simulated time after every step and the
-companion reads it as its clock; the companion writes back the time it has processed up to, and
-the world waits while it is more than ``MAX_WORLD_LEAD_S`` ahead. Neither can then starve the
-other of time, and on an idle machine nothing changes.
+would have run on the rover fails in the simulator. So the two share one clock through a small
+memory-mapped file: the world writes its simulated time after every step and the companion reads
+it as its clock; the companion writes back the time it has processed up to, and the world waits
+while it is more than ``MAX_WORLD_LEAD_S`` ahead.
+
+Time alone is not enough. A byte the world writes to a pty is not readable by the companion when
+``write`` returns: the kernel moves it to the reader's side later, from a worker thread, which a
+busy machine may run milliseconds late, while a world catching up runs 0.5 s of simulated time in
+a millisecond or two. The companion's clock then passes base statuses it cannot see yet, and its
+0.5 s base-link timeout trips with the link healthy. So the file also carries, per serial line
+(``LINES``), the bytes the world has written and the bytes the companion has read, and the world
+also waits while a byte it wrote more than ``MAX_WORLD_LEAD_S`` ago has not been read. Neither
+process can then starve the other of time or of data, and on an idle machine nothing changes.
 
 Only the SITL uses this (``rover-companion run --sim-clock FILE``); on the rover the companion's
 clock is the monotonic clock.
@@ -20,28 +28,52 @@ import math
 import mmap
 import os
 import struct
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Protocol
 
-__all__ = ["MAX_WORLD_LEAD_S", "SharedSimClock"]
+__all__ = ["LINES", "LINE_STALL_S", "MAX_WORLD_LEAD_S", "NOT_WATCHED", "SharedSimClock"]
 
 MAX_WORLD_LEAD_S = 0.2  # below the 0.5 s base watchdog and status timeout, above a 50 ms control cycle
-_FMT = "<dd"  # world time, companion time (s); NaN = not yet / no longer there
+LINES = ("gps", "compass", "base")  # the serial lines from the world to the companion, in slot order
+LINE_STALL_S = 1.0
+"""Wall seconds the world waits for bytes the companion never reads (its port was reopened and lost
+them) before it counts them lost and goes on; the kernel delivers within milliseconds otherwise."""
+NOT_WATCHED = -1  # a line's read count while the companion does not read it (the world does not wait for it)
+_FMT = "<dd3q3q"  # world time, companion time (s; NaN = not yet / no longer there), written, read
 _SIZE = struct.calcsize(_FMT)
 _WORLD = 0
 _COMPANION = 8
+_WRITTEN = 16
+_READ = _WRITTEN + 8 * len(LINES)
+
+
+class ByteCounter(Protocol):
+    """What the companion's transports give the clock: the bytes read so far."""
+
+    @property
+    def bytes_in(self) -> int: ...
 
 
 class SharedSimClock:
-    """Two float64 slots in a memory-mapped file: the world's time and the companion's.
+    """Time and per-line byte counts in a memory-mapped file, one writer per slot.
+
+    The world calls ``set_world_time_s`` (with the bytes it has written per line) and asks
+    ``world_may_step``; the companion reads ``world_time_s`` as its clock, names its serial lines'
+    transports once (``watch_lines``) and calls ``set_companion_time_s`` after each pass.
 
     :param path: the file; ``create=True`` makes it (world time 0, companion absent).
+    :param wall_clock: the world's wall clock, for ``LINE_STALL_S`` only.
     """
 
-    def __init__(self, path: str | os.PathLike[str], create: bool = False) -> None:
+    def __init__(self, path: str | os.PathLike[str], create: bool = False,
+                 wall_clock: Callable[[], float] = time.monotonic) -> None:
         self.path = Path(path)
         if create:
             tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
-            tmp.write_bytes(struct.pack(_FMT, 0.0, math.nan))
+            tmp.write_bytes(struct.pack(_FMT, 0.0, math.nan, *([0] * len(LINES)), *([NOT_WATCHED] * len(LINES))))
             os.replace(tmp, self.path)
         fd = os.open(self.path, os.O_RDWR)
         try:
@@ -50,33 +82,114 @@ class SharedSimClock:
             self._map = mmap.mmap(fd, _SIZE)
         finally:
             os.close(fd)
+        self._wall_clock = wall_clock
+        self._watched: list[ByteCounter | None] = [None] * len(LINES)
+        # World side: (time, bytes written per line) of recent steps, the bytes of each line that
+        # will never be read (written before the companion opened its port), since when it waits.
+        self._history: deque[tuple[float, tuple[int, ...]]] = deque()
+        self._written: tuple[int, ...] = (0,) * len(LINES)
+        self._never_read: list[int] | None = None
+        self._stalled_since: float | None = None
+        self.lost_bytes = 0
+        """Bytes the world stopped waiting for after ``LINE_STALL_S`` (world side)."""
 
-    def _read(self, offset: int) -> float:
+    def _read(self, fmt: str, offset: int) -> float:
         # One writer per slot; a read racing a write is retried until two reads agree.
-        value = struct.unpack_from("<d", self._map, offset)[0]
+        value = struct.unpack_from(fmt, self._map, offset)[0]
         while True:
-            again = struct.unpack_from("<d", self._map, offset)[0]
-            if again == value or (math.isnan(again) and math.isnan(value)):
+            again = struct.unpack_from(fmt, self._map, offset)[0]
+            if again == value or (isinstance(value, float) and math.isnan(again) and math.isnan(value)):
                 return again
             value = again
 
+    # ---- the world's side ----
     def world_time_s(self) -> float:
-        return self._read(_WORLD)
+        return self._read("<d", _WORLD)
 
-    def set_world_time_s(self, t_s: float) -> None:
+    def set_world_time_s(self, t_s: float, written: Sequence[int] | None = None) -> None:
+        """Publish the world's time; ``written``: bytes written so far per line (``LINES`` order),
+        all of them already handed to the ptys."""
+        if written is not None:
+            self._written = tuple(written)
+            for i, n in enumerate(self._written):
+                struct.pack_into("<q", self._map, _WRITTEN + 8 * i, n)
+            history = self._history
+            history.append((t_s, self._written))
+            while len(history) > 1 and history[1][0] <= t_s - MAX_WORLD_LEAD_S:
+                history.popleft()
         struct.pack_into("<d", self._map, _WORLD, t_s)
 
-    def companion_time_s(self) -> float:
-        """The time the companion has processed up to; NaN while no companion is attached."""
-        return self._read(_COMPANION)
+    def written_bytes(self) -> tuple[int, ...]:
+        return tuple(int(self._read("<q", _WRITTEN + 8 * i)) for i in range(len(LINES)))
 
-    def set_companion_time_s(self, t_s: float) -> None:
-        struct.pack_into("<d", self._map, _COMPANION, t_s)
+    def read_bytes(self) -> tuple[int, ...]:
+        """Bytes the companion has read per line (``LINES`` order; ``NOT_WATCHED`` for a line it does not read)."""
+        return tuple(int(self._read("<q", _READ + 8 * i)) for i in range(len(LINES)))
 
     def world_may_step(self, world_t_s: float) -> bool:
-        """False while the world is more than MAX_WORLD_LEAD_S ahead of an attached companion."""
+        """False while the world is more than MAX_WORLD_LEAD_S ahead of an attached companion, or
+        a byte written more than MAX_WORLD_LEAD_S ago has not been read by it."""
         companion = self.companion_time_s()
-        return math.isnan(companion) or world_t_s - companion <= MAX_WORLD_LEAD_S
+        if math.isnan(companion):
+            self._never_read = None  # (re)attaching: counted afresh
+            self._stalled_since = None
+            return True
+        if world_t_s - companion > MAX_WORLD_LEAD_S:
+            self._stalled_since = None  # waiting for the companion's time, not for bytes
+            return False
+        return self._lines_read_up_to(world_t_s - MAX_WORLD_LEAD_S)
+
+    def _lines_read_up_to(self, t_s: float) -> bool:
+        read = self.read_bytes()
+        unread = [0 if r == NOT_WATCHED else w - r for w, r in zip(self._written, read, strict=True)]
+        # Bytes the companion can never read (written before it opened its port, or flushed by the
+        # open): the fewest ever unread since it attached. Only an overestimate, for a moment.
+        if self._never_read is None:
+            self._never_read = unread
+        else:
+            self._never_read = [min(a, b) for a, b in zip(self._never_read, unread, strict=True)]
+        old = self._written_at(t_s)
+        late = [i for i, (u, n, w) in enumerate(zip(unread, self._never_read, self._written, strict=True))
+                if u - n > w - old[i]]
+        if not late:
+            self._stalled_since = None
+            return True
+        now = self._wall_clock()
+        if self._stalled_since is None:
+            self._stalled_since = now
+        elif now - self._stalled_since > LINE_STALL_S:
+            for i in late:
+                self.lost_bytes += unread[i] - self._never_read[i]
+                self._never_read[i] = unread[i]
+            self._stalled_since = None
+            return True
+        return False
+
+    def _written_at(self, t_s: float) -> tuple[int, ...]:
+        """Bytes written per line by world time ``t_s`` (the oldest kept step if earlier)."""
+        best = self._history[0][1] if self._history else self._written
+        for step_t_s, written in self._history:
+            if step_t_s > t_s:
+                break
+            best = written
+        return best
+
+    # ---- the companion's side ----
+    def companion_time_s(self) -> float:
+        """The time the companion has processed up to; NaN while no companion is attached."""
+        return self._read("<d", _COMPANION)
+
+    def watch_lines(self, **transports: ByteCounter | None) -> None:
+        """The companion's transports of the world's serial lines, by name (``gps``, ``compass``, ``base``)."""
+        for name, transport in transports.items():
+            self._watched[LINES.index(name)] = transport
+
+    def set_companion_time_s(self, t_s: float) -> None:
+        """Processed up to ``t_s`` (NaN: detached), having read what the watched transports counted."""
+        for i, transport in enumerate(self._watched):
+            if transport is not None:
+                struct.pack_into("<q", self._map, _READ + 8 * i, transport.bytes_in)
+        struct.pack_into("<d", self._map, _COMPANION, t_s)
 
     def close(self) -> None:
         self._map.close()
