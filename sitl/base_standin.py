@@ -26,6 +26,9 @@ from __future__ import annotations
 from typing import Any
 
 from companion.mavlink.base_dialect import BASE_COMPONENT_ID, BASE_SYSTEM_ID, dialect
+from companion.mavlink.fastparse import fast_pack, fast_parser
+
+_FastMAVLink = fast_parser(dialect)  # pymavlink's codec with a fast path for whole frames
 
 __all__ = [
     "FIRMWARE_VERSION",
@@ -242,7 +245,7 @@ class BaseStandin:
         self.component_id = component_id
         self.reset_cause = reset_cause
         self.logic = BaseLogic(0)
-        self._mav = dialect.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._mav = _FastMAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
         self._schedule_started = False
         self._next_heartbeat_ms = 0
@@ -359,7 +362,7 @@ class BaseStandin:
         msg = dialect.MAVLink_heartbeat_message(
             dialect.MAV_TYPE_GENERIC, dialect.MAV_AUTOPILOT_INVALID, base_mode, flags, state, 3
         )
-        return bytes(msg.pack(self._mav))
+        return fast_pack(self._mav, msg)
 
     def _status(self, now_ms: int) -> bytes:
         logic = self.logic
@@ -381,7 +384,7 @@ class BaseStandin:
             logic.led_pattern,
             self.reset_cause,
         )
-        return bytes(msg.pack(self._mav))
+        return fast_pack(self._mav, msg)
 
     @property
     def outputs(self) -> tuple[float, float]:

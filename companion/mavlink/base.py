@@ -35,6 +35,7 @@ from companion.mavlink.base_dialect import (
     WATCHDOG_TIMEOUT_S,
     dialect,
 )
+from companion.mavlink.fastparse import fast_pack, fast_parser
 from companion.safety import BaseKillSource
 
 __all__ = [
@@ -47,6 +48,7 @@ __all__ = [
     "SerialBaseDriver",
 ]
 
+_FastMAVLink = fast_parser(dialect)  # pymavlink's codec with a fast path for whole frames
 MIN_SEND_RATE_HZ = 20.0
 DEFAULT_SEND_RATE_HZ = 25.0
 DEFAULT_STATUS_TIMEOUT_S = 0.5
@@ -288,7 +290,7 @@ class BaseLink:
         return events
 
     def _new_codec(self) -> Any:
-        mav = dialect.MAVLink(None, srcSystem=self.system_id, srcComponent=self._component_id)
+        mav = _FastMAVLink(None, srcSystem=self.system_id, srcComponent=self._component_id)
         mav.robust_parsing = True  # bad frames become BAD_DATA, not exceptions
         return mav
 
@@ -371,7 +373,7 @@ class BaseLink:
         return self._next_command_s
 
     def _pack(self, msg: Any) -> bytes:
-        return bytes(msg.pack(self._mav))
+        return fast_pack(self._mav, msg)
 
     # ---- state ----
     @property

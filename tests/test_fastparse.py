@@ -1,0 +1,124 @@
+"""The base link's fast parser gives what pymavlink's own parser gives, for good, mutated and random bytes."""
+
+from __future__ import annotations
+
+import os
+import random
+
+import pytest
+from companion.mavlink.base_dialect import dialect
+from companion.mavlink.fastparse import fast_pack, fast_parser, x25_crc
+
+FastMAVLink = fast_parser(dialect)
+
+
+def _slow_crc(data: bytes) -> int:
+    crc = 0xFFFF
+    for b in data:
+        tmp = b ^ (crc & 0xFF)
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = (crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)
+    return crc & 0xFFFF
+
+
+def test_crc_is_mavlinks_x25() -> None:
+    rng = random.Random(1)
+    for _ in range(500):
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 90)))
+        assert x25_crc(data) == _slow_crc(data)
+        assert x25_crc(data) == dialect.x25crc(data).crc
+
+
+def _frames(rng: random.Random, n: int) -> list[bytes]:
+    """A companion's and a base's traffic: motor commands, kills, LEDs, statuses, heartbeats."""
+    companion = dialect.MAVLink(None, srcSystem=1, srcComponent=191)
+    base = dialect.MAVLink(None, srcSystem=1, srcComponent=158)
+    out = []
+    for k in range(n):
+        kind = rng.randrange(5)
+        if kind == 0:
+            msg = dialect.MAVLink_base_motor_command_message(1, 158, rng.randint(-1000, 1000), rng.randint(-1000, 1000),
+                                                            k & 0xFFFF, rng.randint(0, 1))
+            out.append(bytes(msg.pack(companion)))
+        elif kind == 1:
+            out.append(bytes(dialect.MAVLink_base_kill_message(1, 158).pack(companion)))
+        elif kind == 2:
+            out.append(bytes(dialect.MAVLink_heartbeat_message(18, 8, 0, rng.randrange(16), 4, 3).pack(base)))
+        elif kind == 3:
+            out.append(bytes(dialect.MAVLink_base_led_message(1, 158, rng.randrange(4)).pack(companion)))
+        else:
+            out.append(bytes(dialect.MAVLink_base_status_message(
+                *[rng.randrange(0, 200) for _ in dialect.MAVLink_base_status_message.fieldnames]).pack(base)))
+    return out
+
+
+def _parse_all(parser: dialect.MAVLink, chunks: list[bytes]) -> list[tuple]:
+    got = []
+    for chunk in chunks:
+        for m in parser.parse_buffer(chunk) or []:
+            if m.get_type() == "BAD_DATA":
+                got.append(("BAD", bytes(m.data), m.reason))
+            else:
+                got.append((m.get_type(), m.get_srcSystem(), m.get_srcComponent(), m.get_seq(),
+                            tuple(getattr(m, f) for f in m.fieldnames), bytes(m.get_msgbuf())))
+    return got
+
+
+def _chunked(data: bytes, rng: random.Random) -> list[bytes]:
+    chunks, i = [], 0
+    while i < len(data):
+        n = rng.choice((1, 3, 12, 40, 200, 1000))
+        chunks.append(data[i:i + n])
+        i += n
+    return chunks
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_same_messages_as_pymavlink(seed: int) -> None:
+    rng = random.Random(seed)
+    frames = _frames(rng, 60)
+    data = bytearray(b"".join(frames))
+    if seed % 3 == 1:  # mutate: flipped bits, cut frames, garbage between frames
+        for _ in range(20):
+            data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
+    elif seed % 3 == 2:
+        data = bytearray(os.urandom(50)) + data[: len(data) // 2] + os.urandom(30) + data[len(data) // 2 + 7:]
+    chunks = _chunked(bytes(data), rng)
+    slow = dialect.MAVLink(None)
+    slow.robust_parsing = True
+    fast = FastMAVLink(None)
+    fast.robust_parsing = True
+    assert _parse_all(fast, chunks) == _parse_all(slow, chunks)
+    assert fast.total_packets_received == slow.total_packets_received
+
+
+def test_random_bytes_never_raise_and_match() -> None:
+    rng = random.Random(99)
+    for _ in range(50):
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 400)))
+        if rng.random() < 0.5:
+            data = b"\xfd" + data
+        slow = dialect.MAVLink(None)
+        slow.robust_parsing = True
+        fast = FastMAVLink(None)
+        fast.robust_parsing = True
+        chunks = _chunked(data, rng)
+        assert _parse_all(fast, chunks) == _parse_all(slow, chunks)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_fast_pack_gives_pymavlinks_frames(seed: int) -> None:
+    rng = random.Random(seed)
+    mav = dialect.MAVLink(None, srcSystem=1, srcComponent=191)
+    mav.seq = rng.randrange(256)
+    for _ in range(50):
+        msg = rng.choice([
+            dialect.MAVLink_base_motor_command_message(1, 158, rng.randint(-1000, 1000), rng.randint(-1000, 1000),
+                                                       rng.randrange(65536), rng.randint(0, 1)),
+            dialect.MAVLink_base_kill_message(1, 158),
+            dialect.MAVLink_base_led_message(1, 158, rng.randrange(4)),
+            dialect.MAVLink_heartbeat_message(18, 8, 0, rng.randrange(16), 4, 3),
+            dialect.MAVLink_base_status_message(*[rng.randrange(0, 200) for _ in range(16)]),
+            dialect.MAVLink_base_status_message(*([0] * 16)),
+        ])
+        assert fast_pack(mav, msg) == bytes(msg.pack(mav))
