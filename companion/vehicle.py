@@ -15,11 +15,32 @@ and thrown away when it ends. A geofence, when enabled, is checked in every step
 from __future__ import annotations
 
 import dataclasses
-import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from companion.commander import (
+    ACCEPTED,
+    DENIED,
+    DRIVING_MODES,
+    FAILED,
+    TEMPORARILY_REJECTED,
+    UNSUPPORTED,
+    ArmState,
+    ArmTrigger,
+    Conditions,
+    FailsafeAction,
+    FailsafeKind,
+    FlightMode,
+    Guard,
+    ModeDecision,
+    ModeReason,
+    ModeTrigger,
+    arm_change,
+    failsafe_mode_change,
+    mode_change,
+    request_trigger,
+)
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.nav.estimator import EstimatorConfig, Pose, PoseEstimator
 from companion.nav.fence import Fence, FenceBreach
@@ -29,12 +50,8 @@ from companion.nav.geo import LocalFrame, haversine_m
 from companion.nav.mixer import MotorCommand
 from companion.safety import BaseAction, BaseKillSource, KillRequest
 
-# MAV_RESULT
-ACCEPTED = 0
-TEMPORARILY_REJECTED = 1
-DENIED = 2
-UNSUPPORTED = 3
-FAILED = 4
+__all__ = ["ACCEPTED", "DENIED", "DRIVING_MODES", "FAILED", "TEMPORARILY_REJECTED", "UNSUPPORTED", "FlightMode",
+           "ModeReason", "Vehicle"]  # the MAV_RESULT codes and modes are the commander's, re-exported
 
 # MAV_SEVERITY
 EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO = 0, 1, 2, 3, 4, 5, 6
@@ -43,19 +60,6 @@ GPS_TIMEOUT_S = 2.0  # GPS healthy (pre-arm, SYS_STATUS): the latest fix valid a
 DEFAULT_FS_TIMEOUT_S = 1.5  # FS_TIMEOUT: no valid fix this long while driving is the GPS-lost failsafe
 BASE_TIMEOUT_S = 1.0
 MANUAL_TIMEOUT_S = 0.5  # teleoperation goes neutral when MANUAL_CONTROL stops arriving
-
-
-class FlightMode(enum.IntEnum):
-    """ArduPilot Rover custom_mode numbers."""
-
-    MANUAL = 0
-    HOLD = 4
-    AUTO = 10
-    RTL = 11
-    GUIDED = 15
-
-
-DRIVING_MODES = (FlightMode.AUTO, FlightMode.RTL, FlightMode.GUIDED)
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,7 +81,23 @@ class CurrentChanged:
 @dataclass(frozen=True, slots=True)
 class ModeChanged:
     mode: FlightMode
-    reason: str
+    reason: ModeReason
+
+
+@dataclass(frozen=True, slots=True)
+class FailsafeTriggered:
+    """A failsafe fired: ``mode`` is the mode it switched to (None: only reported, the mode stays)."""
+
+    kind: FailsafeKind
+    mode: FlightMode | None
+    breach: FenceBreach | None = None  # for FENCE_BREACH: which zone
+
+
+@dataclass(frozen=True, slots=True)
+class FailsafeCleared:
+    """The condition a failsafe watched is gone (the ground station's heartbeat is back)."""
+
+    kind: FailsafeKind
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,8 +127,8 @@ class BaseKillCleared:
     """A BASE_STATUS showed the base's latch released."""
 
 
-VehicleEvent = (StatusText | ItemReached | CurrentChanged | ModeChanged | HomeChanged | KillRequested
-                | BaseKillLatched | BaseKillCleared)
+VehicleEvent = (StatusText | ItemReached | CurrentChanged | ModeChanged | FailsafeTriggered | FailsafeCleared
+                | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared)
 
 
 @dataclass(frozen=True, slots=True)
@@ -150,6 +170,7 @@ class Vehicle:
         self.follower_config = follower_config
         self.estimator_config = estimator_config
         self.mode = FlightMode.HOLD
+        self.mode_reason = ModeReason.START  # why the last mode change happened (the commander's reasons)
         self.armed = False
         self.mission = mission
         self.current_seq = 1
@@ -217,9 +238,7 @@ class Vehicle:
         was = self.base
         self.base = state
         if was.connected and not state.connected:
-            self._say(CRITICAL, "Base link lost: motors stopped by the base watchdog")
-            if self.mode in DRIVING_MODES:
-                self._enter(FlightMode.HOLD, "base link lost")
+            self._failsafe(FailsafeKind.BASE_LINK_LOST, FailsafeAction.HOLD)
         elif state.connected and not was.connected:
             self._say(INFO, "Base link up")
         if state.estop_input and not was.estop_input:
@@ -227,7 +246,7 @@ class Vehicle:
         if state.killed and not was.killed:
             self._events.append(BaseKillLatched(state.kill_source, self.kill_request))
             if self.armed:
-                self.armed = False
+                self._arm_transition(ArmTrigger.BASE_KILLED)
                 self.follower = None
                 self._say(CRITICAL, "Base killed: disarmed")
         elif was.killed and not state.killed and state.connected:
@@ -242,7 +261,7 @@ class Vehicle:
         self._last_gcs_s = now_s
         if self._gcs_failsafe:
             self._gcs_failsafe = False
-            self._say(INFO, "Ground station link regained")
+            self._events.append(FailsafeCleared(FailsafeKind.GCS_LOST))
 
     def set_params(self, params: Mapping[str, float], follower_config: FollowerConfig,
                    estimator_config: EstimatorConfig) -> None:
@@ -305,7 +324,7 @@ class Vehicle:
         self.mission_finished = False
         if self.mode == FlightMode.AUTO and self.armed:
             if mission is None or not self._nav_items(mission):
-                self._enter(FlightMode.HOLD, "mission cleared")
+                self._fire(ModeTrigger.MISSION_CLEARED)
             else:
                 self._start_follower(FlightMode.AUTO)
 
@@ -339,7 +358,7 @@ class Vehicle:
             text = "PreArm: " + ", ".join(problems)
             self._say(CRITICAL, text)
             return Result(DENIED, text, announced=True)
-        self.armed = True
+        self._arm_transition(ArmTrigger.ARM)
         if self.kill_request is not None or self.base.killed:
             # The latch rule (docs/safety.md): only an accepted arm clears the base's kill.
             self.kill_request = None
@@ -357,14 +376,14 @@ class Vehicle:
             return self.kill(KillRequest.EMERGENCY_STOP)
         if not self.armed:
             return Result(ACCEPTED)
-        self.armed = False
+        self._arm_transition(ArmTrigger.DISARM)
         self.follower = None
         self._say(INFO, "Disarmed")
         return Result(ACCEPTED)
 
     def kill(self, request: KillRequest) -> Result:
         """Disarm and latch the base's kill, armed or not (E-stop, DO_FLIGHTTERMINATION)."""
-        self.armed = False
+        self._arm_transition(ArmTrigger.KILL)
         self.follower = None
         self.kill_request = request
         self._base_action = BaseAction.KILL
@@ -381,22 +400,16 @@ class Vehicle:
             mode = FlightMode(custom_mode)
         except ValueError:
             return Result(UNSUPPORTED, f"Mode {custom_mode} is not supported: use MANUAL, HOLD, AUTO, RTL or GUIDED")
-        if mode == self.mode:
+        decision = self._fire(request_trigger(mode))
+        if decision.ok:
             return Result(ACCEPTED)
-        if mode in DRIVING_MODES and self.estimator is None:
-            return Result(TEMPORARILY_REJECTED, f"{mode.name} needs a GPS position")
-        if mode == FlightMode.AUTO and (self.mission is None or not self._nav_items(self.mission)):
-            return Result(DENIED, "AUTO needs a mission with at least one waypoint")
-        if mode == FlightMode.RTL and self.home is None:
-            return Result(DENIED, "RTL needs a home position")
-        self._enter(mode, "requested")
-        return Result(ACCEPTED)
+        return Result(decision.code, _GUARD_TEXTS.get(decision.failed, "{mode} cannot be entered").format(
+            mode=mode.name))
 
     def mission_start(self, now_s: float, first_seq: int = 0) -> Result:
-        if self.mission is None or not self._nav_items(self.mission):
-            return Result(DENIED, "Mission start: no mission with a waypoint")
-        if not self.armed:
-            return Result(DENIED, "Mission start: arm first")
+        decision = mode_change(self.mode, ModeTrigger.MISSION_START, self._conditions())
+        if not decision.ok:
+            return Result(decision.code, "Mission start: " + _MISSION_START_TEXTS.get(decision.failed, "refused"))
         if first_seq > 0:
             self.current_seq = min(first_seq, len(self.mission.items))
         elif self.mission_finished or self.mode != FlightMode.AUTO:
@@ -405,7 +418,7 @@ class Vehicle:
         if self.mode == FlightMode.AUTO:
             self._start_follower(FlightMode.AUTO)
         else:
-            self._enter(FlightMode.AUTO, "mission start")
+            self._fire(ModeTrigger.MISSION_START)
         return Result(ACCEPTED)
 
     def set_current(self, seq: int) -> Result:
@@ -423,11 +436,12 @@ class Vehicle:
         """GUIDED: drive to a point (DO_REPOSITION, or MISSION_ITEM_INT with current=2)."""
         if not (math.isfinite(lat_deg) and math.isfinite(lon_deg) and abs(lat_deg) <= 90 and abs(lon_deg) <= 180):
             return Result(DENIED, f"Go to: bad position {lat_deg}, {lon_deg}")
-        if self.estimator is None:
-            return Result(TEMPORARILY_REJECTED, "Go to: no GPS position yet")
+        decision = mode_change(self.mode, ModeTrigger.GO_TO, self._conditions())
+        if not decision.ok:
+            return Result(decision.code, "Go to: no GPS position yet")
         self.guided_target = (lat_deg, lon_deg)
         if self.mode != FlightMode.GUIDED:
-            self._enter(FlightMode.GUIDED, "go to")
+            self._fire(ModeTrigger.GO_TO)
         else:
             self._start_follower(FlightMode.GUIDED)
         return Result(ACCEPTED)
@@ -517,10 +531,38 @@ class Vehicle:
     def _say(self, severity: int, text: str) -> None:
         self._events.append(StatusText(severity, text))
 
-    def _enter(self, mode: FlightMode, reason: str) -> None:
+    def _arm_transition(self, trigger: ArmTrigger) -> None:
+        """Arm or disarm as the commander's ARM_TRANSITIONS says (no entry: nothing changes)."""
+        new = arm_change(ArmState.ARMED if self.armed else ArmState.DISARMED, trigger)
+        if new is not None:
+            self.armed = new is ArmState.ARMED
+
+    def _conditions(self) -> Conditions:
+        return Conditions(has_position=self.estimator is not None,
+                          has_mission=self.mission is not None and bool(self._nav_items(self.mission)),
+                          has_home=self.home is not None, armed=self.armed)
+
+    def _fire(self, trigger: ModeTrigger) -> ModeDecision:
+        """Ask the commander's table; enter the mode it gives (the only place the mode changes)."""
+        decision = mode_change(self.mode, trigger, self._conditions())
+        if decision.mode is not None:
+            self._enter(decision)
+        return decision
+
+    def _failsafe(self, kind: FailsafeKind, action: int, breach: FenceBreach | None = None) -> None:
+        """A failsafe fired: the event that says so, then the commander's response (maybe none)."""
+        decision = failsafe_mode_change(self.mode, kind, action, self._conditions())
+        self._events.append(FailsafeTriggered(kind, decision.mode, breach))
+        if decision.mode is not None:
+            self._enter(decision)
+
+    def _enter(self, decision: ModeDecision) -> None:
+        assert decision.mode is not None and decision.reason is not None
+        mode = decision.mode
         self.mode = mode
+        self.mode_reason = decision.reason
         self.follower = None
-        self._events.append(ModeChanged(mode, reason))
+        self._events.append(ModeChanged(mode, decision.reason))
         if mode in DRIVING_MODES and self.armed:
             self._start_follower(mode)
 
@@ -618,10 +660,10 @@ class Vehicle:
                 self._report_skipped_do_items(self.current_seq + 1, last + 1)
                 self.mission_finished = True
                 self._say(INFO, "Mission complete: stopped on the last waypoint")
-                self._enter(FlightMode.HOLD, "mission complete")
+                self._fire(ModeTrigger.MISSION_COMPLETE)
             elif self.mode == FlightMode.RTL:
                 self._say(INFO, "Home reached" if self._rtl_rally is None else f"Reached rally point {self._rtl_rally}")
-                self._enter(FlightMode.HOLD, "home reached")
+                self._fire(ModeTrigger.HOME_REACHED)
             elif self.mode == FlightMode.GUIDED:
                 self._say(INFO, "Reached the go-to point")
                 self.guided_target = None
@@ -637,22 +679,13 @@ class Vehicle:
 
     def _check_failsafes(self, now_s: float) -> None:
         if self.mode in DRIVING_MODES and self.armed and self._gps_lost(now_s):
-            self._say(CRITICAL, "GPS lost: holding")
-            self._enter(FlightMode.HOLD, "GPS lost")
+            self._failsafe(FailsafeKind.GPS_LOST, FailsafeAction.HOLD)
         fs_enabled = self.params.get("FS_GCS_ENABLE", 0.0) != 0.0
         timeout = self.params.get("FS_GCS_TIMEOUT", 5.0)
         if (fs_enabled and self.armed and not self._gcs_failsafe and self._last_gcs_s is not None
                 and now_s - self._last_gcs_s > timeout):
             self._gcs_failsafe = True
-            action = int(self.params.get("FS_ACTION", 2.0))
-            if action == 1 and self.home is not None and self.estimator is not None:
-                self._say(CRITICAL, "Ground station lost: returning home")
-                self._enter(FlightMode.RTL, "GCS failsafe")
-            elif action != 0 and self.mode != FlightMode.HOLD:
-                self._say(CRITICAL, "Ground station lost: holding")
-                self._enter(FlightMode.HOLD, "GCS failsafe")
-            else:
-                self._say(WARNING, "Ground station lost")
+            self._failsafe(FailsafeKind.GCS_LOST, int(self.params.get("FS_ACTION", 2.0)))
         self._check_fence(now_s)
 
     def _check_fence(self, now_s: float) -> None:
@@ -669,15 +702,13 @@ class Vehicle:
         was, self.fence_breach = self.fence_breach, breach  # also while disarmed: SYS_STATUS shows it
         if breach is None or was is not None or not self.armed:
             return
-        action = int(self.params.get("FENCE_ACTION", 2.0))
-        if self.mode not in (FlightMode.AUTO, FlightMode.GUIDED) or action == 0:
-            self._say(CRITICAL, f"Fence breach: {breach}")
-        elif action == 1 and self.home is not None:
-            self._say(CRITICAL, f"Fence breach: {breach}: returning home")
-            self._enter(FlightMode.RTL, "fence breach")
-        else:
-            self._say(CRITICAL, f"Fence breach: {breach}: holding")
-            self._enter(FlightMode.HOLD, "fence breach")
+        self._failsafe(FailsafeKind.FENCE_BREACH, int(self.params.get("FENCE_ACTION", 2.0)), breach)
+
+
+# Refusal words for the guards (said by the ground-station edge from Result.text).
+_GUARD_TEXTS = {Guard.POSITION: "{mode} needs a GPS position", Guard.MISSION: "{mode} needs a mission with at least "
+                "one waypoint", Guard.HOME: "{mode} needs a home position"}
+_MISSION_START_TEXTS = {Guard.MISSION: "no mission with a waypoint", Guard.ARMED: "arm first"}
 
 
 def distance_home_m(vehicle: Vehicle, now_s: float) -> float | None:

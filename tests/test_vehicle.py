@@ -7,6 +7,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.commander import FailsafeKind, ModeReason
 from companion.mavlink.gcs import GcsEndpoint
 from companion.mission.items import MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.mission.protocol import MissionProtocol
@@ -21,9 +22,11 @@ from companion.vehicle import (
     BaseKillCleared,
     BaseKillLatched,
     BaseState,
+    FailsafeTriggered,
     FlightMode,
     ItemReached,
     KillRequested,
+    ModeChanged,
     StatusText,
     Vehicle,
 )
@@ -108,9 +111,10 @@ def test_base_kill_disarms_and_lost_base_holds() -> None:
     v = make_vehicle(mission=mission_with_speed_change())
     t = feed_sensors(v, 0.0, 3.0)
     v.arm(t)
-    assert v.set_mode(int(FlightMode.AUTO), t).code == ACCEPTED
+    assert v.set_mode(int(FlightMode.AUTO), t).code == ACCEPTED and v.mode_reason is ModeReason.REQUESTED
     v.on_base(BaseState(connected=False), t + 0.1)
-    assert v.mode == FlightMode.HOLD
+    assert v.mode == FlightMode.HOLD and v.mode_reason is ModeReason.BASE_LINK_LOST
+    assert FailsafeTriggered(FailsafeKind.BASE_LINK_LOST, FlightMode.HOLD) in v.take_events()
     v.on_base(BaseState(connected=True, killed=True), t + 0.2)
     assert not v.armed
 
@@ -124,8 +128,9 @@ def test_gcs_failsafe_holds_when_enabled() -> None:
     v.set_mode(int(FlightMode.AUTO), t)
     t2 = feed_sensors(v, t, 6.0)
     out = v.step(t2)
-    assert v.mode == FlightMode.HOLD
-    assert any(isinstance(e, StatusText) and "Ground station lost" in e.text for e in out.events)
+    assert v.mode == FlightMode.HOLD and v.mode_reason is ModeReason.GCS_LOST
+    assert FailsafeTriggered(FailsafeKind.GCS_LOST, FlightMode.HOLD) in out.events
+    assert ModeChanged(FlightMode.HOLD, ModeReason.GCS_LOST) in out.events
 
 
 def test_do_items_are_reported_reached_when_passed() -> None:

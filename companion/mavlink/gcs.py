@@ -21,6 +21,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.mavlink.texts import event_text
 from companion.mission.protocol import (
     CurrentChanged as MissionCurrentChanged,
 )
@@ -37,23 +38,19 @@ from companion.nav.fence import Fence
 from companion.nav.geo import haversine_m
 from companion.params import ParamService, estimator_config_from, follower_config_from
 from companion.params import StatusText as ParamText
-from companion.safety import BaseKillSource, KillRequest
+from companion.safety import KillRequest
 from companion.vehicle import (
     ACCEPTED,
     DENIED,
     DRIVING_MODES,
     UNSUPPORTED,
-    BaseKillCleared,
-    BaseKillLatched,
     BaseState,
     CurrentChanged,
     FlightMode,
     HomeChanged,
     ItemReached,
-    KillRequested,
     ModeChanged,
     Result,
-    StatusText,
     Vehicle,
     VehicleEvent,
 )
@@ -164,24 +161,6 @@ def statustext_chunks(severity: int, text: str, chunk_id: int) -> list[Any]:
         return [mavlink.MAVLink_statustext_message(severity, raw, 0, 0)]
     pieces = [raw[i:i + STATUSTEXT_LEN] for i in range(0, len(raw), STATUSTEXT_LEN)]
     return [mavlink.MAVLink_statustext_message(severity, p, chunk_id, n) for n, p in enumerate(pieces)]
-
-
-_KILL_REQUEST_WORDS = {KillRequest.EMERGENCY_STOP: "Emergency stop",
-                       KillRequest.FLIGHT_TERMINATION: "Flight termination"}
-_KILL_SOURCE_WORDS = {BaseKillSource.NONE: "unknown source", BaseKillSource.COMMAND: "companion command",
-                      BaseKillSource.ESTOP_INPUT: "hardware e-stop input"}
-
-
-def kill_text(event: KillRequested | BaseKillLatched | BaseKillCleared) -> tuple[int, str]:
-    """The STATUSTEXT (severity, text) for a kill-latch event: words are made here, from the enums."""
-    if isinstance(event, KillRequested):
-        return mavlink.MAV_SEVERITY_CRITICAL, f"{_KILL_REQUEST_WORDS[event.request]}: disarmed, killing the base"
-    if isinstance(event, BaseKillLatched):
-        source = _KILL_SOURCE_WORDS[event.source]
-        if event.source is BaseKillSource.COMMAND and event.request is not None:
-            source = _KILL_REQUEST_WORDS[event.request].lower()
-        return mavlink.MAV_SEVERITY_CRITICAL, f"Base kill latched: {source}"  # one STATUSTEXT (50 chars)
-    return mavlink.MAV_SEVERITY_INFO, "Base kill cleared"
 
 
 class GcsEndpoint:
@@ -593,9 +572,10 @@ class GcsEndpoint:
     def _events(self, events: tuple[VehicleEvent, ...], now_s: float) -> list[Outbound]:
         out: list[Outbound] = []
         for ev in events:
-            if isinstance(ev, StatusText):
-                out += self._statustext(ev.severity, ev.text)
-            elif isinstance(ev, ItemReached):
+            said = event_text(ev)  # the sentence, if the event is said (companion.mavlink.texts)
+            if said is not None:
+                out += self._statustext(*said)
+            if isinstance(ev, ItemReached):
                 out.append(Outbound(self.mission.item_reached_msg(ev.seq)))
             elif isinstance(ev, CurrentChanged):
                 if self.store.current_seq != ev.seq and 0 < ev.seq <= self.store.item_count:
@@ -603,9 +583,6 @@ class GcsEndpoint:
                 out.append(Outbound(self._msg_mission_current(now_s)))
             elif isinstance(ev, ModeChanged):
                 out.append(Outbound(self.heartbeat()))
-            elif isinstance(ev, KillRequested | BaseKillLatched | BaseKillCleared):
-                severity, text = kill_text(ev)
-                out += self._statustext(severity, text)
             elif isinstance(ev, HomeChanged):
                 # Home is in force whether or not the disk takes it (a full SD card never stops
                 # the loop): a refused write is a value, said once per change.

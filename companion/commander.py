@@ -1,0 +1,306 @@
+"""The commander: arming, modes and failsafes as explicit transition tables.
+
+Owns the rules of what the rover may do, as h11 keeps its connection states: every mode change is
+a (mode, trigger) entry of ``MODE_TRANSITIONS``, every arming change an (arm state, trigger) entry
+of ``ARM_TRANSITIONS``, and what a failsafe does is an entry of ``FAILSAFE_RESPONSES``. A missing
+entry is an illegal transition: a request is refused with a MAV_RESULT, a failsafe changes no mode
+(it is only reported). Guards (``MODE_GUARDS``) are conditions on the vehicle that a target mode
+needs; a guard that fails refuses the change with the guard's MAV_RESULT. docs/modes.md draws these
+tables, and tests/test_commander.py reads them.
+
+The commander holds no vehicle state: ``mode_change`` and ``arm_change`` are pure functions of
+the tables, the current state and a ``Conditions`` snapshot. Reasons and refusals are enums; the
+sentences a person reads are made from them at the ground-station edge (companion.mavlink.texts).
+"""
+
+from __future__ import annotations
+
+import enum
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+__all__ = [
+    "ACCEPTED", "ARM_TRANSITIONS", "DENIED", "DRIVING_MODES", "FAILED", "FAILSAFE_RESPONSES", "GUARD_RESULTS",
+    "MODE_GUARDS",
+    "MODE_TRANSITIONS", "TEMPORARILY_REJECTED", "TRIGGER_REASONS", "UNSUPPORTED", "ArmState", "ArmTrigger",
+    "Conditions", "FailsafeAction", "FailsafeKind", "FlightMode", "Guard", "ModeDecision", "ModeReason",
+    "ModeTrigger", "arm_change", "failsafe_mode_change", "failsafe_trigger", "mode_change", "mode_table_markdown",
+    "request_trigger",
+]
+
+# MAV_RESULT
+ACCEPTED = 0
+TEMPORARILY_REJECTED = 1
+DENIED = 2
+UNSUPPORTED = 3
+FAILED = 4
+
+
+class FlightMode(enum.IntEnum):
+    """ArduPilot Rover custom_mode numbers."""
+
+    MANUAL = 0
+    HOLD = 4
+    AUTO = 10
+    RTL = 11
+    GUIDED = 15
+
+
+DRIVING_MODES = (FlightMode.AUTO, FlightMode.RTL, FlightMode.GUIDED)
+
+
+class ModeReason(enum.Enum):
+    """Why the mode changed (``ModeChanged.reason``; ``Vehicle.mode_reason`` keeps the last one)."""
+
+    START = "start"  # the mode at power-on (HOLD), before any change
+    REQUESTED = "requested"  # a ground station selected it (SET_MODE, DO_SET_MODE)
+    MISSION_START = "mission_start"  # MAV_CMD_MISSION_START
+    GO_TO = "go_to"  # DO_REPOSITION or a guided MISSION_ITEM (current=2)
+    MISSION_COMPLETE = "mission_complete"  # AUTO finished its last item
+    MISSION_CLEARED = "mission_cleared"  # the mission being driven was replaced by one with no waypoint
+    HOME_REACHED = "home_reached"  # RTL arrived (at home or the nearer rally point)
+    GPS_LOST = "gps_lost"
+    BASE_LINK_LOST = "base_link_lost"
+    GCS_LOST = "gcs_lost"
+    FENCE_BREACH = "fence_breach"
+
+
+class ModeTrigger(enum.Enum):
+    """What can change the mode: requests, mission progress and failsafe responses."""
+
+    SELECT_MANUAL = "select_manual"
+    SELECT_HOLD = "select_hold"
+    SELECT_AUTO = "select_auto"
+    SELECT_RTL = "select_rtl"
+    SELECT_GUIDED = "select_guided"
+    MISSION_START = "mission_start"
+    GO_TO = "go_to"
+    MISSION_COMPLETE = "mission_complete"
+    MISSION_CLEARED = "mission_cleared"
+    HOME_REACHED = "home_reached"
+    GPS_LOST = "gps_lost"
+    BASE_LINK_LOST = "base_link_lost"
+    GCS_LOST_HOLD = "gcs_lost_hold"
+    GCS_LOST_RTL = "gcs_lost_rtl"
+    FENCE_BREACH_HOLD = "fence_breach_hold"
+    FENCE_BREACH_RTL = "fence_breach_rtl"
+
+
+TRIGGER_REASONS: Mapping[ModeTrigger, ModeReason] = {
+    ModeTrigger.SELECT_MANUAL: ModeReason.REQUESTED,
+    ModeTrigger.SELECT_HOLD: ModeReason.REQUESTED,
+    ModeTrigger.SELECT_AUTO: ModeReason.REQUESTED,
+    ModeTrigger.SELECT_RTL: ModeReason.REQUESTED,
+    ModeTrigger.SELECT_GUIDED: ModeReason.REQUESTED,
+    ModeTrigger.MISSION_START: ModeReason.MISSION_START,
+    ModeTrigger.GO_TO: ModeReason.GO_TO,
+    ModeTrigger.MISSION_COMPLETE: ModeReason.MISSION_COMPLETE,
+    ModeTrigger.MISSION_CLEARED: ModeReason.MISSION_CLEARED,
+    ModeTrigger.HOME_REACHED: ModeReason.HOME_REACHED,
+    ModeTrigger.GPS_LOST: ModeReason.GPS_LOST,
+    ModeTrigger.BASE_LINK_LOST: ModeReason.BASE_LINK_LOST,
+    ModeTrigger.GCS_LOST_HOLD: ModeReason.GCS_LOST,
+    ModeTrigger.GCS_LOST_RTL: ModeReason.GCS_LOST,
+    ModeTrigger.FENCE_BREACH_HOLD: ModeReason.FENCE_BREACH,
+    ModeTrigger.FENCE_BREACH_RTL: ModeReason.FENCE_BREACH,
+}
+
+_SELECT = {
+    FlightMode.MANUAL: ModeTrigger.SELECT_MANUAL,
+    FlightMode.HOLD: ModeTrigger.SELECT_HOLD,
+    FlightMode.AUTO: ModeTrigger.SELECT_AUTO,
+    FlightMode.RTL: ModeTrigger.SELECT_RTL,
+    FlightMode.GUIDED: ModeTrigger.SELECT_GUIDED,
+}
+_ALL = tuple(FlightMode)
+_M, _H, _A, _R, _G = FlightMode.MANUAL, FlightMode.HOLD, FlightMode.AUTO, FlightMode.RTL, FlightMode.GUIDED
+
+
+def _rows() -> dict[FlightMode, dict[ModeTrigger, FlightMode]]:
+    table: dict[FlightMode, dict[ModeTrigger, FlightMode]] = {mode: {} for mode in _ALL}
+    for mode in _ALL:
+        row = table[mode]
+        for target, trigger in _SELECT.items():
+            if target != mode:  # selecting the mode the rover is in is accepted and changes nothing
+                row[trigger] = target
+        row[ModeTrigger.MISSION_START] = _A  # in AUTO: the mission restarts, the mode is entered again
+        row[ModeTrigger.GO_TO] = _G  # in GUIDED: a new target
+        row[ModeTrigger.GCS_LOST_RTL] = _R  # ArduPilot's FS_ACTION 1, from any mode
+        if mode != _H:
+            row[ModeTrigger.GCS_LOST_HOLD] = _H  # FS_ACTION 2, MANUAL included
+    table[_A][ModeTrigger.MISSION_COMPLETE] = _H
+    table[_A][ModeTrigger.MISSION_CLEARED] = _H
+    table[_R][ModeTrigger.HOME_REACHED] = _H
+    for mode in DRIVING_MODES:  # MANUAL is left to the driver, HOLD already stands still
+        table[mode][ModeTrigger.GPS_LOST] = _H
+        table[mode][ModeTrigger.BASE_LINK_LOST] = _H
+    for mode in (_A, _G):  # ArduPilot Rover: a fence breach in MANUAL (or an RTL already going home) is reported
+        table[mode][ModeTrigger.FENCE_BREACH_HOLD] = _H
+        table[mode][ModeTrigger.FENCE_BREACH_RTL] = _R
+    return table
+
+
+MODE_TRANSITIONS: Mapping[FlightMode, Mapping[ModeTrigger, FlightMode]] = _rows()
+"""mode -> trigger -> new mode. A missing entry: a request is refused, a failsafe only reported."""
+
+
+class Guard(enum.Enum):
+    """A condition a target mode needs; its MAV_RESULT when it fails is ``GUARD_RESULTS``'s."""
+
+    POSITION = "position"  # the estimator has a GPS position
+    MISSION = "mission"  # a stored mission with at least one waypoint
+    HOME = "home"  # a home position
+    ARMED = "armed"  # MISSION_START needs the rover armed
+
+
+MODE_GUARDS: Mapping[ModeTrigger, tuple[Guard, ...]] = {
+    ModeTrigger.SELECT_AUTO: (Guard.POSITION, Guard.MISSION),
+    ModeTrigger.SELECT_RTL: (Guard.POSITION, Guard.HOME),
+    ModeTrigger.SELECT_GUIDED: (Guard.POSITION,),
+    ModeTrigger.MISSION_START: (Guard.MISSION, Guard.ARMED),
+    ModeTrigger.GO_TO: (Guard.POSITION,),
+    ModeTrigger.GCS_LOST_RTL: (Guard.POSITION, Guard.HOME),
+    ModeTrigger.FENCE_BREACH_RTL: (Guard.HOME,),
+}
+GUARD_RESULTS: Mapping[Guard, int] = {
+    Guard.POSITION: TEMPORARILY_REJECTED, Guard.MISSION: DENIED, Guard.HOME: DENIED, Guard.ARMED: DENIED,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Conditions:
+    """What the guards look at, taken from the vehicle when a trigger arrives."""
+
+    has_position: bool
+    has_mission: bool
+    has_home: bool
+    armed: bool
+
+    def holds(self, guard: Guard) -> bool:
+        return {Guard.POSITION: self.has_position, Guard.MISSION: self.has_mission, Guard.HOME: self.has_home,
+                Guard.ARMED: self.armed}[guard]
+
+
+@dataclass(frozen=True, slots=True)
+class ModeDecision:
+    """The commander's answer: the mode to enter (None: stay), or the MAV_RESULT and failed guard."""
+
+    code: int
+    mode: FlightMode | None = None
+    reason: ModeReason | None = None
+    failed: Guard | None = None  # the guard that refused it; None with a refusal: no such transition
+
+    @property
+    def ok(self) -> bool:
+        return self.code == ACCEPTED
+
+
+def request_trigger(mode: FlightMode) -> ModeTrigger:
+    """The trigger of a ground station selecting ``mode``."""
+    return _SELECT[mode]
+
+
+def mode_change(mode: FlightMode, trigger: ModeTrigger, conditions: Conditions) -> ModeDecision:
+    """Look (mode, trigger) up: the new mode, or why not. Guards are tried in the table's order."""
+    if trigger == _SELECT[mode]:
+        return ModeDecision(ACCEPTED)  # already in it: accepted, nothing changes
+    target = MODE_TRANSITIONS[mode].get(trigger)
+    if target is None:
+        return ModeDecision(DENIED)
+    for guard in MODE_GUARDS.get(trigger, ()):
+        if not conditions.holds(guard):
+            return ModeDecision(GUARD_RESULTS[guard], failed=guard)
+    return ModeDecision(ACCEPTED, target, TRIGGER_REASONS[trigger])
+
+
+class FailsafeKind(enum.Enum):
+    """What a failsafe watches (``FailsafeTriggered.kind``)."""
+
+    GPS_LOST = "gps_lost"  # no valid fix for FS_TIMEOUT while driving
+    BASE_LINK_LOST = "base_link_lost"  # BASE_STATUS stopped arriving
+    GCS_LOST = "gcs_lost"  # no ground-station HEARTBEAT for FS_GCS_TIMEOUT (FS_GCS_ENABLE)
+    FENCE_BREACH = "fence_breach"  # outside the fence (FENCE_ENABLE)
+
+
+class FailsafeAction(enum.IntEnum):
+    """FS_ACTION and FENCE_ACTION values (ArduPilot Rover's)."""
+
+    REPORT = 0
+    RTL = 1
+    HOLD = 2
+
+
+FAILSAFE_RESPONSES: Mapping[tuple[FailsafeKind, FailsafeAction], ModeTrigger] = {
+    (FailsafeKind.GPS_LOST, FailsafeAction.HOLD): ModeTrigger.GPS_LOST,
+    (FailsafeKind.BASE_LINK_LOST, FailsafeAction.HOLD): ModeTrigger.BASE_LINK_LOST,
+    (FailsafeKind.GCS_LOST, FailsafeAction.HOLD): ModeTrigger.GCS_LOST_HOLD,
+    (FailsafeKind.GCS_LOST, FailsafeAction.RTL): ModeTrigger.GCS_LOST_RTL,
+    (FailsafeKind.FENCE_BREACH, FailsafeAction.HOLD): ModeTrigger.FENCE_BREACH_HOLD,
+    (FailsafeKind.FENCE_BREACH, FailsafeAction.RTL): ModeTrigger.FENCE_BREACH_RTL,
+}
+"""(kind, action) -> the mode trigger it fires; REPORT (and GPS or base loss: always HOLD) has none."""
+
+
+def failsafe_trigger(kind: FailsafeKind, action: int) -> ModeTrigger | None:
+    """The trigger a failsafe fires for an action parameter value (unknown values act as HOLD)."""
+    try:
+        chosen = FailsafeAction(action)
+    except ValueError:
+        chosen = FailsafeAction.HOLD
+    return FAILSAFE_RESPONSES.get((kind, chosen))
+
+
+def failsafe_mode_change(mode: FlightMode, kind: FailsafeKind, action: int,
+                         conditions: Conditions) -> ModeDecision:
+    """What a failsafe does: its trigger's transition; an RTL whose guards fail falls back to HOLD."""
+    trigger = failsafe_trigger(kind, action)
+    if trigger is None:
+        return ModeDecision(DENIED)
+    decision = mode_change(mode, trigger, conditions)
+    if not decision.ok and decision.failed is not None and trigger in _RTL_FALLBACK:
+        decision = mode_change(mode, _RTL_FALLBACK[trigger], conditions)
+    return decision
+
+
+_RTL_FALLBACK = {ModeTrigger.GCS_LOST_RTL: ModeTrigger.GCS_LOST_HOLD,
+                 ModeTrigger.FENCE_BREACH_RTL: ModeTrigger.FENCE_BREACH_HOLD}
+
+
+class ArmState(enum.Enum):
+    DISARMED = "disarmed"
+    ARMED = "armed"
+
+
+class ArmTrigger(enum.Enum):
+    ARM = "arm"  # COMPONENT_ARM_DISARM p1=1 (pre-arm checks apply unless forced or ARMING_CHECK=0)
+    DISARM = "disarm"  # p1=0
+    KILL = "kill"  # E-stop (p2=21196) or DO_FLIGHTTERMINATION: disarm and latch the base
+    BASE_KILLED = "base_killed"  # BASE_STATUS shows the base latched (its e-stop input, or our kill)
+
+
+ARM_TRANSITIONS: Mapping[ArmState, Mapping[ArmTrigger, ArmState]] = {
+    ArmState.DISARMED: {ArmTrigger.ARM: ArmState.ARMED, ArmTrigger.KILL: ArmState.DISARMED},
+    ArmState.ARMED: {ArmTrigger.DISARM: ArmState.DISARMED, ArmTrigger.KILL: ArmState.DISARMED,
+                     ArmTrigger.BASE_KILLED: ArmState.DISARMED},
+}
+"""arm state -> trigger -> new state. A missing entry changes nothing (arming when armed is accepted)."""
+
+
+def arm_change(state: ArmState, trigger: ArmTrigger) -> ArmState | None:
+    """The new arm state, or None when the trigger does not change it."""
+    return ARM_TRANSITIONS[state].get(trigger)
+
+
+def mode_table_markdown() -> str:
+    """``MODE_TRANSITIONS`` as a Markdown table (trigger rows, mode columns, with guards): docs/modes.md's."""
+    modes = tuple(FlightMode)
+    lines = ["| trigger (reason) | guards | " + " | ".join(m.name for m in modes) + " |",
+             "|---|---|" + "---|" * len(modes)]
+    for trigger in ModeTrigger:
+        guards = ", ".join(g.value for g in MODE_GUARDS.get(trigger, ())) or "-"
+        cells = []
+        for mode in modes:
+            target = MODE_TRANSITIONS[mode].get(trigger)
+            cells.append(target.name if target is not None else ("=" if trigger == _SELECT.get(mode) else "-"))
+        lines.append(f"| {trigger.value} ({TRIGGER_REASONS[trigger].value}) | {guards} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

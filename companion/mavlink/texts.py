@@ -1,0 +1,75 @@
+"""Sentences for people, made from the vehicle's typed events at the ground-station edge.
+
+Owns the words of every STATUSTEXT the vehicle's events turn into: ``event_text(event)`` gives the
+(MAV_SEVERITY, text) of an event, or None for events that are not said (a mode change is shown by
+the HEARTBEAT, an item reached by MISSION_ITEM_REACHED). Nothing in companion/ reads these sentences
+back for a decision: the decisions are the enums the events carry.
+"""
+
+from __future__ import annotations
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.commander import FailsafeKind, FlightMode
+from companion.safety import BaseKillSource, KillRequest
+from companion.vehicle import (
+    BaseKillCleared,
+    BaseKillLatched,
+    FailsafeCleared,
+    FailsafeTriggered,
+    KillRequested,
+    StatusText,
+    VehicleEvent,
+)
+
+__all__ = ["event_text", "failsafe_text", "kill_text"]
+
+_KILL_REQUEST_WORDS = {KillRequest.EMERGENCY_STOP: "Emergency stop",
+                       KillRequest.FLIGHT_TERMINATION: "Flight termination"}
+_KILL_SOURCE_WORDS = {BaseKillSource.NONE: "unknown source", BaseKillSource.COMMAND: "companion command",
+                      BaseKillSource.ESTOP_INPUT: "hardware e-stop input"}
+
+_FAILSAFE_WORDS = {FailsafeKind.GPS_LOST: "GPS lost", FailsafeKind.BASE_LINK_LOST: "Base link lost",
+                   FailsafeKind.GCS_LOST: "Ground station lost", FailsafeKind.FENCE_BREACH: "Fence breach"}
+_RESPONSE_WORDS = {FlightMode.HOLD: "holding", FlightMode.RTL: "returning home"}
+_CLEARED_WORDS = {FailsafeKind.GCS_LOST: "Ground station link regained", FailsafeKind.GPS_LOST: "GPS regained",
+                  FailsafeKind.BASE_LINK_LOST: "Base link up", FailsafeKind.FENCE_BREACH: "Back inside the fence"}
+
+
+def kill_text(event: KillRequested | BaseKillLatched | BaseKillCleared) -> tuple[int, str]:
+    """The STATUSTEXT (severity, text) for a kill-latch event: words are made here, from the enums."""
+    if isinstance(event, KillRequested):
+        return mavlink.MAV_SEVERITY_CRITICAL, f"{_KILL_REQUEST_WORDS[event.request]}: disarmed, killing the base"
+    if isinstance(event, BaseKillLatched):
+        source = _KILL_SOURCE_WORDS[event.source]
+        if event.source is BaseKillSource.COMMAND and event.request is not None:
+            source = _KILL_REQUEST_WORDS[event.request].lower()
+        return mavlink.MAV_SEVERITY_CRITICAL, f"Base kill latched: {source}"  # one STATUSTEXT (50 chars)
+    return mavlink.MAV_SEVERITY_INFO, "Base kill cleared"
+
+
+def failsafe_text(event: FailsafeTriggered) -> tuple[int, str]:
+    """What a failsafe did: "<what>: <holding | returning home>", or only what, when it was reported."""
+    words = _FAILSAFE_WORDS[event.kind]
+    if event.breach is not None:
+        words += f": {event.breach}"
+    if event.kind is FailsafeKind.BASE_LINK_LOST:  # the base stops by itself: that is what matters
+        return mavlink.MAV_SEVERITY_CRITICAL, f"{words}: motors stopped by the base watchdog"
+    if event.mode is None:
+        severity = mavlink.MAV_SEVERITY_CRITICAL if event.kind is FailsafeKind.FENCE_BREACH \
+            else mavlink.MAV_SEVERITY_WARNING
+        return severity, words
+    return mavlink.MAV_SEVERITY_CRITICAL, f"{words}: {_RESPONSE_WORDS[event.mode]}"
+
+
+def event_text(event: VehicleEvent) -> tuple[int, str] | None:
+    """The STATUSTEXT (severity, text) an event is said as, or None when it is not said."""
+    if isinstance(event, StatusText):
+        return event.severity, event.text
+    if isinstance(event, KillRequested | BaseKillLatched | BaseKillCleared):
+        return kill_text(event)
+    if isinstance(event, FailsafeTriggered):
+        return failsafe_text(event)
+    if isinstance(event, FailsafeCleared):
+        return mavlink.MAV_SEVERITY_INFO, _CLEARED_WORDS[event.kind]
+    return None
