@@ -201,3 +201,70 @@ def test_the_latch_is_said_with_its_source_and_shown_in_sys_status() -> None:
     for mask in (sys_status.onboard_control_sensors_present, sys_status.onboard_control_sensors_enabled):
         assert mask & mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     assert not sys_status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+
+
+def _ticks(ep: GcsEndpoint, t0_s: float, t1_s: float, dt_s: float = 0.05) -> list[Any]:
+    """Every message ``tick`` sends from t0_s to t1_s, called every dt_s as the lockstep simulator does."""
+    sent: list[Any] = []
+    for k in range(int(round((t1_s - t0_s) / dt_s))):
+        sent += [o.message for o in ep.tick(t0_s + k * dt_s)]
+    return sent
+
+
+def _stop_every_stream(ep: GcsEndpoint, now_s: float) -> None:
+    ep.receive(from_gcs(mavlink.MAVLink_request_data_stream_message(1, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0)), "udp",
+               now_s)
+
+
+def test_with_every_stream_stopped_tick_sends_heartbeats_until_a_stream_is_asked_for() -> None:
+    ep = build_endpoint()
+    _stop_every_stream(ep, 0.0)
+    assert [m.get_type() for m in _ticks(ep, 0.0, 5.0)] == ["HEARTBEAT"] * 5
+    gpi = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+    assert _ack(command(ep, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 500_000, now_s=5.0)) == [
+        mavlink.MAV_RESULT_ACCEPTED]
+    first = [o.message.get_type() for o in ep.tick(5.0)]
+    assert first == ["HEARTBEAT", "GLOBAL_POSITION_INT"]  # due at once, as a new stream always was
+    assert [m.get_type() for m in _ticks(ep, 5.05, 7.0)].count("GLOBAL_POSITION_INT") == 3  # 5.5, 6, 6.5
+    assert _ack(command(ep, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, -1, now_s=7.0)) == [mavlink.MAV_RESULT_ACCEPTED]
+    assert {m.get_type() for m in _ticks(ep, 7.0, 9.0)} == {"HEARTBEAT"}
+
+
+def test_with_every_stream_stopped_a_download_still_retries_its_count() -> None:
+    """The mission service's timers run even when no telemetry is due."""
+    ep = build_endpoint()
+    upload(ep, [HOME, FRAME.to_ll(0.0, 30.0)], 0.0)
+    _stop_every_stream(ep, 0.0)
+    out = ep.receive(from_gcs(mavlink.MAVLink_mission_request_list_message(1, 1, 0)), "udp", 0.0)
+    assert [o.message.get_type() for o in out] == ["MISSION_COUNT"]
+    later = [m.get_type() for m in _ticks(ep, 0.0, 10.0)]
+    assert later.count("MISSION_COUNT") >= 2 and set(later) == {"HEARTBEAT", "MISSION_COUNT"}
+
+
+def test_a_command_not_in_the_table_is_unsupported_counted_and_not_said() -> None:
+    ep = build_endpoint()
+    out = command(ep, mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500)
+    assert _ack(out) == [mavlink.MAV_RESULT_UNSUPPORTED] and texts(out) == []
+    assert ep.commands_unsupported == 1
+
+
+def test_a_requested_message_follows_its_ack_on_the_asking_link() -> None:
+    ep = build_endpoint()
+    out = ep.receive(from_gcs(mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)),
+        "tcp", 0.0)
+    assert [(o.message.get_type(), o.link) for o in out] == [("COMMAND_ACK", "tcp"), ("AUTOPILOT_VERSION", "tcp")]
+
+
+def test_command_int_reposition_reads_degrees_from_x_and_y() -> None:
+    ep = build_endpoint()
+    t = feed_sensors(ep.vehicle, 0.0, 3.0)
+    ep.vehicle.take_events()
+    lat, lon = FRAME.to_ll(10.0, 10.0)
+    msg = mavlink.MAVLink_command_int_message(1, 1, 0, mavlink.MAV_CMD_DO_REPOSITION, 0, 0, -1, 0, 0, 0,
+                                              int(round(lat * 1e7)), int(round(lon * 1e7)), 0.0)
+    acks = [o.message for o in ep.receive(from_gcs(msg), "udp", t) if o.message.get_type() == "COMMAND_ACK"]
+    assert [(a.command, a.result) for a in acks] == [(mavlink.MAV_CMD_DO_REPOSITION, mavlink.MAV_RESULT_ACCEPTED)]
+    target = ep.vehicle.guided_target
+    assert target is not None and abs(target[0] - lat) < 1e-6 and abs(target[1] - lon) < 1e-6
+    assert ep.vehicle.mode == FlightMode.GUIDED

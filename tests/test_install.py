@@ -223,11 +223,12 @@ def test_sim_extra_drives_one_mission(scratch: ScratchInstall) -> None:
     plan = Path(find.stdout.strip())
     assert find.returncode == 0 and plan.is_relative_to(scratch.venv), find.stdout + find.stderr
     started = time.monotonic()
-    sim = scratch.run(scratch.bin("rover-companion"), "sim", "--plan", str(plan), "--seed", "1",
+    # A perfect receiver: no dropouts for the vehicle's failsafes to hold on; this test is about the install.
+    sim = scratch.run(scratch.bin("rover-companion"), "sim", "--plan", str(plan), "--seed", "1", "--gps", "perfect",
                       "--report", "report.json", "--plot", "track.png", timeout=300)
     assert sim.returncode == 0, sim.stdout + sim.stderr
     report = json.loads((scratch.root / "report.json").read_text())
     assert report["reached"] is True, report
-    assert report["final_stop_error_m"] < 10.0, report
+    assert report["final_stop_error_m"] < 1.0, report
     assert (scratch.root / "track.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     print(f"sim from the wheel: {time.monotonic() - started:.1f} s wall")

@@ -615,6 +615,14 @@ class MissionProtocol:
         uploading = any(u.state is not UploadState.IDLE for u in self._uploads.values())
         return uploading or any(d.state is not DownloadState.IDLE for d in self._downloads.values())
 
+    @property
+    def timers_idle(self) -> bool:
+        """True when ``tick`` has nothing to do: no transfer, no final ACK to repeat, no copy queued."""
+        for up in self._uploads.values():
+            if up.state is not UploadState.IDLE or up.acks_left > 0:
+                return False
+        return all(down.state is DownloadState.IDLE and not down.copies for down in self._downloads.values())
+
     # -- inputs ---------------------------------------------------------------------------
 
     def receive(self, msg: mavlink.MAVLink_message, now_s: float) -> list[Output]:
