@@ -47,7 +47,7 @@ from companion.nav.fence import Fence, FenceBreach
 from companion.nav.follower import Follower, FollowerConfig, FollowerOutput
 from companion.nav.followers import FollowerKind, make_follower
 from companion.nav.geo import LocalFrame, haversine_m
-from companion.nav.mixer import MotorCommand
+from companion.nav.mixer import MotorCommand, drive
 from companion.safety import BaseAction, BaseKillSource, KillRequest
 
 __all__ = ["ACCEPTED", "DENIED", "DRIVING_MODES", "FAILED", "TEMPORARILY_REJECTED", "UNSUPPORTED", "FlightMode",
@@ -672,10 +672,7 @@ class Vehicle:
     def _manual_command(self, now_s: float) -> MotorCommand:
         if self._manual_s is None or now_s - self._manual_s > MANUAL_TIMEOUT_S:
             return MotorCommand.neutral()
-        throttle, steering = self._manual
-        left = max(-1.0, min(1.0, throttle + steering))
-        right = max(-1.0, min(1.0, throttle - steering))
-        return MotorCommand(left, right)
+        return drive(*self._manual)  # the one mixer (companion.nav.mixer), as the followers' setpoints
 
     def _check_failsafes(self, now_s: float) -> None:
         if self.mode in DRIVING_MODES and self.armed and self._gps_lost(now_s):

@@ -251,3 +251,16 @@ def test_hardware_estop_refuses_arming_even_without_checks() -> None:
     result = v.arm(3.2, force=True)
     assert result.code == DENIED and "e-stop" in result.text
     assert not v.armed and v.take_base_action() is BaseAction.NONE
+
+
+def test_manual_mixing_is_the_one_mixers_drive() -> None:
+    """MANUAL has no mixer of its own: the vehicle's command is companion.nav.mixer.drive's."""
+    from companion.nav.mixer import MotorCommand, drive
+
+    assert drive(0.6, 0.2) == pytest.approx(MotorCommand(0.8, 0.4))
+    assert drive(1.0, 0.5) == MotorCommand(1.0, 0.5) and drive(-2.0, 0.0) == MotorCommand(-1.0, -1.0)
+    v = make_vehicle()
+    t = feed_sensors(v, 0.0, 3.0)
+    assert v.set_mode(int(FlightMode.MANUAL), t).ok and v.arm(t).ok
+    v.on_manual_control(0.9, -0.4, t)
+    assert v.step(t + 0.05).command == drive(0.9, -0.4)

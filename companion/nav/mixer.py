@@ -4,6 +4,9 @@ Outputs are signed duty fractions in [-1, 1] (1 = full forward PWM). ``min_duty`
 duty that overcomes the motors' starting torque; outputs are kept at or above it while driving.
 Unlike a per-side clamp (what the paper does), ``mix`` keeps the difference between the sides, and
 so the turn, when one side saturates: the surplus is taken off both sides.
+
+This is the one mixer: the followers' setpoints (base duty and compensation, or a pivot) and
+MANUAL's throttle and steering (``drive``) all become left/right duty here.
 """
 
 from __future__ import annotations
@@ -64,3 +67,14 @@ def pivot(turn_duty: float, limits: MixerLimits) -> MotorCommand:
     if turn_duty >= 0.0:
         return MotorCommand(magnitude, -magnitude)
     return MotorCommand(-magnitude, magnitude)
+
+
+def drive(throttle: float, steering: float) -> MotorCommand:
+    """Teleoperation (MANUAL): throttle forward and steering to the right, each in [-1, 1].
+
+    left = throttle + steering, right = throttle - steering, each clamped to [-1, 1]; no minimum
+    duty (the driver starts and stops the rover), and reverse is allowed.
+    """
+    throttle = max(-1.0, min(1.0, throttle))
+    steering = max(-1.0, min(1.0, steering))
+    return MotorCommand(max(-1.0, min(1.0, throttle + steering)), max(-1.0, min(1.0, throttle - steering)))
