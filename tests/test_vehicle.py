@@ -257,7 +257,8 @@ def test_manual_mixing_is_the_one_mixers_drive() -> None:
     """MANUAL has no mixer of its own: the vehicle's command is companion.nav.mixer.drive's."""
     from companion.nav.mixer import MotorCommand, drive
 
-    assert drive(0.6, 0.2) == pytest.approx(MotorCommand(0.8, 0.4))
+    left, right = drive(0.6, 0.2).left, drive(0.6, 0.2).right
+    assert left == pytest.approx(0.8) and right == pytest.approx(0.4)
     assert drive(1.0, 0.5) == MotorCommand(1.0, 0.5) and drive(-2.0, 0.0) == MotorCommand(-1.0, -1.0)
     v = make_vehicle()
     t = feed_sensors(v, 0.0, 3.0)
