@@ -42,6 +42,7 @@ from companion.commander import (
     request_trigger,
 )
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
+from companion.mission.runner import CurrentChanged, Cursor, ItemReached, MemoryCursor, MissionRunner
 from companion.nav.estimator import EstimatorConfig, Pose, PoseEstimator
 from companion.nav.fence import Fence, FenceBreach
 from companion.nav.follower import Follower, FollowerConfig, FollowerOutput
@@ -66,16 +67,6 @@ MANUAL_TIMEOUT_S = 0.5  # teleoperation goes neutral when MANUAL_CONTROL stops a
 class StatusText:
     severity: int
     text: str
-
-
-@dataclass(frozen=True, slots=True)
-class ItemReached:
-    seq: int
-
-
-@dataclass(frozen=True, slots=True)
-class CurrentChanged:
-    seq: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -169,11 +160,12 @@ class Vehicle:
         self.params = params
         self.follower_config = follower_config
         self.estimator_config = estimator_config
+        self._events: list[VehicleEvent] = []
         self.mode = FlightMode.HOLD
         self.mode_reason = ModeReason.START  # why the last mode change happened (the commander's reasons)
         self.armed = False
-        self.mission = mission
-        self.current_seq = 1
+        # The mission runner; its cursor is the mission store's once a GcsEndpoint binds it (use_cursor).
+        self.runner = MissionRunner(mission, MemoryCursor(1), self._events.append)
         self.home = home  # (lat, lon, alt) or None until set
         self.home_locked = False  # set by a ground station (DO_SET_HOME): arming no longer moves it
         self.frame: LocalFrame | None = None
@@ -183,10 +175,8 @@ class Vehicle:
         self.guided_target: tuple[float, float] | None = None
         self.speed_override_mps: float | None = None
         self.base = BaseState(connected=False)
-        self.mission_finished = False
         self.kill_request: KillRequest | None = None  # our kill command, until an accepted arm clears it
         self._base_action = BaseAction.NONE  # decided, not yet taken by the runtime
-        self._events: list[VehicleEvent] = []
         self._last_fix_s: float | None = None
         self._last_fix_valid = False
         self._manual: tuple[float, float] = (0.0, 0.0)
@@ -200,6 +190,24 @@ class Vehicle:
         self.fence_breach: FenceBreach | None = None  # what is wrong while the rover is outside the fence
         self._last_nav: FollowerOutput | None = None
         self._heading_deg: float | None = None
+
+    # ----- the mission runner's state ------------------------------------------------------
+    @property
+    def mission(self) -> Mission | None:
+        return self.runner.mission
+
+    @property
+    def current_seq(self) -> int:
+        """The mission item being driven or next: the one cursor (the store's, once bound)."""
+        return self.runner.current_seq
+
+    @property
+    def mission_finished(self) -> bool:
+        return self.runner.finished
+
+    def use_cursor(self, cursor: Cursor) -> None:
+        """Drive by this cursor (the mission store's), the only one: MISSION_CURRENT reports it."""
+        self.runner.cursor = cursor
 
     # ----- sensor and link inputs -----------------------------------------------------------
     def on_gps(self, lat_deg: float | None, lon_deg: float | None, speed_mps: float | None,
@@ -314,14 +322,7 @@ class Vehicle:
         start_mission, MAVProxy's "mode auto") after a finished mission resumed the new one at
         the old mission's last seq.
         """
-        self.mission = mission
-        count = len(mission.items) if mission else 0
-        driving = self.mode == FlightMode.AUTO and self.armed
-        if self.current_seq > count or (count and not driving and self.current_seq != 1):
-            self.current_seq = 1 if count else 0
-            if count:
-                self._events.append(CurrentChanged(1))
-        self.mission_finished = False
+        self.runner.replace(mission, driving=self.mode == FlightMode.AUTO and self.armed)
         if self.mode == FlightMode.AUTO and self.armed:
             if mission is None or not self._nav_items(mission):
                 self._fire(ModeTrigger.MISSION_CLEARED)
@@ -410,11 +411,7 @@ class Vehicle:
         decision = mode_change(self.mode, ModeTrigger.MISSION_START, self._conditions())
         if not decision.ok:
             return Result(decision.code, "Mission start: " + _MISSION_START_TEXTS.get(decision.failed, "refused"))
-        if first_seq > 0:
-            self.current_seq = min(first_seq, len(self.mission.items))
-        elif self.mission_finished or self.mode != FlightMode.AUTO:
-            self.current_seq = 1
-        self.mission_finished = False
+        self.runner.start(first_seq, restart=self.runner.finished or self.mode != FlightMode.AUTO)
         if self.mode == FlightMode.AUTO:
             self._start_follower(FlightMode.AUTO)
         else:
@@ -422,12 +419,8 @@ class Vehicle:
         return Result(ACCEPTED)
 
     def set_current(self, seq: int) -> Result:
-        if self.mission is None or not 1 <= seq <= len(self.mission.items):
-            count = len(self.mission.items) if self.mission else 0
-            return Result(DENIED, f"Mission item {seq} does not exist (mission has {count} items)")
-        self.current_seq = seq
-        self.mission_finished = False
-        self._events.append(CurrentChanged(seq))
+        if not self.runner.set_current(seq):
+            return Result(DENIED, f"Mission item {seq} does not exist (mission has {self.runner.count} items)")
         if self.mode == FlightMode.AUTO and self.armed:
             self._start_follower(FlightMode.AUTO)
         return Result(ACCEPTED)
@@ -596,7 +589,7 @@ class Vehicle:
         home_item = self._home_item()
         if mode == FlightMode.AUTO:
             assert self.mission is not None
-            items = tuple(item for item in self.mission.items if item.seq >= self.current_seq)
+            items = self.runner.remaining()
             if not any(item.is_nav for item in items):
                 return
             mission = dataclasses.replace(self.mission, home=home_item, items=items)
@@ -618,10 +611,7 @@ class Vehicle:
         legs = self.follower.legs
         self.follower.speed_override_mps = self.speed_override_mps
         if mode == FlightMode.AUTO:
-            first = legs[0].seq
-            self._report_skipped_do_items(self.current_seq, first)
-            self.current_seq = first
-            self._events.append(CurrentChanged(first))
+            self.runner.leg_started(legs[0].seq, first=True)
 
     def _home_item(self) -> MissionItem:
         if self.home is not None:
@@ -633,32 +623,18 @@ class Vehicle:
             lat, lon, alt = self.frame.origin_lat_deg, self.frame.origin_lon_deg, 0.0
         return MissionItem(seq=0, command=MAV_CMD_NAV_WAYPOINT, lat_deg=lat, lon_deg=lon, alt_m=alt)
 
-    def _report_skipped_do_items(self, from_seq: int, to_seq: int) -> None:
-        """DO_ items between two navigation items are done when the next leg starts."""
-        if self.mission is None:
-            return
-        for item in self.mission.items:
-            if from_seq <= item.seq < to_seq and not item.is_nav:
-                self._events.append(ItemReached(item.seq))
-
     def _on_nav(self, nav: FollowerOutput, now_s: float) -> None:
         if self.mode == FlightMode.AUTO:
             if nav.reached_seq is not None:
-                self._events.append(ItemReached(nav.reached_seq))
+                self.runner.reached(nav.reached_seq)  # verified
             assert self.follower is not None
-            next_seq = self.follower.legs[nav.leg_index].seq
             # The next leg is current at once past a drive-through corner, and only once the pivot
             # (or hold) is done at a stop waypoint: the follower moves on then, with no reached_seq.
-            if not nav.finished and next_seq != self.current_seq:
-                self._report_skipped_do_items(self.current_seq + 1, next_seq)
-                self.current_seq = next_seq
-                self._events.append(CurrentChanged(next_seq))
+            if not nav.finished:
+                self.runner.leg_started(self.follower.legs[nav.leg_index].seq)
         if nav.finished:
             if self.mode == FlightMode.AUTO:
-                assert self.mission is not None
-                last = self.mission.items[-1].seq
-                self._report_skipped_do_items(self.current_seq + 1, last + 1)
-                self.mission_finished = True
+                self.runner.complete()
                 self._say(INFO, "Mission complete: stopped on the last waypoint")
                 self._fire(ModeTrigger.MISSION_COMPLETE)
             elif self.mode == FlightMode.RTL:

@@ -187,6 +187,7 @@ class GcsEndpoint:
         self.commands_unsupported = 0
         for mission_type in (mavlink.MAV_MISSION_TYPE_FENCE, mavlink.MAV_MISSION_TYPE_RALLY):
             self._apply_stored(mission_type)  # what the store loaded at start
+        vehicle.use_cursor(store)  # the store's cursor is the only one: the vehicle's runner drives by it
 
     def _apply_stored(self, mission_type: int) -> None:
         """Hand the vehicle the stored fence or rally points (at start, and after each upload)."""
@@ -577,9 +578,7 @@ class GcsEndpoint:
                 out += self._statustext(*said)
             if isinstance(ev, ItemReached):
                 out.append(Outbound(self.mission.item_reached_msg(ev.seq)))
-            elif isinstance(ev, CurrentChanged):
-                if self.store.current_seq != ev.seq and 0 < ev.seq <= self.store.item_count:
-                    self.store.set_current(ev.seq)
+            elif isinstance(ev, CurrentChanged):  # the runner moved the store's cursor: say so
                 out.append(Outbound(self._msg_mission_current(now_s)))
             elif isinstance(ev, ModeChanged):
                 out.append(Outbound(self.heartbeat()))
