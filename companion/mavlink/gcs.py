@@ -1,6 +1,11 @@
-"""The ground-station side of the vehicle: identity, commands, telemetry, and routing to services.
+"""The ground-station side of the vehicle: addressing, routing to services, and the telemetry schedules.
 
-Owns what ground stations see of the rover. Sans-IO: ``receive(msg, link, now_s)`` takes one
+Owns who hears what and when: which messages are ours, which service takes each (commands:
+companion.mavlink.commands; parameters, missions), the stream rates, the bandwidth budget and
+the hold-back during mission transfers. What each telemetry message says is
+companion.mavlink.telemetry (pure functions of one ``VehicleSnapshot`` per tick).
+
+Sans-IO: ``receive(msg, link, now_s)`` takes one
 decoded pymavlink message (ardupilotmega dialect) from a ground-station link and ``tick(now_s)``
 runs the schedules; both return ``Outbound`` entries (a message, and the link to send it on, or
 None for every link). The runtime encodes them with its MAVLink object (our system id,
@@ -15,12 +20,16 @@ to us, and component 0 or 1, are ours.
 from __future__ import annotations
 
 import math
-from collections.abc import Hashable
+from collections.abc import Hashable, Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.mavlink import telemetry
+from companion.mavlink.commands import COMMAND_HANDLERS, Command, handle_command, handle_set_mode
+from companion.mavlink.telemetry import RawFix, VehicleSnapshot
 from companion.mavlink.texts import event_text
 from companion.mission.protocol import (
     CurrentChanged as MissionCurrentChanged,
@@ -38,15 +47,11 @@ from companion.nav.fence import Fence
 from companion.nav.geo import haversine_m
 from companion.params import ParamService, estimator_config_from, follower_config_from
 from companion.params import StatusText as ParamText
-from companion.safety import KillRequest
 from companion.vehicle import (
     ACCEPTED,
-    DENIED,
-    DRIVING_MODES,
     UNSUPPORTED,
     BaseState,
     CurrentChanged,
-    FlightMode,
     HomeChanged,
     ItemReached,
     ModeChanged,
@@ -56,34 +61,11 @@ from companion.vehicle import (
 )
 
 COMPONENT_ID = 1
-FIRMWARE_VERSION = (0, 1, 0)
-EMERGENCY_DISARM_MAGIC = 21196
-FORCE_ARM_MAGIC = 2989
 STATUSTEXT_LEN = 50
 # Mission seq 0 is home and is never driven (ArduPilot's convention). An upload whose seq 0 lies
 # farther than this from home (or from the rover, before home is set) numbered a waypoint 0, as
 # MAVSDK's Mission plugin does: the vehicle warns that it will not be driven. Above GPS error.
 HOME_ITEM_TOLERANCE_M = 10.0
-
-# MAV_SYS_STATUS_SENSOR bits
-SENSOR_3D_MAG = 4
-SENSOR_GPS = 32
-SENSOR_MOTOR_OUTPUTS = 32768
-SENSOR_BATTERY = 33554432
-SENSOR_PREARM_CHECK = 268435456
-# Present with a stored fence, enabled with FENCE_ENABLE, healthy unless breached (as ArduPilot:
-# MAVProxy's fence module says "fence breach" whenever this health bit is clear).
-SENSOR_GEOFENCE = 1048576
-
-CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
-)
 
 # Default telemetry rates (Hz) and the REQUEST_DATA_STREAM groups they belong to (ArduPilot's).
 DEFAULT_RATES_HZ = {
@@ -129,31 +111,6 @@ class Outbound:
     skip_links: frozenset[Hashable] = frozenset()  # with link None: every link but these
 
 
-@dataclass(frozen=True, slots=True)
-class RawFix:
-    """The last receiver fix, for GPS_RAW_INT."""
-
-    lat_deg: float | None
-    lon_deg: float | None
-    alt_m: float | None
-    fix_quality: int | None
-    num_sats: int | None
-    hdop: float | None
-    speed_mps: float | None
-    course_deg: float | None
-    valid: bool
-    t_s: float
-
-
-def _fix_type(fix: RawFix | None) -> int:
-    if fix is None:
-        return mavlink.GPS_FIX_TYPE_NO_GPS
-    if not fix.valid:
-        return mavlink.GPS_FIX_TYPE_NO_FIX
-    return {2: mavlink.GPS_FIX_TYPE_DGPS, 4: mavlink.GPS_FIX_TYPE_RTK_FIXED,
-            5: mavlink.GPS_FIX_TYPE_RTK_FLOAT}.get(fix.fix_quality or 1, mavlink.GPS_FIX_TYPE_3D_FIX)
-
-
 def statustext_chunks(severity: int, text: str, chunk_id: int) -> list[Any]:
     """STATUSTEXT carries 50 characters; longer texts go in numbered chunks (MAVLink 2 id/chunk_seq)."""
     raw = text.encode("utf-8", "replace")
@@ -164,6 +121,12 @@ def statustext_chunks(severity: int, text: str, chunk_id: int) -> list[Any]:
 
 
 class GcsEndpoint:
+    """The rover as ground stations see it: takes their messages, routes each, runs the telemetry schedules.
+
+    :param boot_s: when the companion started (``time_boot_ms`` is 0 there).
+    :param link_bytes_per_s: the radio's throughput; telemetry keeps within 40 % of it.
+    """
+
     def __init__(self, vehicle: Vehicle, store: MissionStore, mission: MissionProtocol, params: ParamService,
                  system_id: int = 1, boot_s: float = 0.0, link_bytes_per_s: float = 5760.0) -> None:
         self.vehicle = vehicle
@@ -173,8 +136,12 @@ class GcsEndpoint:
         self.system_id = system_id
         self.boot_s = boot_s
         self.link_bytes_per_s = link_bytes_per_s
-        self.rates_hz = dict(DEFAULT_RATES_HZ)
+        self._rates_hz = dict(DEFAULT_RATES_HZ)  # changed only through _set_rate (it resets the caches below)
+        self._streamed: tuple[tuple[str, float], ...] = ()  # (name, rate) of every stream above 0 Hz
+        self._streamed_bytes_per_s = 0.0  # what they take of the link at their nominal rates
         self._next_due: dict[str, float] = {}
+        self._next_stream_s = -math.inf  # the earliest _next_due of a streamed message (-inf: one is new)
+        self._rates_changed()
         self._next_heartbeat_s = 0.0
         self._backoff = 1.0
         self._chunk_id = 0
@@ -217,7 +184,7 @@ class GcsEndpoint:
         if mtype in ("COMMAND_LONG", "COMMAND_INT"):
             return self._on_command(msg, link, now_s)
         if mtype == "SET_MODE":
-            result = self.vehicle.set_mode(msg.custom_mode, now_s)
+            result = handle_set_mode(self, msg.custom_mode, now_s).result
             ack = mavlink.MAVLink_command_ack_message(mavlink.MAVLINK_MSG_ID_SET_MODE, result.code, 0, 0,
                                                       msg.get_srcSystem(), msg.get_srcComponent())
             out = [Outbound(ack, link)]
@@ -269,23 +236,45 @@ class GcsEndpoint:
 
     # ----- schedules ------------------------------------------------------------------------
     def tick(self, now_s: float) -> list[Outbound]:
+        """HEARTBEAT at 1 Hz, the due telemetry, and the mission and parameter services' timers.
+
+        Cheap when nothing is due (the lockstep simulator calls it every cycle): one snapshot of
+        the vehicle only when a message is built, the streams' loop only once one of them is due,
+        the mission and parameter services' timers only while they have work.
+        """
         out: list[Outbound] = []
+        snap: VehicleSnapshot | None = None
         if now_s >= self._next_heartbeat_s:
-            out.append(Outbound(self.heartbeat()))
+            snap = self.snapshot(now_s)
+            out.append(Outbound(telemetry.heartbeat(snap)))
             self._next_heartbeat_s = now_s + 1.0
+        if self._streamed and now_s >= self._next_stream_s:
+            out += self._due_telemetry(now_s, snap)
+        elif self._transfer_links and not self.mission.busy:
+            self._transfer_links.clear()  # as transfer_links() would: the transfer is over
+        if not self.mission.timers_idle:
+            out += self._mission_outputs(self.mission.tick(now_s), None, now_s)
+        if self.params.streaming:
+            out += [Outbound(o.message, o.link) for o in self.params.tick(now_s)]
+        return out
+
+    def _due_telemetry(self, now_s: float, snap: VehicleSnapshot | None) -> list[Outbound]:
+        """Build every streamed message that is due (from one snapshot) and schedule its next."""
+        out: list[Outbound] = []
         scale = self._budget_scale()
         held = self.transfer_links(now_s)
-        for name, rate in self.rates_hz.items():
-            if rate <= 0.0:
-                continue
+        next_stream_s = math.inf
+        for name, rate in self._streamed:
             due = self._next_due.get(name, now_s)
             if now_s >= due:
-                msg = self.build(name, now_s)
+                if snap is None:
+                    snap = self.snapshot(now_s)
+                msg = telemetry.BUILDERS[name](snap)
                 if msg is not None:
                     out.append(Outbound(msg, skip_links=self._held_from(name, held, now_s)))
-                self._next_due[name] = max(due + scale / rate, now_s)
-        out += self._mission_outputs(self.mission.tick(now_s), None, now_s)
-        out += [Outbound(o.message, o.link) for o in self.params.tick(now_s)]
+                due = self._next_due[name] = max(due + scale / rate, now_s)
+            next_stream_s = min(next_stream_s, due)
+        self._next_stream_s = next_stream_s
         return out
 
     def transfer_links(self, now_s: float) -> frozenset[Hashable]:
@@ -306,203 +295,51 @@ class GcsEndpoint:
             return frozenset()
         return held
 
-    # ----- message builders -----------------------------------------------------------------
-    def heartbeat(self) -> Any:
-        v = self.vehicle
-        base_mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if v.armed:
-            base_mode |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        if v.mode in DRIVING_MODES:
-            base_mode |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
-        if v.mode == FlightMode.MANUAL:
-            base_mode |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        status = mavlink.MAV_STATE_ACTIVE if v.active else mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                                 base_mode, int(v.mode), status, 3)
+    # ----- telemetry (built by companion.mavlink.telemetry from one snapshot) ----------------
+    def snapshot(self, now_s: float) -> VehicleSnapshot:
+        """The vehicle, the mission store and what the endpoint was told of the sensors, at ``now_s``."""
+        return VehicleSnapshot.take(self.vehicle, self.store, now_s, boot_s=self.boot_s, last_fix=self.last_fix,
+                                    motor_duty=self.motor_duty, base_voltage_v=self.base_voltage_v,
+                                    base_currents_a=self.base_currents_a)
 
     def build(self, name: str, now_s: float) -> Any:
-        return getattr(self, f"_msg_{name.lower()}")(now_s)
+        """The streamed message ``name`` as it would be sent at ``now_s`` (None: nothing to say)."""
+        return telemetry.BUILDERS[name](self.snapshot(now_s))
 
-    def _boot_ms(self, now_s: float) -> int:
-        return int((now_s - self.boot_s) * 1000) & 0xFFFFFFFF
-
-    def _msg_sys_status(self, now_s: float) -> Any:
-        v = self.vehicle
-        present = SENSOR_3D_MAG | SENSOR_GPS | SENSOR_MOTOR_OUTPUTS | SENSOR_BATTERY | SENSOR_PREARM_CHECK
-        enabled = present
-        if v.fence.present:
-            present |= SENSOR_GEOFENCE
-            if v.fence_enabled:
-                enabled |= SENSOR_GEOFENCE
-        # As ArduPilot: the fence bit is healthy unless the rover is outside an enforced fence (a
-        # clear bit makes MAVProxy announce "fence breach" at connect).
-        health = SENSOR_GEOFENCE if v.fence_breach is None else 0
-        if v.heading_deg is not None:
-            health |= SENSOR_3D_MAG
-        if v.gps_ok(now_s):
-            health |= SENSOR_GPS
-        if v.base.connected and not v.base.killed:
-            health |= SENSOR_MOTOR_OUTPUTS
-        if math.isfinite(self.base_voltage_v):
-            health |= SENSOR_BATTERY
-        if not v.prearm_failures(now_s):
-            health |= SENSOR_PREARM_CHECK
-        mv = int(self.base_voltage_v * 1000) if math.isfinite(self.base_voltage_v) else 65535
-        return mavlink.MAVLink_sys_status_message(present, enabled, health, 0, mv, -1, -1, 0, 0, 0, 0, 0, 0)
-
-    def _msg_gps_raw_int(self, now_s: float) -> Any:
-        f = self.last_fix
-        fix_type = _fix_type(f)
-        if f is None or not f.valid or f.lat_deg is None or f.lon_deg is None:
-            return mavlink.MAVLink_gps_raw_int_message(int(now_s * 1e6), fix_type, 0, 0, 0, 65535, 65535, 65535,
-                                                       65535, 0 if f is None else (f.num_sats or 0))
-        eph = int(min(65534, (f.hdop or 99.99) * 100))
-        vel = int(min(65534, (f.speed_mps or 0.0) * 100))
-        cog = int((f.course_deg or 0.0) * 100) % 36000
-        return mavlink.MAVLink_gps_raw_int_message(
-            int(f.t_s * 1e6), fix_type, int(round(f.lat_deg * 1e7)), int(round(f.lon_deg * 1e7)),
-            int((f.alt_m or 0.0) * 1000), eph, 65535, vel, cog, f.num_sats or 255)
-
-    def _msg_global_position_int(self, now_s: float) -> Any:
-        v = self.vehicle
-        ll = v.position_ll(now_s)
-        pose = v.pose(now_s)
-        heading = v.heading_deg
-        hdg = int(heading * 100) % 36000 if heading is not None else 65535
-        if ll is None or pose is None:
-            return mavlink.MAVLink_global_position_int_message(self._boot_ms(now_s), 0, 0, 0, 0, 0, 0, 0, hdg)
-        return mavlink.MAVLink_global_position_int_message(
-            self._boot_ms(now_s), int(round(ll[0] * 1e7)), int(round(ll[1] * 1e7)), 0, 0,
-            int(pose.vn_mps * 100), int(pose.ve_mps * 100), 0, hdg)
-
-    def _msg_attitude(self, now_s: float) -> Any:
-        heading = self.vehicle.heading_deg or 0.0
-        yaw = math.radians((heading + 180.0) % 360.0 - 180.0)
-        return mavlink.MAVLink_attitude_message(self._boot_ms(now_s), 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
-
-    def _msg_vfr_hud(self, now_s: float) -> Any:
-        pose = self.vehicle.pose(now_s)
-        speed = pose.speed_mps if pose is not None else 0.0
-        heading = int(self.vehicle.heading_deg or 0.0) % 360
-        throttle = int(round(50.0 * (abs(self.motor_duty[0]) + abs(self.motor_duty[1]))))
-        return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, throttle, 0.0, 0.0)
-
-    def _msg_nav_controller_output(self, now_s: float) -> Any:
-        nav = self.vehicle.last_nav
-        if nav is None:
-            return mavlink.MAVLink_nav_controller_output_message(0.0, 0.0, 0, 0, 0, 0.0, 0.0, 0.0)
-        bearing = int(round(nav.target_bearing_deg)) % 360
-        if bearing > 180:
-            bearing -= 360
-        return mavlink.MAVLink_nav_controller_output_message(
-            0.0, 0.0, bearing, bearing, int(min(65535, nav.wp_dist_m)), 0.0, 0.0, float(nav.xtrack_m))
+    def heartbeat(self, now_s: float) -> Any:
+        return telemetry.heartbeat(self.snapshot(now_s))
 
     def _msg_mission_current(self, now_s: float) -> Any:
-        v = self.vehicle
-        if v.mission_finished:
-            state = mavlink.MISSION_STATE_COMPLETE
-        elif v.mode == FlightMode.AUTO and v.armed:
-            state = mavlink.MISSION_STATE_ACTIVE
-        elif v.mission is not None and v.mission.items:
-            state = mavlink.MISSION_STATE_NOT_STARTED
-        else:
-            state = mavlink.MISSION_STATE_NO_MISSION
-        return self.mission.mission_current_msg(mission_state=state,
-                                                mission_mode=1 if v.mode == FlightMode.AUTO else 0)
-
-    def _msg_servo_output_raw(self, now_s: float) -> Any:
-        left, right = self.motor_duty
-        # ArduPilot skid steering: SERVO1 = throttle left, SERVO3 = throttle right, 1500 us neutral.
-        pwm = [1500, 0, 1500, 0, 0, 0, 0, 0]
-        pwm[0] = int(round(1500 + 500 * left))
-        pwm[2] = int(round(1500 + 500 * right))
-        return mavlink.MAVLink_servo_output_raw_message(int(now_s * 1e6) & 0xFFFFFFFF, 0, *pwm)
-
-    def _msg_battery_status(self, now_s: float) -> Any:
-        volts = [65535] * 10
-        if math.isfinite(self.base_voltage_v):
-            volts[0] = int(self.base_voltage_v * 1000)
-        currents = [c for c in self.base_currents_a if math.isfinite(c)]
-        current_ca = int(sum(currents) * 100) if currents else -1
-        return mavlink.MAVLink_battery_status_message(0, mavlink.MAV_BATTERY_FUNCTION_ALL,
-                                                      mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts, current_ca,
-                                                      -1, -1, -1)
+        return telemetry.mission_current(self.snapshot(now_s))
 
     def _msg_home_position(self, now_s: float) -> Any:
-        home = self.vehicle.home
-        if home is None:
-            return None
-        lat, lon, alt = home
-        return mavlink.MAVLink_home_position_message(int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000),
-                                                     0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
-
-    def _msg_extended_sys_state(self, now_s: float) -> Any:
-        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED,
-                                                          mavlink.MAV_LANDED_STATE_UNDEFINED)
+        return telemetry.home_position(self.snapshot(now_s))
 
     def autopilot_version(self) -> Any:
-        major, minor, patch = FIRMWARE_VERSION
-        sw = (major << 24) | (minor << 16) | (patch << 8) | 255  # FIRMWARE_VERSION_TYPE_OFFICIAL
-        uid = 0x524F564552000000 | self.system_id  # "ROVER" + sysid
-        return mavlink.MAVLink_autopilot_version_message(CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                                         0, 0, uid)
+        return telemetry.autopilot_version(self.system_id)
 
     # ----- commands -------------------------------------------------------------------------
     def _on_command(self, msg: Any, link: Hashable, now_s: float) -> list[Outbound]:
-        cmd = msg.command
-        is_int = msg.get_type() == "COMMAND_INT"
-        p = [msg.param1, msg.param2, msg.param3, msg.param4]
-        if is_int:
-            x_deg, y_deg = msg.x / 1e7, msg.y / 1e7
-        else:
-            x_deg, y_deg = msg.param5, msg.param6
-        extra: list[Outbound] = []
-        v = self.vehicle
-        result: Result
-        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p[0] >= 0.5:
-                result = v.arm(now_s, force=int(p[1]) == FORCE_ARM_MAGIC)
-            else:
-                result = v.disarm(now_s, force=True, emergency=int(p[1]) == EMERGENCY_DISARM_MAGIC)
-        elif cmd == mavlink.MAV_CMD_DO_FLIGHTTERMINATION:
-            if p[0] >= 0.5:
-                result = v.kill(KillRequest.FLIGHT_TERMINATION)
-            else:
-                result = Result(DENIED, "Flight termination is cleared by arming, not by param1=0")
-        elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
-            result = v.set_mode(int(p[1]), now_s)
-        elif cmd == mavlink.MAV_CMD_MISSION_START:
-            result = v.mission_start(now_s, int(p[0]))
-        elif cmd in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                     mavlink.MAV_CMD_GET_HOME_POSITION):
-            wanted = {mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
-                      mavlink.MAV_CMD_GET_HOME_POSITION: mavlink.MAVLINK_MSG_ID_HOME_POSITION}.get(cmd, int(p[0]))
-            reply = self._requested_message(wanted, now_s)
-            if reply is None:
-                # No text: HOME_POSITION is polled (MAVSDK asks three times a second until home is
-                # set), and a STATUSTEXT for every refused poll would flood the ground station.
-                result = Result(DENIED if wanted == mavlink.MAVLINK_MSG_ID_HOME_POSITION else UNSUPPORTED)
-            else:
-                result = Result(ACCEPTED)
-                extra.append(Outbound(reply, link))
-        elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            result = self._set_interval(int(p[0]), p[1])
-        elif cmd == mavlink.MAV_CMD_DO_SET_HOME:
-            result = v.set_home(x_deg, y_deg, msg.param7 if not is_int else msg.z, now_s, use_current=p[0] >= 0.5)
-        elif cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
-            result = v.change_speed(p[1])
-        elif cmd == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
-            result = self._set_current(int(p[0]), now_s, extra)
-        elif cmd == mavlink.MAV_CMD_DO_REPOSITION:
-            result = v.goto(x_deg, y_deg, now_s)
-        else:
+        """COMMAND_LONG / COMMAND_INT: the handler from companion.mavlink.commands, then the ack, what
+        the handler sends, a refusal's text and the vehicle's events."""
+        command = Command.from_message(msg)
+        if command.command not in COMMAND_HANDLERS:
             self.commands_unsupported += 1
-            result = Result(UNSUPPORTED)
-        out = [Outbound(self._ack(msg, result), link)] + extra
+        reply = handle_command(self, command, now_s)
+        result = reply.result
+        out = [Outbound(self._ack(msg, result), link)]
+        out += [Outbound(m, link) for m in reply.replies]
+        out += reply.outputs
         if result.text and not result.ok and not result.announced:  # PreArm is said once, as its CRITICAL event
             out += self._statustext(mavlink.MAV_SEVERITY_WARNING, result.text)
-        out += self._events(v.take_events(), now_s)
+        out += self._events(self.vehicle.take_events(), now_s)
         return out
+
+    def set_mission_current(self, seq: int, now_s: float) -> tuple[Result, list[Outbound]]:
+        """DO_SET_MISSION_CURRENT for the command table: the result, and the mission's outputs."""
+        outputs: list[Outbound] = []
+        result = self._set_current(seq, now_s, outputs)
+        return result, outputs
 
     def _set_current(self, seq: int, now_s: float, extra: list[Outbound]) -> Result:
         if seq == -1:
@@ -513,35 +350,51 @@ class GcsEndpoint:
             extra += self._mission_outputs(sc.outputs, None, now_s, apply_current=False)
         return result
 
-    def _requested_message(self, msg_id: int, now_s: float) -> Any:
+    def requested_message(self, msg_id: int, now_s: float) -> Any:
+        """The message REQUEST_MESSAGE asks for, built now (None: not one this vehicle sends)."""
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return self.autopilot_version()
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            return self.heartbeat()
+            return self.heartbeat(now_s)
         name = MESSAGE_NAMES.get(msg_id)
         if name is None:
             return None
         return self.build(name, now_s)
 
-    def _set_interval(self, msg_id: int, interval_us: float) -> Result:
+    @property
+    def rates_hz(self) -> Mapping[str, float]:
+        """Each stream's rate (Hz, 0: stopped), read-only: SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM set them."""
+        return MappingProxyType(self._rates_hz)
+
+    def set_message_interval(self, msg_id: int, interval_us: float) -> Result:
+        """SET_MESSAGE_INTERVAL: -1 stops the stream, 0 restores its default, else at most 50 Hz."""
         name = MESSAGE_NAMES.get(msg_id)
         if name is None:
             return Result(UNSUPPORTED, f"Message {msg_id} is not streamed by this vehicle")
         if interval_us < 0:
-            self.rates_hz[name] = 0.0
+            self._set_rate(name, 0.0)
         elif interval_us == 0:
-            self.rates_hz[name] = DEFAULT_RATES_HZ[name]
+            self._set_rate(name, DEFAULT_RATES_HZ[name])
         else:
-            self.rates_hz[name] = min(50.0, 1e6 / interval_us)
-        self._next_due.pop(name, None)
+            self._set_rate(name, min(50.0, 1e6 / interval_us))
         return Result(ACCEPTED)
 
     def request_data_stream(self, stream_id: int, rate_hz: float, start: bool) -> None:
         names = [n for group in STREAM_GROUPS.values() for n in group] if stream_id == mavlink.MAV_DATA_STREAM_ALL \
             else list(STREAM_GROUPS.get(stream_id, ()))
         for name in names:
-            self.rates_hz[name] = min(50.0, float(rate_hz)) if start and rate_hz > 0 else 0.0
-            self._next_due.pop(name, None)
+            self._set_rate(name, min(50.0, float(rate_hz)) if start and rate_hz > 0 else 0.0)
+
+    def _set_rate(self, name: str, rate_hz: float) -> None:
+        """A stream's new rate: it is due at the next tick, and the streams' caches are rebuilt."""
+        self._rates_hz[name] = rate_hz
+        self._next_due.pop(name, None)
+        self._rates_changed()
+
+    def _rates_changed(self) -> None:
+        self._streamed = tuple((n, r) for n, r in self._rates_hz.items() if r > 0.0)
+        self._streamed_bytes_per_s = sum(FRAME_BYTES[n] * r for n, r in self._streamed)
+        self._next_stream_s = -math.inf
 
     def _ack(self, msg: Any, result: Result) -> Any:
         return mavlink.MAVLink_command_ack_message(msg.command, result.code, 0, 0, msg.get_srcSystem(),
@@ -581,7 +434,7 @@ class GcsEndpoint:
             elif isinstance(ev, CurrentChanged):  # the runner moved the store's cursor: say so
                 out.append(Outbound(self._msg_mission_current(now_s)))
             elif isinstance(ev, ModeChanged):
-                out.append(Outbound(self.heartbeat()))
+                out.append(Outbound(self.heartbeat(now_s)))
             elif isinstance(ev, HomeChanged):
                 # Home is in force whether or not the disk takes it (a full SD card never stops
                 # the loop): a refused write is a value, said once per change.
@@ -641,9 +494,8 @@ class GcsEndpoint:
 
     def _budget_scale(self) -> float:
         """Stretch every interval so telemetry stays within 40 % of the link (room for missions)."""
-        bytes_per_s = sum(FRAME_BYTES[n] * r for n, r in self.rates_hz.items() if r > 0)
         budget = 0.4 * self.link_bytes_per_s
-        return max(1.0, bytes_per_s / budget) * self._backoff
+        return max(1.0, self._streamed_bytes_per_s / budget) * self._backoff
 
     def _for_us(self, msg: Any) -> bool:
         ts = getattr(msg, "target_system", 0)
