@@ -22,15 +22,14 @@ import os
 import selectors
 import signal
 import threading
-import time
 import tomllib
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.clock import Clock, MonotonicClock, ScaledClock, SharedClock
 from companion.io.sensors import HeadingReader
 from companion.io.simclock import SharedSimClock
 from companion.io.storage import StateDir, WriteFailed
@@ -145,27 +144,18 @@ class _GcsLink:
 
 
 class Runtime:
-    def __init__(self, config: RuntimeConfig, clock: Callable[[], float] = time.monotonic,
-                 wall_clock: Callable[[], float] = time.time, time_scale: float = 1.0,
-                 sim_clock: SharedSimClock | None = None, links: RuntimeLinks | None = None,
+    def __init__(self, config: RuntimeConfig, clock: Clock | None = None, links: RuntimeLinks | None = None,
                  state_dir: StateDir | None = None) -> None:
-        """``links`` replaces the transports the config's URLs would open (the lockstep simulator's
-        in-memory lines); everything else is built as on the rover. ``state_dir`` is the IO port
+        """``clock`` is the one clock everything here reads (``companion.clock``: monotonic on the
+        rover, the default; the world's shared time in the SITL; set by the lockstep simulator), and
+        the transports the runtime opens are given it too. ``links`` replaces the transports the
+        config's URLs would open (the lockstep simulator's in-memory lines); everything else is
+        built as on the rover. ``state_dir`` is the IO port
         the mission, fence, rally, parameters and home are written through (by default a
         ``StateDir`` on ``config.state_dir``); a state directory that is full, read-only or cannot
         be created is said at start and never stops the program (companion.io.storage)."""
-        if not time_scale > 0.0:
-            raise ValueError(f"time_scale must be positive: {time_scale}")
         self.config = config
-        self.time_scale = time_scale
-        # SITL at a speed-up: the companion's clock runs time_scale times faster than the wall,
-        # or, with a shared clock, is the simulated world's own time (see companion.io.simclock).
-        self.sim_clock = sim_clock
-        if sim_clock is not None:
-            self.clock: Callable[[], float] = sim_clock.world_time_s
-        else:
-            self.clock = clock if time_scale == 1.0 else (lambda: clock() * time_scale)
-        self.wall_clock = wall_clock
+        self.clock: Clock = clock if clock is not None else MonotonicClock()
         self.state_dir = state_dir if state_dir is not None else StateDir(config.state_dir)
         state = self.state_dir.path
         state_problem = self.state_dir.check()
@@ -184,23 +174,24 @@ class Runtime:
                                         timing=LINK_MISSION_TIMING)
         self.param_service = ParamService(self.params, sysid=self.system_id, compid=COMPONENT_ID,
                                           save=self.param_file.save)
-        now = self.clock()
+        now = self.clock.now_s()
         self.gcs = GcsEndpoint(self.vehicle, self.store, self.protocol, self.param_service,
                                system_id=self.system_id, boot_s=now, link_bytes_per_s=config.gcs_link_baud / 10.0)
         self.mav = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=COMPONENT_ID)
         self.mav.robust_parsing = True
         if links is None:
+            clk = self.clock
             links = RuntimeLinks(
-                gcs=[open_transport(url, name=f"gcs{i}") for i, url in enumerate(config.gcs_urls)],
-                gps=open_transport(config.gps_url, name="gps"),
-                compass=open_transport(config.compass_url, name="compass") if config.compass_url else None,
-                base=open_transport(config.base_url, name="base"))
+                gcs=[open_transport(url, name=f"gcs{i}", clock=clk) for i, url in enumerate(config.gcs_urls)],
+                gps=open_transport(config.gps_url, name="gps", clock=clk),
+                compass=open_transport(config.compass_url, name="compass", clock=clk) if config.compass_url else None,
+                base=open_transport(config.base_url, name="base", clock=clk))
         self.gcs_links = [_GcsLink(t) for t in links.gcs]
         self.gps_transport = links.gps
         self.compass_transport = links.compass
         self.base_transport = links.base
-        if sim_clock is not None:  # the world waits until we have read what it wrote (companion.io.simclock)
-            sim_clock.watch_lines(gps=self.gps_transport, compass=self.compass_transport, base=self.base_transport)
+        # In the SITL the world waits until we have read what it wrote (companion.io.simclock).
+        self.clock.watch_lines(gps=self.gps_transport, compass=self.compass_transport, base=self.base_transport)
         self.transports = [link.transport for link in self.gcs_links] + [self.gps_transport, self.base_transport]
         if self.compass_transport is not None:
             self.transports.append(self.compass_transport)
@@ -212,7 +203,7 @@ class Runtime:
         if state_problem is not None:
             startup.append(f"State dir refuses writes ({state_problem.reason.value}): mission, params, home not saved")
         if config.tlog:
-            opened = TlogWriter.open_in(state / TLOG_SUBDIR, self.wall_clock())
+            opened = TlogWriter.open_in(state / TLOG_SUBDIR, self.clock.epoch_s())
             if isinstance(opened, WriteFailed):
                 startup.append(f"Telemetry log off: {opened.reason.value}")
             else:
@@ -249,10 +240,10 @@ class Runtime:
         self.start()
         try:
             while not self._stop.is_set():
-                now = self.clock()
-                timeout = max(0.0, min(self._next_control_s - now, 0.05)) / self.time_scale
+                now = self.clock.now_s()
+                timeout = max(0.0, min(self._next_control_s - now, 0.05)) / self.clock.speedup
                 ready = {key.data for key, _ in sel.select(timeout)}
-                self.service(self.clock(), ready)
+                self.service(self.clock.now_s(), ready)
         finally:
             self.close(sel, transports)
 
@@ -270,18 +261,16 @@ class Runtime:
         self._send_all(self.gcs.tick(now))
         self._pump_base(now)
         if self.tlog is not None:
-            self.tlog.maybe_flush(self.wall_clock())
+            self.tlog.maybe_flush(self.clock.epoch_s())
             self._report_tlog_failure()
-        if self.sim_clock is not None:
-            self.sim_clock.set_companion_time_s(now)  # processed up to here: the world may go on
+        self.clock.processed(now)  # in the SITL: the world may go on
 
     def close(self, sel: selectors.BaseSelector | None = None, transports: list[Transport] | None = None) -> None:
         # Leave the base neutral and disarmed before the port closes, at once (not at the next
         # slot of the command grid, which may never come); its watchdog would, 500 ms later.
         self.base_link.neutral()
-        self.base_transport.write(self.base_link.send_now(self.clock()))
-        if self.sim_clock is not None:
-            self.sim_clock.set_companion_time_s(math.nan)  # detached: the world no longer waits for us
+        self.base_transport.write(self.base_link.send_now(self.clock.now_s()))
+        self.clock.detach()  # in the SITL: the world no longer waits for us
         for t in transports or []:
             if sel is not None:
                 with contextlib.suppress(KeyError, ValueError):
@@ -322,7 +311,7 @@ class Runtime:
                     self._send_all([Outbound(o.message, id(t)) for o in self._startup_outbound()])
                 for msg in parser.parse_buffer(data) or []:
                     if self.tlog is not None:
-                        self.tlog.write_packet(msg.get_msgbuf(), self.wall_clock())
+                        self.tlog.write_packet(msg.get_msgbuf(), self.clock.epoch_s())
                     self._send_all(self.gcs.receive(msg, id(t), now))
                     self._carry_out(self.vehicle.take_base_action(), now)  # a kill goes out on receipt
 
@@ -341,7 +330,7 @@ class Runtime:
                 continue
             packet = out.message.pack(self.mav)
             if self.tlog is not None:
-                self.tlog.write_packet(packet, self.wall_clock())
+                self.tlog.write_packet(packet, self.clock.epoch_s())
             for link in self.gcs_links:
                 key = id(link.transport)
                 if out.link == key or (out.link is None and key not in out.skip_links):
@@ -398,8 +387,13 @@ def run_from_config(path: str | os.PathLike[str], time_scale: float = 1.0,
                     sim_clock_path: str | os.PathLike[str] | None = None) -> int:
     """``rover-companion run``; ``sim_clock_path`` (SITL only) runs it on the world's shared clock."""
     config = RuntimeConfig.from_toml(path)
-    sim_clock = SharedSimClock(sim_clock_path) if sim_clock_path is not None else None
-    runtime = Runtime(config, time_scale=time_scale, sim_clock=sim_clock)
+    if sim_clock_path is not None:
+        clock: Clock = SharedClock(SharedSimClock(sim_clock_path), speedup=time_scale)
+    elif time_scale != 1.0:
+        clock = ScaledClock(time_scale)
+    else:
+        clock = MonotonicClock()
+    runtime = Runtime(config, clock=clock)
     runtime.install_signal_handlers()
     log.info("rover-companion running: gcs %s, gps %s, base %s, state %s", config.gcs_urls, config.gps_url,
              config.base_url, config.state_dir)

@@ -28,6 +28,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from companion.clock import ManualClock
 from companion.mission.items import Mission
 from companion.mission.plan_zones import PlanZones
 from companion.nav.follower import FollowerConfig, Leg, LegFollower, Mode, build_legs
@@ -220,7 +221,7 @@ def run_sim(
         g = leg.geometry
         track.legs_en.append((g.start_e_m, g.start_n_m, g.end_e_m, g.end_n_m))
 
-    clock_s = [0.0]
+    clock = ManualClock()
     t = 0.0
     step = 0
     end_reason: str | None = None
@@ -233,13 +234,14 @@ def run_sim(
     wall0 = time.perf_counter()
     try:
         config = RuntimeConfig(gcs_urls=[], state_dir=state_dir.name, param_defaults=values, tlog=False)
-        runtime = Runtime(config, clock=lambda: clock_s[0], wall_clock=lambda: clock_s[0],
+        runtime = Runtime(config, clock=clock,
                           links=RuntimeLinks(gcs=[gcs_line], gps=gps_line, base=base_line, compass=compass_line))
         runtime.start()
         vehicle = runtime.vehicle
         while t < max_time_s:
             step += 1
-            t = clock_s[0] = step * STEP_S
+            t = step * STEP_S
+            clock.set(t)
             world.step(STEP_S)
             gps_line.feed(world.gps_bytes())
             compass_line.feed(world.compass_bytes())
@@ -406,7 +408,7 @@ def _control_stop_m(vehicle, follower, now_s: float) -> float:  # noqa: ANN001
 def _base_stats(runtime: Runtime, bytes_lost: int, gcs: LockstepGcs) -> dict:
     """What the base and the link said: the last BASE_STATUS and the companion's link counters."""
     link = runtime.base_link
-    health = link.health(runtime.clock())
+    health = link.health(runtime.clock.now_s())
     status = link.status
     out: dict = {
         "link_connected": health.connected,

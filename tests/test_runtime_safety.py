@@ -23,6 +23,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.clock import Clock
 from companion.mavlink.base_dialect import BASE_COMPONENT_ID, BASE_SYSTEM_ID, COMPANION_COMPONENT_ID, dialect
 from companion.runtime import CONTROL_HZ, Runtime, RuntimeConfig
 
@@ -52,6 +53,16 @@ def _nmea(body: str) -> bytes:
     return f"${body}*{checksum:02X}\r\n".encode()
 
 
+
+class _HeldClock(Clock):
+    """The rig's own time: it moves only when the test says (control cycles happen only then)."""
+
+    def __init__(self, rig: Any) -> None:
+        self.rig = rig
+
+    def now_s(self) -> float:
+        return self.rig.t_s
+
 class Rig:
     """A Runtime on ptys (base, GPS, compass) and UDP (one pymavlink GCS), on a clock the test moves."""
 
@@ -68,7 +79,7 @@ class Rig:
                                compass_url=f"{compass_path}:4800", base_url=f"{base_path}:115200",
                                state_dir=tmp / "state", param_defaults={"ARMING_CHECK": 0, **(params or {})},
                                tlog=False)
-        self.runtime = Runtime(config, clock=lambda: self.t_s)
+        self.runtime = Runtime(config, clock=_HeldClock(self))
         self.sysid = self.runtime.system_id
         self._base_rx = dialect.MAVLink(None, srcSystem=0, srcComponent=0)
         self._base_rx.robust_parsing = True

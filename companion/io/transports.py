@@ -42,7 +42,6 @@ import errno
 import os
 import selectors
 import socket
-import time
 from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable
@@ -50,6 +49,8 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import serial
+
+from companion.clock import Clock, MonotonicClock
 
 __all__ = [
     "DEFAULT_BAUD",
@@ -515,7 +516,7 @@ class UdpTransport(Transport):
         name: str | None = None,
         max_pending_bytes: int = SOCKET_PENDING_BYTES,
         peer_timeout_s: float = UDP_PEER_TIMEOUT_S,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock | None = None,
     ) -> None:
         super().__init__(spec, name, max_pending_bytes)
         self.inbound = spec.kind == "udpin"
@@ -534,7 +535,7 @@ class UdpTransport(Transport):
             self._sock.close()
             raise OSError(f"{spec.url}: {exc}") from exc
         self.peer_timeout_s = peer_timeout_s
-        self._clock = clock
+        self._clock = (clock if clock is not None else MonotonicClock()).now_s
         self._peers: dict[tuple[str, int], tuple[Any, float]] = {}  # key -> (addr, last heard)
         self._last_peer: Any = None
         self._queue = _OutQueue(max_pending_bytes)
@@ -696,13 +697,13 @@ class TcpClientTransport(Transport):
         max_pending_bytes: int = SOCKET_PENDING_BYTES,
         retry_interval_s: float = DEFAULT_RETRY_INTERVAL_S,
         connect_timeout_s: float = TCP_CONNECT_TIMEOUT_S,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock | None = None,
     ) -> None:
         super().__init__(spec, name, max_pending_bytes)
         self._family, self._addr = _resolve(spec, socket.SOCK_STREAM, passive=False)
         self.retry_interval_s = retry_interval_s
         self.connect_timeout_s = connect_timeout_s
-        self._clock = clock
+        self._clock = (clock if clock is not None else MonotonicClock()).now_s
         self._sock: socket.socket | None = None
         self._connecting = False
         self._connect_started_s = 0.0
@@ -961,6 +962,7 @@ def open_transport(
     name: str | None = None,
     max_pending_bytes: int | None = None,
     retry_interval_s: float = DEFAULT_RETRY_INTERVAL_S,
+    clock: Clock | None = None,
 ) -> Transport:
     """Open the transport a connection URL names (see the module docstring for the forms).
 
@@ -975,7 +977,7 @@ def open_transport(
     if spec.kind == "serial":
         return SerialTransport(spec, retry_interval_s=retry_interval_s, **kwargs)
     if spec.kind in ("udpin", "udpout"):
-        return UdpTransport(spec, **kwargs)
+        return UdpTransport(spec, clock=clock, **kwargs)
     if spec.kind == "tcp":
-        return TcpClientTransport(spec, retry_interval_s=retry_interval_s, **kwargs)
+        return TcpClientTransport(spec, retry_interval_s=retry_interval_s, clock=clock, **kwargs)
     return TcpServerTransport(spec, **kwargs)

@@ -26,6 +26,7 @@ from typing import Any
 
 import serial
 
+from companion.clock import Clock, MonotonicClock
 from companion.mavlink.base_dialect import (
     BASE_BAUD,
     BASE_COMPONENT_ID,
@@ -421,7 +422,7 @@ class SerialBaseDriver:
     :param port: device path or pyserial URL (``/dev/ttyACM0``, ``spy://...``, a pty path).
     :param baud: serial speed (115200, as the firmware).
     :param reconnect_interval_s: how often to retry opening after a failure.
-    :param clock: monotonic time source in seconds (injected for tests).
+    :param clock: the companion's clock (``companion.clock``; monotonic by default).
     :param opener: builds the port; defaults to :func:`serial.serial_for_url`.
     """
 
@@ -432,14 +433,14 @@ class SerialBaseDriver:
         *,
         baud: int = BASE_BAUD,
         reconnect_interval_s: float = 0.5,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock | None = None,
         opener: Callable[..., serial.SerialBase] | None = None,
     ) -> None:
         self.link = link
         self.port_name = port
         self.baud = baud
         self.reconnect_interval_s = reconnect_interval_s
-        self.clock = clock
+        self.clock = (clock if clock is not None else MonotonicClock()).now_s
         self._opener = opener or serial.serial_for_url
         self._port: serial.SerialBase | None = None
         self._next_open_s = 0.0
