@@ -115,6 +115,7 @@ def test_bench_nav_pools_followers_side_by_side(tmp_path) -> None:
     assert "companion" in proc.stdout and "[" in proc.stderr  # a table, and progress while it ran
 
 
+@pytest.mark.slow
 def test_demo_writes_report_and_plot(tmp_path) -> None:
     assert main(["demo", "--output", str(tmp_path / "demo")]) == 0
     report = json.loads((tmp_path / "demo" / "report.json").read_text())

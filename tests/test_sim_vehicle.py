@@ -112,6 +112,7 @@ def test_the_mission_is_started_as_a_ground_station_starts_it() -> None:
     assert report["mission_started_at_s"] is not None and report["mission_started_at_s"] < 5.0
 
 
+@pytest.mark.slow
 def test_bench_figures_do_not_depend_on_the_number_of_workers() -> None:
     plans = [bundled_course(SQUARE)]
     one = run_bench(plans, 2, workers=1)
