@@ -12,7 +12,9 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -23,6 +25,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl.realtime import terminate
 
 REPO = Path(__file__).resolve().parent.parent
+OUTPUT_LINES_KEPT = 200
 SITL_ALLOWED = True
 """False while a test without the ``sitl`` marker runs (set by tests/conftest.py)."""
 
@@ -45,8 +48,19 @@ def sitl_process(state_dir: Path, port: int, plan: str | None = None, speedup: f
         cmd += ["--plan", plan]
     cmd += extra or []
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # Drained all along (a full pipe would stop the simulator and the companion, which share it) and
+    # shown when the test fails, with the companion's own output.
+    output: deque[str] = deque(maxlen=OUTPUT_LINES_KEPT)
+    reader = threading.Thread(target=lambda: output.extend(iter(proc.stdout.readline, "")), daemon=True)
+    reader.start()
     try:
         yield proc
+    except BaseException:
+        terminate(proc, 15.0)
+        reader.join(5.0)
+        print(f"---- rover-companion sitl (exit status {proc.returncode}), last lines ----\n{''.join(output)}",
+              file=sys.stderr)
+        raise
     finally:
         terminate(proc, 15.0)
 
