@@ -18,11 +18,13 @@ ground-station edge turns into MISSION_ITEM_REACHED and MISSION_CURRENT. Sans-IO
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
 from companion.mission.items import Mission, MissionItem
+from companion.mission.validate import MissionError
 
 __all__ = ["CurrentChanged", "Cursor", "ItemReached", "MemoryCursor", "MissionRunner"]
 
@@ -89,7 +91,9 @@ class MissionRunner:
 
     def _move(self, seq: int, announce: bool = True) -> None:
         if seq != self.cursor.current_seq:
-            self.cursor.set_current(seq)
+            # A store holding another mission than the one handed to the vehicle refuses: its cursor stays.
+            with contextlib.suppress(MissionError):
+                self.cursor.set_current(seq)
         if announce:
             self._emit(CurrentChanged(seq))
 
