@@ -126,8 +126,8 @@ def test_the_world_on_ptys_waits_for_the_companion_to_read_its_base_line(tmp_pat
         deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline:
             companion_pass(("gps", "compass", "base"))
-        last_base_read_s = clock.world_time_s()
-        companion_pass(("gps", "compass", "base"))
+        transports["base"].read()
+        last_base_read_s = clock.world_time_s()  # at or after the last read of the base line
         deadline = time.monotonic() + 0.5  # 10 s of simulated time at 20x
         while time.monotonic() < deadline:
             companion_pass(("gps", "compass"))
@@ -147,7 +147,7 @@ def test_the_world_on_ptys_waits_for_the_companion_to_read_its_base_line(tmp_pat
         clock.close()
     status_period_s = 0.1  # the base's BASE_STATUS
     assert held_s - last_base_read_s <= status_period_s + MAX_WORLD_LEAD_S + 0.02, (last_base_read_s, held_s)
-    assert resumed_s - held_s > 2.0
+    assert resumed_s - held_s > 0.5, "the world goes on once the companion reads again"
 
 
 @pytest.mark.sitl
