@@ -37,9 +37,12 @@ def free_udp_port() -> int:
 
 
 @contextlib.contextmanager
-def sitl_process(state_dir: Path, port: int, plan: str | None = None, speedup: float = 5.0, seed: int = 1,
+def sitl_process(state_dir: Path, port: int, plan: str | None = None, speedup: float = 5.0, seed: int = 5,
                  extra: list[str] | None = None) -> Iterator[subprocess.Popen]:
-    """``rover-companion sitl`` sending to the ground station at ``udpout:127.0.0.1:port``; stopped on exit."""
+    """``rover-companion sitl`` sending to the ground station at ``udpout:127.0.0.1:port``; stopped on exit.
+
+    Seed 5: its simulated NEO-6M first drops out at 1131 s of simulated time (seed 1's at 956 s), so a
+    module's SITL on a slow machine meets no GPS-lost failsafe it did not ask for."""
     if not SITL_ALLOWED:
         raise RuntimeError("this test starts a SITL: mark it @pytest.mark.sitl (see tests/conftest.py)")
     cmd = [sys.executable, "-m", "companion.cli", "sitl", "--gcs", f"udpout:127.0.0.1:{port}", "--speedup",

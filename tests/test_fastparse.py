@@ -6,6 +6,7 @@ import os
 import random
 
 import pytest
+
 from companion.mavlink.base_dialect import dialect
 from companion.mavlink.fastparse import fast_pack, fast_parser, x25_crc
 

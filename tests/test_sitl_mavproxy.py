@@ -175,10 +175,14 @@ def test_connects_to_an_ardupilot_rover_and_gets_every_parameter(session) -> Non
     mavproxy, observer, _ = session
     mavproxy.printed(r"Detected vehicle 1:1")
     mavproxy.printed(r"Mode HOLD")  # a Rover's mode names: MAVProxy knows the identity
-    # FTP first: the companion refuses at once, and MAVProxy falls back to the parameter protocol.
+    # The parameters arrive through the parameter protocol (the companion offers no FTP).
     received = int(mavproxy.printed(r"Received (\d+) parameters").group(1))
     assert received == read_param(observer, "WP_RADIUS").param_count > 30
-    assert any("FTP" in line and "Nack" in line for line in mavproxy.lines), mavproxy.tail()
+    # Whether MAVProxy tries FTP for the parameters depends on how soon the vehicle answers its start
+    # (its param module falls back when its ftp module is not loaded yet); ask it by hand as well.
+    # The companion answers with a NAK at once (opcode 129) for the ListDirectory request (3).
+    mavproxy.send("ftp list /")
+    mavproxy.expect(r"opcode:129 req_opcode:3 ")
 
     # The fence is not enforced, so never breached: MAVProxy's fence module must not cry "fence breach".
     assert not any("fence breach" in line for line in mavproxy.lines), mavproxy.tail()

@@ -172,7 +172,9 @@ def test_go_to_location_then_return_to_launch(vehicle) -> None:
     pos = gcs.wait_type("GLOBAL_POSITION_INT", 5)
     assert haversine_m(pos.lat / 1e7, pos.lon / 1e7, *target) < 1.0
     assert gcs.set_mode(11) == 0  # RTL
-    gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 4, 60, "home reached and HOLD")
+    # "Home reached" and not just HOLD: a GPS dropout also holds the rover (the GPS-lost failsafe).
+    gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and "Home reached" in m.text, 60, "home reached")
+    gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 4, 10, "HOLD at home")
     home = gcs.wait_type("HOME_POSITION", 10)
     pos = gcs.wait_type("GLOBAL_POSITION_INT", 5)
     assert haversine_m(pos.lat / 1e7, pos.lon / 1e7, home.latitude / 1e7, home.longitude / 1e7) < 1.0
