@@ -29,6 +29,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from companion.clock import ManualClock
+from companion.commander import ModeReason
 from companion.mission.items import Mission
 from companion.mission.plan_zones import PlanZones
 from companion.nav.follower import FollowerConfig, Leg, LegFollower, Mode, build_legs
@@ -36,7 +37,7 @@ from companion.nav.followers import FollowerKind
 from companion.nav.geo import LocalFrame, haversine_m, leg_offsets_m
 from companion.params import RECEIVER_PRESETS, Params
 from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
-from companion.vehicle import FlightMode
+from companion.vehicle import FlightMode, Vehicle
 from sitl.base_models import BASE_CHOICES, SimavrBase
 from sitl.base_standin import BaseStandin
 from sitl.compass import Compass
@@ -141,21 +142,22 @@ def sim_param_values(follower: str, gps_model: str, overrides: Mapping[str, floa
     return values
 
 
-def _end_reason(vehicle, now_s: float) -> str:  # noqa: ANN001 - companion.vehicle.Vehicle
-    """Why a started mission stopped before it was complete (the mode the vehicle left AUTO for)."""
-    if vehicle.fence_breach is not None:
-        return "fence"
-    if vehicle.kill_request is not None or vehicle.base.killed:
-        return "kill"
-    if not vehicle.base.connected:
-        return "base_link_lost"
-    if not vehicle.gps_ok(now_s):
-        return "gps_lost"
-    if getattr(vehicle, "_gcs_failsafe", False):
-        return "gcs_lost"
-    if not vehicle.armed:
-        return "disarmed"
-    return "mode_change"
+_END_REASONS = {
+    ModeReason.MISSION_COMPLETE: "completed",
+    ModeReason.FENCE_BREACH: "fence",
+    ModeReason.GPS_LOST: "gps_lost",
+    ModeReason.BASE_LINK_LOST: "base_link_lost",
+    ModeReason.GCS_LOST: "gcs_lost",
+    ModeReason.MISSION_CLEARED: "mission_cleared",
+}
+
+
+def _end_reason(vehicle: Vehicle) -> str:
+    """Why a started mission stopped: the typed reason of the vehicle's last mode change (the
+    commander's ``ModeReason``), or, still in AUTO but disarmed, the kill or the disarm."""
+    if vehicle.mode == FlightMode.AUTO:
+        return "kill" if vehicle.kill_request is not None else "disarmed"
+    return _END_REASONS.get(vehicle.mode_reason, "mode_change")
 
 
 def run_sim(
@@ -266,7 +268,7 @@ def run_sim(
                 leg = leg_by_seq[nav.reached_seq]
                 arrivals[leg.seq] = haversine_m(*world.position_ll(), leg.lat_deg, leg.lon_deg)
             if driving and ended_at is None and not in_auto:
-                end_reason = "completed" if vehicle.mission_finished else _end_reason(vehicle, t)
+                end_reason = _end_reason(vehicle)
                 ended_at = t
             if ended_at is not None and ((world.physics.at_rest and t - ended_at >= SETTLE_REPORT_S)
                                          or t - ended_at > REST_WAIT_S):
