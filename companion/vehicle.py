@@ -2,8 +2,9 @@
 
 Owns what the rover is doing. It is sans-IO: fed sensor readings, base status and operator
 requests with the time they happened, and asked once per control cycle for the motor outputs
-(``step``). Every request returns a MAV_RESULT and, when refused, a sentence a person
-understands; everything worth telling the operator comes back as ``StatusText`` events.
+(``step``). Every request returns a MAV_RESULT and, when refused, why; everything worth telling the
+operator comes back as typed events (``Armed``, ``PrearmFailed``, ``RtlArrived`` ...), which the
+ground-station edge (companion.mavlink.texts) words. Nothing here makes a sentence.
 
 Modes are ArduPilot Rover's custom modes, so QGroundControl, MAVProxy and MAVSDK show and switch
 them without plugins: MANUAL (teleoperation from MANUAL_CONTROL), HOLD, AUTO (the stored
@@ -15,6 +16,7 @@ and thrown away when it ends. A geofence, when enabled, is checked in every step
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -54,19 +56,76 @@ from companion.safety import BaseAction, BaseKillSource, KillRequest
 __all__ = ["ACCEPTED", "DENIED", "DRIVING_MODES", "FAILED", "TEMPORARILY_REJECTED", "UNSUPPORTED", "FlightMode",
            "ModeReason", "Vehicle"]  # the MAV_RESULT codes and modes are the commander's, re-exported
 
-# MAV_SEVERITY
-EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO = 0, 1, 2, 3, 4, 5, 6
-
 GPS_TIMEOUT_S = 2.0  # GPS healthy (pre-arm, SYS_STATUS): the latest fix valid and this fresh
 DEFAULT_FS_TIMEOUT_S = 1.5  # FS_TIMEOUT: no valid fix this long while driving is the GPS-lost failsafe
 BASE_TIMEOUT_S = 1.0
 MANUAL_TIMEOUT_S = 0.5  # teleoperation goes neutral when MANUAL_CONTROL stops arriving
 
 
+class PrearmProblem(enum.Enum):
+    """Why arming is refused (ARMING_CHECK), in the order they are told."""
+
+    NO_GPS_FIX = "no_gps_fix"
+    POSITION_NOT_SETTLED = "position_not_settled"
+    NO_COMPASS = "no_compass"
+    BASE_LINK_DOWN = "base_link_down"
+    ESTOP_ENGAGED = "estop_engaged"  # the base's hardware e-stop input
+    NO_MISSION = "no_mission"  # AUTO with no mission that has a waypoint
+    FENCE_BREACH = "fence_breach"  # outside the fence (the vehicle's fence_breach says where)
+
+
 @dataclass(frozen=True, slots=True)
-class StatusText:
-    severity: int
-    text: str
+class Armed:
+    forced: bool  # the pre-arm checks were skipped (p2=2989)
+
+
+@dataclass(frozen=True, slots=True)
+class Disarmed:
+    """Disarmed by the operator (ArmTrigger.DISARM) or because the base latched its kill (BASE_KILLED)."""
+
+    trigger: ArmTrigger
+
+
+@dataclass(frozen=True, slots=True)
+class PrearmFailed:
+    """An arm request refused by the pre-arm checks: every problem, and the breach for FENCE_BREACH."""
+
+    problems: tuple[PrearmProblem, ...]
+    breach: FenceBreach | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class BaseLinkUp:
+    """The base's BASE_STATUS arrives (again)."""
+
+
+@dataclass(frozen=True, slots=True)
+class EstopPressed:
+    """The base's hardware e-stop input became active: the base kills the motors by itself."""
+
+
+@dataclass(frozen=True, slots=True)
+class MissionComplete:
+    """AUTO stopped on the last waypoint."""
+
+
+@dataclass(frozen=True, slots=True)
+class RtlTarget:
+    """RTL drives to this rally point (from 1), nearer than home."""
+
+    rally_index: int
+
+
+@dataclass(frozen=True, slots=True)
+class RtlArrived:
+    """RTL arrived: home (None) or the rally point (from 1)."""
+
+    rally_index: int | None
+
+
+@dataclass(frozen=True, slots=True)
+class GotoReached:
+    """GUIDED arrived at the go-to point."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,7 +177,8 @@ class BaseKillCleared:
     """A BASE_STATUS showed the base's latch released."""
 
 
-VehicleEvent = (StatusText | ItemReached | CurrentChanged | ModeChanged | FailsafeTriggered | FailsafeCleared
+VehicleEvent = (Armed | Disarmed | PrearmFailed | BaseLinkUp | EstopPressed | MissionComplete | RtlTarget | RtlArrived
+                | GotoReached | ItemReached | CurrentChanged | ModeChanged | FailsafeTriggered | FailsafeCleared
                 | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared)
 
 
@@ -248,15 +308,15 @@ class Vehicle:
         if was.connected and not state.connected:
             self._failsafe(FailsafeKind.BASE_LINK_LOST, FailsafeAction.HOLD)
         elif state.connected and not was.connected:
-            self._say(INFO, "Base link up")
+            self._events.append(BaseLinkUp())
         if state.estop_input and not was.estop_input:
-            self._say(EMERGENCY, "Hardware e-stop pressed: motors killed")
+            self._events.append(EstopPressed())
         if state.killed and not was.killed:
             self._events.append(BaseKillLatched(state.kill_source, self.kill_request))
             if self.armed:
                 self._arm_transition(ArmTrigger.BASE_KILLED)
                 self.follower = None
-                self._say(CRITICAL, "Base killed: disarmed")
+                self._events.append(Disarmed(ArmTrigger.BASE_KILLED))
         elif was.killed and not state.killed and state.connected:
             self._events.append(BaseKillCleared())
 
@@ -330,22 +390,22 @@ class Vehicle:
                 self._start_follower(FlightMode.AUTO)
 
     # ----- operator requests ----------------------------------------------------------------
-    def prearm_failures(self, now_s: float) -> list[str]:
+    def prearm_failures(self, now_s: float) -> list[PrearmProblem]:
         problems = []
         if not self._gps_ok(now_s):
-            problems.append("no GPS fix")
+            problems.append(PrearmProblem.NO_GPS_FIX)
         elif not self._position_settled(now_s):
-            problems.append("position estimate not settled")
+            problems.append(PrearmProblem.POSITION_NOT_SETTLED)
         if self._heading_deg is None:
-            problems.append("no compass")
+            problems.append(PrearmProblem.NO_COMPASS)
         if not self.base.connected:
-            problems.append("base link down")
+            problems.append(PrearmProblem.BASE_LINK_DOWN)
         if self.base.estop_input:
-            problems.append("hardware e-stop engaged")
+            problems.append(PrearmProblem.ESTOP_ENGAGED)
         if self.mode == FlightMode.AUTO and (self.mission is None or not self._nav_items(self.mission)):
-            problems.append("no mission with a waypoint")
+            problems.append(PrearmProblem.NO_MISSION)
         if self.fence_breach is not None:  # found by the last step's fence check
-            problems.append(f"fence: {self.fence_breach}")
+            problems.append(PrearmProblem.FENCE_BREACH)
         return problems
 
     def arm(self, now_s: float, force: bool = False) -> Result:
@@ -356,9 +416,8 @@ class Vehicle:
         if self.base.estop_input:
             return Result(DENIED, "Arm: hardware e-stop engaged")
         if checks and problems:
-            text = "PreArm: " + ", ".join(problems)
-            self._say(CRITICAL, text)
-            return Result(DENIED, text, announced=True)
+            self._events.append(PrearmFailed(tuple(problems), self.fence_breach))
+            return Result(DENIED, announced=True)
         self._arm_transition(ArmTrigger.ARM)
         if self.kill_request is not None or self.base.killed:
             # The latch rule (docs/safety.md): only an accepted arm clears the base's kill.
@@ -366,7 +425,7 @@ class Vehicle:
             self._base_action = BaseAction.CLEAR_KILL
         if not self.home_locked and self.estimator is not None and self.estimator.has_position:
             self._set_home_here(now_s)  # home is where the rover is armed (ArduPilot's, as it follows it)
-        self._say(INFO, "Armed" + (" (forced)" if force else ""))
+        self._events.append(Armed(forced=force))
         if self.mode in DRIVING_MODES:
             self._start_follower(self.mode)
         return Result(ACCEPTED)
@@ -379,7 +438,7 @@ class Vehicle:
             return Result(ACCEPTED)
         self._arm_transition(ArmTrigger.DISARM)
         self.follower = None
-        self._say(INFO, "Disarmed")
+        self._events.append(Disarmed(ArmTrigger.DISARM))
         return Result(ACCEPTED)
 
     def kill(self, request: KillRequest) -> Result:
@@ -521,9 +580,6 @@ class Vehicle:
         return self._gps_ok(now_s)
 
     # ----- internals ------------------------------------------------------------------------
-    def _say(self, severity: int, text: str) -> None:
-        self._events.append(StatusText(severity, text))
-
     def _arm_transition(self, trigger: ArmTrigger) -> None:
         """Arm or disarm as the commander's ARM_TRANSITIONS says (no entry: nothing changes)."""
         new = arm_change(ArmState.ARMED if self.armed else ArmState.DISARMED, trigger)
@@ -596,7 +652,7 @@ class Vehicle:
         elif mode == FlightMode.RTL:
             target = self._choose_rtl_target(self._now_s)
             if self._rtl_rally is not None:
-                self._say(INFO, f"RTL to rally point {self._rtl_rally}, nearer than home")
+                self._events.append(RtlTarget(self._rtl_rally))
             mission = Mission(home=home_item, items=(target,))
         else:
             if self.guided_target is None:
@@ -635,13 +691,13 @@ class Vehicle:
         if nav.finished:
             if self.mode == FlightMode.AUTO:
                 self.runner.complete()
-                self._say(INFO, "Mission complete: stopped on the last waypoint")
+                self._events.append(MissionComplete())
                 self._fire(ModeTrigger.MISSION_COMPLETE)
             elif self.mode == FlightMode.RTL:
-                self._say(INFO, "Home reached" if self._rtl_rally is None else f"Reached rally point {self._rtl_rally}")
+                self._events.append(RtlArrived(self._rtl_rally))
                 self._fire(ModeTrigger.HOME_REACHED)
             elif self.mode == FlightMode.GUIDED:
-                self._say(INFO, "Reached the go-to point")
+                self._events.append(GotoReached())
                 self.guided_target = None
                 self.follower = None
 

@@ -111,7 +111,7 @@ def test_a_stored_fence_and_rally_points_reach_the_vehicle_at_start(tmp_path) ->
     from companion.mission.protocol import MissionProtocol
     from companion.mission.store import MissionStore
     from companion.params import Params, ParamService
-    from tests.test_vehicle import make_vehicle
+    from tests.vehicle_helpers import make_vehicle
 
     saved = MissionStore(tmp_path)
     saved.load()
@@ -129,16 +129,20 @@ def test_a_stored_fence_and_rally_points_reach_the_vehicle_at_start(tmp_path) ->
 
 
 def test_arming_is_refused_outside_an_enforced_fence() -> None:
+    from companion.mavlink.texts import event_text
     from companion.params import Params
-    from companion.vehicle import ACCEPTED, DENIED
-    from tests.test_vehicle import feed_sensors, make_vehicle
+    from companion.vehicle import ACCEPTED, DENIED, PrearmFailed, PrearmProblem
+    from tests.vehicle_helpers import feed_sensors, make_vehicle
 
     vehicle = make_vehicle(Params(values={"FENCE_ENABLE": 1}))
     vehicle.set_fence(Fence.from_items(square(5001, 10.0, centre_en=(0.0, 40.0))))  # 40 m north of the rover
     t = feed_sensors(vehicle, 0.0, 3.0)
     vehicle.step(t)
-    assert vehicle.prearm_failures(t) == ["fence: outside inclusion polygon 1"]
+    assert vehicle.prearm_failures(t) == [PrearmProblem.FENCE_BREACH]
     assert vehicle.arm(t).code == DENIED
+    refused = [e for e in vehicle.take_events() if isinstance(e, PrearmFailed)]
+    said = [event_text(e) for e in refused]
+    assert said == [(mavlink.MAV_SEVERITY_CRITICAL, "PreArm: fence: outside inclusion polygon 1")]
     vehicle.set_fence(Fence.from_items(square(5001, 10.0)))  # around the rover
     vehicle.step(t + 0.05)
     assert vehicle.arm(t + 0.05).code == ACCEPTED

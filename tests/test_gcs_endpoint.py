@@ -5,13 +5,35 @@ from __future__ import annotations
 
 from typing import Any
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.commander import ArmTrigger, FailsafeKind
 from companion.mavlink.gcs import GcsEndpoint
+from companion.mavlink.texts import event_text
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
+from companion.nav.fence import BreachKind, FenceBreach
 from companion.safety import BaseAction, BaseKillSource
-from companion.vehicle import BaseState, CurrentChanged, FlightMode, HomeChanged, ItemReached
-from tests.test_vehicle import FRAME, HOME, build_endpoint, feed_sensors, make_vehicle
+from companion.vehicle import (
+    Armed,
+    BaseLinkUp,
+    BaseState,
+    CurrentChanged,
+    Disarmed,
+    EstopPressed,
+    FailsafeCleared,
+    FlightMode,
+    GotoReached,
+    HomeChanged,
+    ItemReached,
+    MissionComplete,
+    PrearmFailed,
+    PrearmProblem,
+    RtlArrived,
+    RtlTarget,
+    VehicleEvent,
+)
+from tests.vehicle_helpers import FRAME, HOME, build_endpoint, feed_sensors, make_vehicle
 
 
 def from_gcs(msg: Any) -> Any:
@@ -268,3 +290,27 @@ def test_command_int_reposition_reads_degrees_from_x_and_y() -> None:
     target = ep.vehicle.guided_target
     assert target is not None and abs(target[0] - lat) < 1e-6 and abs(target[1] - lon) < 1e-6
     assert ep.vehicle.mode == FlightMode.GUIDED
+
+
+@pytest.mark.parametrize(("event", "said"), [
+    (Armed(forced=False), (mavlink.MAV_SEVERITY_INFO, "Armed")),
+    (Armed(forced=True), (mavlink.MAV_SEVERITY_INFO, "Armed (forced)")),
+    (Disarmed(ArmTrigger.DISARM), (mavlink.MAV_SEVERITY_INFO, "Disarmed")),
+    (Disarmed(ArmTrigger.BASE_KILLED), (mavlink.MAV_SEVERITY_CRITICAL, "Base killed: disarmed")),
+    (PrearmFailed((PrearmProblem.NO_GPS_FIX, PrearmProblem.BASE_LINK_DOWN)),
+     (mavlink.MAV_SEVERITY_CRITICAL, "PreArm: no GPS fix, base link down")),
+    (PrearmFailed(tuple(PrearmProblem), FenceBreach(BreachKind.INSIDE_EXCLUSION_CIRCLE, 2)),
+     (mavlink.MAV_SEVERITY_CRITICAL, "PreArm: no GPS fix, position estimate not settled, no compass, base link down, "
+      "hardware e-stop engaged, no mission with a waypoint, fence: inside exclusion circle 2")),
+    (BaseLinkUp(), (mavlink.MAV_SEVERITY_INFO, "Base link up")),
+    (EstopPressed(), (mavlink.MAV_SEVERITY_EMERGENCY, "Hardware e-stop pressed: motors killed")),
+    (MissionComplete(), (mavlink.MAV_SEVERITY_INFO, "Mission complete: stopped on the last waypoint")),
+    (RtlTarget(3), (mavlink.MAV_SEVERITY_INFO, "RTL to rally point 3, nearer than home")),
+    (RtlArrived(None), (mavlink.MAV_SEVERITY_INFO, "Home reached")),
+    (RtlArrived(2), (mavlink.MAV_SEVERITY_INFO, "Reached rally point 2")),
+    (GotoReached(), (mavlink.MAV_SEVERITY_INFO, "Reached the go-to point")),
+    (FailsafeCleared(FailsafeKind.GCS_LOST), (mavlink.MAV_SEVERITY_INFO, "Ground station link regained")),
+])
+def test_typed_events_are_said_in_the_sentences_ground_stations_know(event: VehicleEvent,
+                                                                       said: tuple[int, str]) -> None:
+    assert event_text(event) == said

@@ -14,7 +14,7 @@ from companion.mavlink.gcs import GcsEndpoint, Outbound
 from companion.mission.protocol import MissionProtocol
 from companion.mission.store import MissionStore
 from companion.params import Params, ParamService
-from tests.test_vehicle import make_vehicle
+from tests.vehicle_helpers import make_vehicle
 
 RADIO = "radio"
 OTHER = "udp"

@@ -5,7 +5,7 @@ from __future__ import annotations
 from companion.mission.items import MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.mission.runner import CurrentChanged, ItemReached, MemoryCursor, MissionRunner, RunnerEvent
 from companion.mission.store import MissionStore
-from tests.test_vehicle import FRAME, build_endpoint, feed_sensors, mission_with_speed_change
+from tests.vehicle_helpers import FRAME, build_endpoint, feed_sensors, mission_with_speed_change
 
 
 def three_items() -> Mission:

@@ -9,11 +9,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.commander import FailsafeKind, ModeReason
 from companion.mavlink.gcs import GcsEndpoint
-from companion.mission.items import MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
-from companion.mission.protocol import MissionProtocol
-from companion.mission.store import MissionStore
-from companion.nav.geo import LocalFrame
-from companion.params import Params, ParamService, estimator_config_from, follower_config_from
+from companion.params import Params
 from companion.safety import BaseAction, BaseKillSource, KillRequest
 from companion.vehicle import (
     ACCEPTED,
@@ -27,51 +23,20 @@ from companion.vehicle import (
     ItemReached,
     KillRequested,
     ModeChanged,
-    StatusText,
+    PrearmFailed,
+    PrearmProblem,
     Vehicle,
 )
-
-HOME = (38.40645, -110.79192)
-FRAME = LocalFrame(*HOME)
-
-
-def mission_with_speed_change() -> Mission:
-    a = FRAME.to_ll(0, 10)
-    b = FRAME.to_ll(0, 20)
-    return Mission(
-        home=MissionItem(seq=0, command=MAV_CMD_NAV_WAYPOINT, lat_deg=HOME[0], lon_deg=HOME[1]),
-        items=(
-            MissionItem(seq=1, command=MAV_CMD_NAV_WAYPOINT, lat_deg=a[0], lon_deg=a[1]),
-            MissionItem(seq=2, command=MAV_CMD_DO_CHANGE_SPEED, frame=2, param2=0.5),
-            MissionItem(seq=3, command=MAV_CMD_NAV_WAYPOINT, lat_deg=b[0], lon_deg=b[1]),
-        ),
-    )
-
-
-def make_vehicle(params: Params | None = None, mission: Mission | None = None) -> Vehicle:
-    p = params or Params()
-    return Vehicle(p, follower_config_from(p), estimator_config_from(p), mission=mission)
-
-
-def feed_sensors(v: Vehicle, t0: float, seconds: float, e: float = 0.0, n: float = 0.0) -> float:
-    t = t0
-    lat, lon = FRAME.to_ll(e, n)
-    for k in range(int(seconds * 20)):
-        t = t0 + k * 0.05
-        v.on_compass(0.0, t)
-        if k % 4 == 0:
-            v.on_gps(lat, lon, 0.0, 0.0, True, t)
-        v.on_base(BaseState(connected=True), t)
-    return t
+from tests.vehicle_helpers import HOME, build_endpoint, feed_sensors, make_vehicle, mission_with_speed_change
 
 
 def test_arming_is_refused_with_the_reasons_until_ready() -> None:
     v = make_vehicle()
     result = v.arm(0.0)
     assert result.code == DENIED
-    for reason in ("no GPS fix", "no compass", "base link down"):
-        assert reason in result.text
-    assert any(isinstance(e, StatusText) and e.text.startswith("PreArm") for e in v.take_events())
+    refused = [e for e in v.take_events() if isinstance(e, PrearmFailed)]
+    assert refused == [PrearmFailed((PrearmProblem.NO_GPS_FIX, PrearmProblem.NO_COMPASS,
+                                     PrearmProblem.BASE_LINK_DOWN))]
     t = feed_sensors(v, 0.0, 3.0)
     assert v.prearm_failures(t) == []
     assert v.arm(t).code == ACCEPTED and v.armed
@@ -145,14 +110,6 @@ def test_do_items_are_reported_reached_when_passed() -> None:
         out = v.step(t)
         reached += [e.seq for e in out.events if isinstance(e, ItemReached)]
     assert reached[:2] == [1, 2]  # the DO_CHANGE_SPEED is reached as the leg after it starts
-
-
-def build_endpoint(link_bps: float = 5760.0) -> GcsEndpoint:
-    params = Params()
-    v = make_vehicle(params)
-    store = MissionStore(None)
-    store.load()
-    return GcsEndpoint(v, store, MissionProtocol(store), ParamService(params), link_bytes_per_s=link_bps)
 
 
 def telemetry_bytes(ep: GcsEndpoint, seconds: float, t0: float = 0.0) -> int:
@@ -265,3 +222,15 @@ def test_manual_mixing_is_the_one_mixers_drive() -> None:
     assert v.set_mode(int(FlightMode.MANUAL), t).ok and v.arm(t).ok
     v.on_manual_control(0.9, -0.4, t)
     assert v.step(t + 0.05).command == drive(0.9, -0.4)
+
+
+def test_the_vehicle_says_no_sentences_its_events_are_typed() -> None:
+    """Words are made at the ground-station edge (companion.mavlink.texts), never by the vehicle."""
+    import typing
+
+    import companion.vehicle as vehicle_module
+
+    assert not hasattr(vehicle_module, "StatusText") and not hasattr(Vehicle, "_say")
+    for event_type in typing.get_args(vehicle_module.VehicleEvent):
+        fields = typing.get_type_hints(event_type)
+        assert str not in fields.values(), f"{event_type.__name__} carries text"

@@ -10,19 +10,29 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.commander import FailsafeKind, FlightMode
+from companion.commander import ArmTrigger, FailsafeKind, FlightMode
+from companion.nav.fence import FenceBreach
 from companion.safety import BaseKillSource, KillRequest
 from companion.vehicle import (
+    Armed,
     BaseKillCleared,
     BaseKillLatched,
+    BaseLinkUp,
+    Disarmed,
+    EstopPressed,
     FailsafeCleared,
     FailsafeTriggered,
+    GotoReached,
     KillRequested,
-    StatusText,
+    MissionComplete,
+    PrearmFailed,
+    PrearmProblem,
+    RtlArrived,
+    RtlTarget,
     VehicleEvent,
 )
 
-__all__ = ["event_text", "failsafe_text", "kill_text"]
+__all__ = ["event_text", "failsafe_text", "kill_text", "prearm_text"]
 
 _KILL_REQUEST_WORDS = {KillRequest.EMERGENCY_STOP: "Emergency stop",
                        KillRequest.FLIGHT_TERMINATION: "Flight termination"}
@@ -34,6 +44,29 @@ _FAILSAFE_WORDS = {FailsafeKind.GPS_LOST: "GPS lost", FailsafeKind.BASE_LINK_LOS
 _RESPONSE_WORDS = {FlightMode.HOLD: "holding", FlightMode.RTL: "returning home"}
 _CLEARED_WORDS = {FailsafeKind.GCS_LOST: "Ground station link regained", FailsafeKind.GPS_LOST: "GPS regained",
                   FailsafeKind.BASE_LINK_LOST: "Base link up", FailsafeKind.FENCE_BREACH: "Back inside the fence"}
+
+_PREARM_WORDS = {PrearmProblem.NO_GPS_FIX: "no GPS fix", PrearmProblem.POSITION_NOT_SETTLED: "position estimate not "
+                 "settled", PrearmProblem.NO_COMPASS: "no compass", PrearmProblem.BASE_LINK_DOWN: "base link down",
+                 PrearmProblem.ESTOP_ENGAGED: "hardware e-stop engaged",
+                 PrearmProblem.NO_MISSION: "no mission with a waypoint", PrearmProblem.FENCE_BREACH: "fence"}
+
+
+def prearm_text(problems: tuple[PrearmProblem, ...], breach: FenceBreach | None = None) -> str:
+    """"PreArm: <problem>, <problem>": the fence problem says which zone ("fence: outside ...")."""
+    words = [_PREARM_WORDS[p] + (f": {breach}" if p is PrearmProblem.FENCE_BREACH and breach else "")
+             for p in problems]
+    return "PreArm: " + ", ".join(words)
+
+
+# The events said in a fixed sentence, by their type.
+_FIXED_TEXTS: dict[type, tuple[int, str]] = {
+    BaseLinkUp: (mavlink.MAV_SEVERITY_INFO, "Base link up"),
+    EstopPressed: (mavlink.MAV_SEVERITY_EMERGENCY, "Hardware e-stop pressed: motors killed"),
+    MissionComplete: (mavlink.MAV_SEVERITY_INFO, "Mission complete: stopped on the last waypoint"),
+    GotoReached: (mavlink.MAV_SEVERITY_INFO, "Reached the go-to point"),
+}
+_DISARMED_TEXTS = {ArmTrigger.DISARM: (mavlink.MAV_SEVERITY_INFO, "Disarmed"),
+                   ArmTrigger.BASE_KILLED: (mavlink.MAV_SEVERITY_CRITICAL, "Base killed: disarmed")}
 
 
 def kill_text(event: KillRequested | BaseKillLatched | BaseKillCleared) -> tuple[int, str]:
@@ -64,8 +97,20 @@ def failsafe_text(event: FailsafeTriggered) -> tuple[int, str]:
 
 def event_text(event: VehicleEvent) -> tuple[int, str] | None:
     """The STATUSTEXT (severity, text) an event is said as, or None when it is not said."""
-    if isinstance(event, StatusText):
-        return event.severity, event.text
+    fixed = _FIXED_TEXTS.get(type(event))
+    if fixed is not None:
+        return fixed
+    if isinstance(event, Armed):
+        return mavlink.MAV_SEVERITY_INFO, "Armed (forced)" if event.forced else "Armed"
+    if isinstance(event, Disarmed):
+        return _DISARMED_TEXTS[event.trigger]
+    if isinstance(event, PrearmFailed):
+        return mavlink.MAV_SEVERITY_CRITICAL, prearm_text(event.problems, event.breach)
+    if isinstance(event, RtlTarget):
+        return mavlink.MAV_SEVERITY_INFO, f"RTL to rally point {event.rally_index}, nearer than home"
+    if isinstance(event, RtlArrived):
+        where = "Home reached" if event.rally_index is None else f"Reached rally point {event.rally_index}"
+        return mavlink.MAV_SEVERITY_INFO, where
     if isinstance(event, KillRequested | BaseKillLatched | BaseKillCleared):
         return kill_text(event)
     if isinstance(event, FailsafeTriggered):
