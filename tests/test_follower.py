@@ -123,6 +123,17 @@ def test_waits_for_a_settled_estimate_then_starts_where_it_is() -> None:
     assert (g.start_e_m, g.start_n_m) == (2.0, -1.0)
 
 
+def test_an_estimate_that_settles_above_the_start_bound_still_drives_off() -> None:
+    """With a large EST_DRIFT_PSD the filter settles at about 0.8 m: the rover stood armed in AUTO for ever."""
+    f = LegFollower(build_legs(mission_from_en([(0, 100)]), FRAME, FollowerConfig(start_wait_max_s=5.0)))
+    unsettled = Pose(0.0, 2.0, -1.0, 0.0, 0.0, 0.0, 0.8, True)
+    for k in range(25):  # 4.8 s
+        f.update(unsettled, 1.0 + 0.2 * k)
+        assert f.mode == Mode.WAIT_FOR_POSE
+    f.update(unsettled, 6.0)
+    assert f.mode == Mode.DRIVE
+
+
 def test_empty_mission_is_refused() -> None:
     with pytest.raises(ValueError, match="at least one waypoint"):
         LegFollower([])

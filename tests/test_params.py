@@ -136,7 +136,7 @@ def test_each_config_field_declares_its_parameter_beside_it():
 
     assert {f.name for f in dc.fields(EstimatorConfig)} == {p[0] for p, _ in declared_fields(EstimatorConfig)}
     assert {f.name for f in dc.fields(FollowerConfig)} - {p[0] for p, _ in declared_fields(FollowerConfig)} == {
-        "start_pos_sigma_m"}
+        "start_pos_sigma_m", "start_wait_max_s"}
     assert [p for p, _ in declared_fields(FollowerConfig) if len(p) == 2][:2] == [("xtrack_gains", "kp"),
                                                                                   ("xtrack_gains", "ki")]
     declared = [p.name for t in (FollowerConfig, EstimatorConfig) for _, d in declared_fields(t) for p in d.params]

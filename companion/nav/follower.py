@@ -113,7 +113,10 @@ class FollowerConfig:
         "WP_RADIUS", REAL32, 0.0, 100.0, "m", "mission",
         "Acceptance radius of a waypoint a mission item gives none for (item param2 = 0). Passing the "
         "line through the waypoint perpendicular to the leg also counts as arriving."))
-    start_pos_sigma_m: float = 0.35  # wait for the estimate to settle this far before driving off
+    start_pos_sigma_m: float = 0.35  # wait for the estimate to settle this far before driving off...
+    # ...but no longer than this with a valid pose: with a large EST_DRIFT_PSD the estimate settles
+    # above start_pos_sigma_m, and the rover stood armed in AUTO for ever, saying nothing.
+    start_wait_max_s: float = 5.0
     pivot_angle_deg: float = field(default=60.0, metadata=param(
         "WP_PIVOT_ANGLE", INT16, 0, 360, "deg", "mission",
         "At a corner sharper than this the rover stops on the waypoint and turns on the spot; "
@@ -259,6 +262,7 @@ class LegFollower:
         self._last_heading_deg: float | None = None
         self._heading_rate_dps = 0.0
         self._last_pose_en: tuple[float, float] | None = None
+        self._wait_since_s: float | None = None  # first valid pose while waiting to start
 
     @property
     def leg(self) -> Leg:
@@ -291,7 +295,10 @@ class LegFollower:
         reached: int | None = None
         command = MotorCommand.neutral()
 
-        if self.mode == Mode.WAIT_FOR_POSE and pose.valid and pose.pos_sigma_m <= c.start_pos_sigma_m:
+        if self.mode == Mode.WAIT_FOR_POSE and pose.valid and self._wait_since_s is None:
+            self._wait_since_s = now_s
+        if self.mode == Mode.WAIT_FOR_POSE and pose.valid and (
+                pose.pos_sigma_m <= c.start_pos_sigma_m or now_s - self._wait_since_s >= c.start_wait_max_s):
             self._start_from(pose)
             self._enter(Mode.DRIVE, now_s)
             leg = self.leg
