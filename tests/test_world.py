@@ -186,13 +186,20 @@ def test_realtime_world_over_ptys(tmp_path: Path) -> None:
         wall0 = time.monotonic()
         thread.start()
 
+        longest_gap_s = [0.0]  # wall time between two motor commands, the longest
+
         def pump(seconds: float, send: bool) -> None:
             seq = 0
             end = time.monotonic() + seconds
+            last = None
             while time.monotonic() < end:
                 if send:  # every 5 ms of wall time = 100 ms simulated: well inside the watchdog
                     seq += 1
                     base_port.write(motor_command(seq, 800, 800, codec))
+                    now = time.monotonic()
+                    if last is not None:
+                        longest_gap_s[0] = max(longest_gap_s[0], now - last)
+                    last = now
                 gps.poll()
                 compass.poll()
                 link.receive_data(base.poll(), time.monotonic())
@@ -204,7 +211,10 @@ def test_realtime_world_over_ptys(tmp_path: Path) -> None:
         pump(0.4, send=True)  # 8 s simulated driving east
         driven_en = world.position_en()
         assert driven_en[0] - start_en[0] > 3.0, driven_en
-        assert world.base.logic.watchdog_trips <= 1  # an unlucky scheduling pause may trip it once
+        # The watchdog trips only if this test itself was not scheduled for 500 ms simulated (25 ms of
+        # wall time at 20x): a busy machine may do that; then the trip is right, not a fault.
+        if longest_gap_s[0] * speedup < 0.4:
+            assert world.base.logic.watchdog_trips == 0, longest_gap_s
         pump(0.15, send=False)  # 3 s simulated: watchdog neutral, then the rover coasts to a stop
         assert world.outputs == (0.0, 0.0)
         assert world.base.logic.watchdog_tripped
