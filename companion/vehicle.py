@@ -34,7 +34,6 @@ from companion.commander import (
     FailsafeAction,
     FailsafeKind,
     FlightMode,
-    Guard,
     ModeDecision,
     ModeReason,
     ModeTrigger,
@@ -51,10 +50,23 @@ from companion.nav.follower import Follower, FollowerConfig, FollowerOutput
 from companion.nav.followers import FollowerKind, make_follower
 from companion.nav.geo import LocalFrame, haversine_m
 from companion.nav.mixer import MotorCommand, drive
+from companion.refusals import (
+    BadPosition,
+    EstopEngaged,
+    GuardFailed,
+    MissionStartRefused,
+    NoPosition,
+    NoSuchItem,
+    PrearmRefused,
+    Request,
+    Result,
+    SpeedImpossible,
+    UnsupportedMode,
+)
 from companion.safety import BaseAction, BaseKillSource, KillRequest
 
 __all__ = ["ACCEPTED", "DENIED", "DRIVING_MODES", "FAILED", "TEMPORARILY_REJECTED", "UNSUPPORTED", "FlightMode",
-           "ModeReason", "Vehicle"]  # the MAV_RESULT codes and modes are the commander's, re-exported
+           "ModeReason", "Result", "Vehicle"]  # the MAV_RESULT codes and modes are the commander's, re-exported
 
 GPS_TIMEOUT_S = 2.0  # GPS healthy (pre-arm, SYS_STATUS): the latest fix valid and this fresh
 DEFAULT_FS_TIMEOUT_S = 1.5  # FS_TIMEOUT: no valid fix this long while driving is the GPS-lost failsafe
@@ -180,19 +192,6 @@ class BaseKillCleared:
 VehicleEvent = (Armed | Disarmed | PrearmFailed | BaseLinkUp | EstopPressed | MissionComplete | RtlTarget | RtlArrived
                 | GotoReached | ItemReached | CurrentChanged | ModeChanged | FailsafeTriggered | FailsafeCleared
                 | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared)
-
-
-@dataclass(frozen=True, slots=True)
-class Result:
-    """The answer to an operator request: a MAV_RESULT and, when refused, why."""
-
-    code: int
-    text: str = ""
-    announced: bool = False  # the vehicle already said ``text`` as an event (PreArm): do not repeat it
-
-    @property
-    def ok(self) -> bool:
-        return self.code == ACCEPTED
 
 
 @dataclass(frozen=True, slots=True)
@@ -414,10 +413,10 @@ class Vehicle:
         checks = self.params.get("ARMING_CHECK", 1.0) != 0.0 and not force
         problems = self.prearm_failures(now_s)
         if self.base.estop_input:
-            return Result(DENIED, "Arm: hardware e-stop engaged")
+            return Result(DENIED, EstopEngaged())
         if checks and problems:
             self._events.append(PrearmFailed(tuple(problems), self.fence_breach))
-            return Result(DENIED, announced=True)
+            return Result(DENIED, PrearmRefused())
         self._arm_transition(ArmTrigger.ARM)
         if self.kill_request is not None or self.base.killed:
             # The latch rule (docs/safety.md): only an accepted arm clears the base's kill.
@@ -459,17 +458,16 @@ class Vehicle:
         try:
             mode = FlightMode(custom_mode)
         except ValueError:
-            return Result(UNSUPPORTED, f"Mode {custom_mode} is not supported: use MANUAL, HOLD, AUTO, RTL or GUIDED")
+            return Result(UNSUPPORTED, UnsupportedMode(custom_mode))
         decision = self._fire(request_trigger(mode))
         if decision.ok:
             return Result(ACCEPTED)
-        return Result(decision.code, _GUARD_TEXTS.get(decision.failed, "{mode} cannot be entered").format(
-            mode=mode.name))
+        return Result(decision.code, GuardFailed(mode, decision.failed))
 
     def mission_start(self, now_s: float, first_seq: int = 0) -> Result:
         decision = mode_change(self.mode, ModeTrigger.MISSION_START, self._conditions())
         if not decision.ok:
-            return Result(decision.code, "Mission start: " + _MISSION_START_TEXTS.get(decision.failed, "refused"))
+            return Result(decision.code, MissionStartRefused(decision.failed))
         self.runner.start(first_seq, restart=self.runner.finished or self.mode != FlightMode.AUTO)
         if self.mode == FlightMode.AUTO:
             self._start_follower(FlightMode.AUTO)
@@ -479,7 +477,7 @@ class Vehicle:
 
     def set_current(self, seq: int) -> Result:
         if not self.runner.set_current(seq):
-            return Result(DENIED, f"Mission item {seq} does not exist (mission has {self.runner.count} items)")
+            return Result(DENIED, NoSuchItem(seq, self.runner.count))
         if self.mode == FlightMode.AUTO and self.armed:
             self._start_follower(FlightMode.AUTO)
         return Result(ACCEPTED)
@@ -487,10 +485,10 @@ class Vehicle:
     def goto(self, lat_deg: float, lon_deg: float, now_s: float) -> Result:
         """GUIDED: drive to a point (DO_REPOSITION, or MISSION_ITEM_INT with current=2)."""
         if not (math.isfinite(lat_deg) and math.isfinite(lon_deg) and abs(lat_deg) <= 90 and abs(lon_deg) <= 180):
-            return Result(DENIED, f"Go to: bad position {lat_deg}, {lon_deg}")
+            return Result(DENIED, BadPosition(Request.GO_TO, lat_deg, lon_deg))
         decision = mode_change(self.mode, ModeTrigger.GO_TO, self._conditions())
         if not decision.ok:
-            return Result(decision.code, "Go to: no GPS position yet")
+            return Result(decision.code, NoPosition(Request.GO_TO))
         self.guided_target = (lat_deg, lon_deg)
         if self.mode != FlightMode.GUIDED:
             self._fire(ModeTrigger.GO_TO)
@@ -501,12 +499,12 @@ class Vehicle:
     def set_home(self, lat_deg: float, lon_deg: float, alt_m: float, now_s: float, use_current: bool = False) -> Result:
         if use_current:
             if self.estimator is None or not self.estimator.has_position:
-                return Result(TEMPORARILY_REJECTED, "Set home: no position yet")
+                return Result(TEMPORARILY_REJECTED, NoPosition(Request.SET_HOME))
             self._set_home_here(now_s)
             self.home_locked = True
             return Result(ACCEPTED)
         if not (math.isfinite(lat_deg) and math.isfinite(lon_deg) and abs(lat_deg) <= 90 and abs(lon_deg) <= 180):
-            return Result(DENIED, f"Set home: bad position {lat_deg}, {lon_deg}")
+            return Result(DENIED, BadPosition(Request.SET_HOME, lat_deg, lon_deg))
         self.home = (lat_deg, lon_deg, alt_m)
         self.home_locked = True
         self._events.append(HomeChanged(lat_deg, lon_deg, alt_m))
@@ -514,7 +512,7 @@ class Vehicle:
 
     def change_speed(self, speed_mps: float) -> Result:
         if not math.isfinite(speed_mps) or speed_mps > 10.0:
-            return Result(DENIED, f"Change speed: {speed_mps} m/s is not possible")
+            return Result(DENIED, SpeedImpossible(speed_mps))
         if speed_mps <= 0.0:  # -1, -2 or 0: back to the mission's own speed (ArduPilot ignores 0)
             self.speed_override_mps = None
         else:
@@ -732,12 +730,6 @@ class Vehicle:
         if breach is None or was is not None or not self.armed:
             return
         self._failsafe(FailsafeKind.FENCE_BREACH, int(self.params.get("FENCE_ACTION", 2.0)), breach)
-
-
-# Refusal words for the guards (said by the ground-station edge from Result.text).
-_GUARD_TEXTS = {Guard.POSITION: "{mode} needs a GPS position", Guard.MISSION: "{mode} needs a mission with at least "
-                "one waypoint", Guard.HOME: "{mode} needs a home position"}
-_MISSION_START_TEXTS = {Guard.MISSION: "no mission with a waypoint", Guard.ARMED: "arm first"}
 
 
 def distance_home_m(vehicle: Vehicle, now_s: float) -> float | None:

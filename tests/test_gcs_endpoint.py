@@ -8,11 +8,26 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.commander import ArmTrigger, FailsafeKind
+from companion.commander import ArmTrigger, FailsafeKind, Guard
 from companion.mavlink.gcs import GcsEndpoint
-from companion.mavlink.texts import event_text
+from companion.mavlink.texts import event_text, refusal_text
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.nav.fence import BreachKind, FenceBreach
+from companion.refusals import (
+    BadPosition,
+    EstopEngaged,
+    GuardFailed,
+    MessageNotStreamed,
+    MissionStartRefused,
+    NoPosition,
+    NoSuchItem,
+    PrearmRefused,
+    Refusal,
+    Request,
+    SpeedImpossible,
+    TerminationNotCleared,
+    UnsupportedMode,
+)
 from companion.safety import BaseAction, BaseKillSource
 from companion.vehicle import (
     Armed,
@@ -314,3 +329,27 @@ def test_command_int_reposition_reads_degrees_from_x_and_y() -> None:
 def test_typed_events_are_said_in_the_sentences_ground_stations_know(event: VehicleEvent,
                                                                        said: tuple[int, str]) -> None:
     assert event_text(event) == said
+
+
+@pytest.mark.parametrize(("refusal", "said"), [
+    (EstopEngaged(), "Arm: hardware e-stop engaged"),
+    (PrearmRefused(), None),  # said once, by the PrearmFailed event
+    (UnsupportedMode(6), "Mode 6 is not supported: use MANUAL, HOLD, AUTO, RTL or GUIDED"),
+    (GuardFailed(FlightMode.AUTO, Guard.MISSION), "AUTO needs a mission with at least one waypoint"),
+    (GuardFailed(FlightMode.RTL, Guard.POSITION), "RTL needs a GPS position"),
+    (GuardFailed(FlightMode.RTL, Guard.HOME), "RTL needs a home position"),
+    (GuardFailed(FlightMode.GUIDED, None), "GUIDED cannot be entered"),
+    (MissionStartRefused(Guard.ARMED), "Mission start: arm first"),
+    (MissionStartRefused(Guard.MISSION), "Mission start: no mission with a waypoint"),
+    (MissionStartRefused(None), "Mission start: refused"),
+    (NoSuchItem(9, 3), "Mission item 9 does not exist (mission has 3 items)"),
+    (BadPosition(Request.GO_TO, 91.0, 0.5), "Go to: bad position 91.0, 0.5"),
+    (BadPosition(Request.SET_HOME, 0.0, 181.0), "Set home: bad position 0.0, 181.0"),
+    (NoPosition(Request.GO_TO), "Go to: no GPS position yet"),
+    (NoPosition(Request.SET_HOME), "Set home: no position yet"),
+    (SpeedImpossible(12.0), "Change speed: 12.0 m/s is not possible"),
+    (MessageNotStreamed(77), "Message 77 is not streamed by this vehicle"),
+    (TerminationNotCleared(), "Flight termination is cleared by arming, not by param1=0"),
+])
+def test_refusals_are_said_in_the_sentences_ground_stations_know(refusal: Refusal, said: str | None) -> None:
+    assert refusal_text(refusal) == said

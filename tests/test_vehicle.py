@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.commander import FailsafeKind, ModeReason
 from companion.mavlink.gcs import GcsEndpoint
 from companion.params import Params
+from companion.refusals import EstopEngaged
 from companion.safety import BaseAction, BaseKillSource, KillRequest
 from companion.vehicle import (
     ACCEPTED,
@@ -206,7 +207,7 @@ def test_hardware_estop_refuses_arming_even_without_checks() -> None:
     feed_sensors(v, 0.0, 3.0)
     v.on_base(BaseState(connected=True, killed=True, estop_input=True, kill_source=BaseKillSource.ESTOP_INPUT), 3.1)
     result = v.arm(3.2, force=True)
-    assert result.code == DENIED and "e-stop" in result.text
+    assert result.code == DENIED and result.refusal == EstopEngaged()
     assert not v.armed and v.take_base_action() is BaseAction.NONE
 
 
@@ -228,9 +229,11 @@ def test_the_vehicle_says_no_sentences_its_events_are_typed() -> None:
     """Words are made at the ground-station edge (companion.mavlink.texts), never by the vehicle."""
     import typing
 
+    import companion.refusals as refusals
     import companion.vehicle as vehicle_module
 
     assert not hasattr(vehicle_module, "StatusText") and not hasattr(Vehicle, "_say")
-    for event_type in typing.get_args(vehicle_module.VehicleEvent):
-        fields = typing.get_type_hints(event_type)
-        assert str not in fields.values(), f"{event_type.__name__} carries text"
+    for value_type in (*typing.get_args(vehicle_module.VehicleEvent), *typing.get_args(refusals.Refusal),
+                       refusals.Result):
+        fields = typing.get_type_hints(value_type)
+        assert str not in fields.values(), f"{value_type.__name__} carries text"

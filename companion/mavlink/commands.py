@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.refusals import TerminationNotCleared
 from companion.safety import KillRequest
 from companion.vehicle import ACCEPTED, DENIED, UNSUPPORTED, Result, Vehicle
 
@@ -79,7 +80,7 @@ def _arm_disarm(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
 def _flight_termination(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
     if cmd.params[0] >= 0.5:
         return CommandReply(host.vehicle.kill(KillRequest.FLIGHT_TERMINATION))
-    return CommandReply(Result(DENIED, "Flight termination is cleared by arming, not by param1=0"))
+    return CommandReply(Result(DENIED, TerminationNotCleared()))
 
 
 def _set_mode(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:

@@ -30,7 +30,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.mavlink import telemetry
 from companion.mavlink.commands import COMMAND_HANDLERS, Command, handle_command, handle_set_mode
 from companion.mavlink.telemetry import RawFix, VehicleSnapshot
-from companion.mavlink.texts import event_text
+from companion.mavlink.texts import event_text, refusal_text
 from companion.mission.protocol import (
     CurrentChanged as MissionCurrentChanged,
 )
@@ -47,6 +47,7 @@ from companion.nav.fence import Fence
 from companion.nav.geo import haversine_m
 from companion.params import ParamService, estimator_config_from, follower_config_from
 from companion.params import StatusText as ParamText
+from companion.refusals import MessageNotStreamed
 from companion.vehicle import (
     ACCEPTED,
     UNSUPPORTED,
@@ -188,9 +189,7 @@ class GcsEndpoint:
             ack = mavlink.MAVLink_command_ack_message(mavlink.MAVLINK_MSG_ID_SET_MODE, result.code, 0, 0,
                                                       msg.get_srcSystem(), msg.get_srcComponent())
             out = [Outbound(ack, link)]
-            if not result.ok:
-                out += self._statustext(mavlink.MAV_SEVERITY_WARNING, result.text)
-            return out
+            return out + self._refusal(result)
         if mtype == "REQUEST_DATA_STREAM":
             self.request_data_stream(msg.req_stream_id, msg.req_message_rate, bool(msg.start_stop))
             return []
@@ -330,8 +329,7 @@ class GcsEndpoint:
         out = [Outbound(self._ack(msg, result), link)]
         out += [Outbound(m, link) for m in reply.replies]
         out += reply.outputs
-        if result.text and not result.ok and not result.announced:  # PreArm is said once, as its CRITICAL event
-            out += self._statustext(mavlink.MAV_SEVERITY_WARNING, result.text)
+        out += self._refusal(result)  # PreArm is said once, as its CRITICAL event
         out += self._events(self.vehicle.take_events(), now_s)
         return out
 
@@ -370,7 +368,7 @@ class GcsEndpoint:
         """SET_MESSAGE_INTERVAL: -1 stops the stream, 0 restores its default, else at most 50 Hz."""
         name = MESSAGE_NAMES.get(msg_id)
         if name is None:
-            return Result(UNSUPPORTED, f"Message {msg_id} is not streamed by this vehicle")
+            return Result(UNSUPPORTED, MessageNotStreamed(msg_id))
         if interval_us < 0:
             self._set_rate(name, 0.0)
         elif interval_us == 0:
@@ -423,6 +421,11 @@ class GcsEndpoint:
         self._chunk_id = (self._chunk_id % 65535) + 1
         return [Outbound(m, link) for m in statustext_chunks(severity, text, self._chunk_id)]
 
+    def _refusal(self, result: Result, link: Hashable | None = None) -> list[Outbound]:
+        """A refused request's WARNING, worded by companion.mavlink.texts (none when it was said already)."""
+        text = refusal_text(result.refusal) if not result.ok else None
+        return self._statustext(mavlink.MAV_SEVERITY_WARNING, text, link) if text else []
+
     def _events(self, events: tuple[VehicleEvent, ...], now_s: float) -> list[Outbound]:
         out: list[Outbound] = []
         for ev in events:
@@ -469,8 +472,7 @@ class GcsEndpoint:
                 result = self.vehicle.goto(item.item.lat_deg, item.item.lon_deg, now_s)
                 code = mavlink.MAV_MISSION_ACCEPTED if result.ok else mavlink.MAV_MISSION_DENIED
                 out.append(Outbound(self.mission.guided_ack_msg(item, code), link))
-                if not result.ok:
-                    out += self._statustext(mavlink.MAV_SEVERITY_WARNING, result.text, link)
+                out += self._refusal(result, link)
         return out
 
     def _home_item_warning(self, link: Hashable | None, now_s: float) -> list[Outbound]:

@@ -1,8 +1,9 @@
-"""Sentences for people, made from the vehicle's typed events at the ground-station edge.
+"""Sentences for people, made from the vehicle's typed events and refusals at the ground-station edge.
 
 Owns the words of every STATUSTEXT the vehicle's events turn into: ``event_text(event)`` gives the
 (MAV_SEVERITY, text) of an event, or None for events that are not said (a mode change is shown by
-the HEARTBEAT, an item reached by MISSION_ITEM_REACHED). Nothing in companion/ reads these sentences
+the HEARTBEAT, an item reached by MISSION_ITEM_REACHED); ``refusal_text`` words why a request was
+refused (companion.refusals). Nothing in companion/ reads these sentences
 back for a decision: the decisions are the enums the events carry.
 """
 
@@ -10,8 +11,22 @@ from __future__ import annotations
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.commander import ArmTrigger, FailsafeKind, FlightMode
+from companion.commander import ArmTrigger, FailsafeKind, FlightMode, Guard
 from companion.nav.fence import FenceBreach
+from companion.refusals import (
+    BadPosition,
+    EstopEngaged,
+    GuardFailed,
+    MessageNotStreamed,
+    MissionStartRefused,
+    NoPosition,
+    NoSuchItem,
+    PrearmRefused,
+    Refusal,
+    Request,
+    SpeedImpossible,
+    UnsupportedMode,
+)
 from companion.safety import BaseKillSource, KillRequest
 from companion.vehicle import (
     Armed,
@@ -32,7 +47,7 @@ from companion.vehicle import (
     VehicleEvent,
 )
 
-__all__ = ["event_text", "failsafe_text", "kill_text", "prearm_text"]
+__all__ = ["event_text", "failsafe_text", "kill_text", "prearm_text", "refusal_text"]
 
 _KILL_REQUEST_WORDS = {KillRequest.EMERGENCY_STOP: "Emergency stop",
                        KillRequest.FLIGHT_TERMINATION: "Flight termination"}
@@ -118,3 +133,35 @@ def event_text(event: VehicleEvent) -> tuple[int, str] | None:
     if isinstance(event, FailsafeCleared):
         return mavlink.MAV_SEVERITY_INFO, _CLEARED_WORDS[event.kind]
     return None
+
+
+_GUARD_WORDS = {Guard.POSITION: "{mode} needs a GPS position", Guard.MISSION: "{mode} needs a mission with at least "
+                "one waypoint", Guard.HOME: "{mode} needs a home position"}
+_MISSION_START_WORDS = {Guard.MISSION: "no mission with a waypoint", Guard.ARMED: "arm first"}
+_REQUEST_WORDS = {Request.GO_TO: "Go to", Request.SET_HOME: "Set home"}
+_NO_POSITION_WORDS = {Request.GO_TO: "no GPS position yet", Request.SET_HOME: "no position yet"}
+
+
+def refusal_text(refusal: Refusal | None) -> str | None:
+    """The WARNING a refused request is answered with, or None: no reason, or one already said (PreArm)."""
+    if refusal is None or isinstance(refusal, PrearmRefused):
+        return None
+    if isinstance(refusal, EstopEngaged):
+        return "Arm: hardware e-stop engaged"
+    if isinstance(refusal, UnsupportedMode):
+        return f"Mode {refusal.custom_mode} is not supported: use MANUAL, HOLD, AUTO, RTL or GUIDED"
+    if isinstance(refusal, GuardFailed):
+        return _GUARD_WORDS.get(refusal.guard, "{mode} cannot be entered").format(mode=refusal.mode.name)
+    if isinstance(refusal, MissionStartRefused):
+        return "Mission start: " + _MISSION_START_WORDS.get(refusal.guard, "refused")
+    if isinstance(refusal, NoSuchItem):
+        return f"Mission item {refusal.seq} does not exist (mission has {refusal.count} items)"
+    if isinstance(refusal, BadPosition):
+        return f"{_REQUEST_WORDS[refusal.request]}: bad position {refusal.lat_deg}, {refusal.lon_deg}"
+    if isinstance(refusal, NoPosition):
+        return f"{_REQUEST_WORDS[refusal.request]}: {_NO_POSITION_WORDS[refusal.request]}"
+    if isinstance(refusal, SpeedImpossible):
+        return f"Change speed: {refusal.speed_mps} m/s is not possible"
+    if isinstance(refusal, MessageNotStreamed):
+        return f"Message {refusal.msg_id} is not streamed by this vehicle"
+    return "Flight termination is cleared by arming, not by param1=0"  # TerminationNotCleared
