@@ -148,15 +148,22 @@ class Gcs:
 
     def upload(self, items: list[Any], timeout: float = 10.0,
                mission_type: int = mavlink.MAV_MISSION_TYPE_MISSION) -> int:
-        """MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ACK, as QGroundControl does."""
+        """MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ACK, as QGroundControl does
+        (MISSION_COUNT again when no request came within its 1.5 s ack timeout: a lossy radio drops it)."""
         self.mav.mission_count_send(1, 1, len(items), mission_type)
         deadline = time.monotonic() + timeout
+        requested = False
+        count_sent_s = time.monotonic()
         while time.monotonic() < deadline:
+            if not requested and time.monotonic() - count_sent_s > 1.5:  # QGC's ack timeout: the count was lost
+                self.mav.mission_count_send(1, 1, len(items), mission_type)
+                count_sent_s = time.monotonic()
             msg = self.recv(0.5)
             if msg is None:
                 continue
             t = msg.get_type()
             if t in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+                requested = True
                 self.mav.send(items[msg.seq])
             elif t == "MISSION_ACK":
                 return msg.type

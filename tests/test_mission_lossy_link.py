@@ -90,6 +90,27 @@ def test_no_final_ack_repeats_by_default_or_after_a_clean_upload() -> None:
     assert [m.get_type() for _, m in ticks(p, done_s + 3.4, done_s + 4.4)] == ["MISSION_ACK"] * 3
 
 
+def test_over_a_radio_even_a_clean_uploads_final_ack_is_repeated() -> None:
+    """A radio's losses are random: the one final ACK of a clean upload is lost as often as any frame,
+    and QGroundControl then fails an upload the vehicle stored. Once RADIO_STATUS was seen, repeat it."""
+    p = protocol(item_retry_s=0.25, final_ack_repeats=3)
+    p.radio_link = True
+    done_s = upload(p, 3)
+    assert [m.get_type() for _, m in ticks(p, done_s, done_s + 3.0)] == ["MISSION_ACK"] * 3
+
+
+def test_the_endpoint_marks_its_mission_protocol_on_a_radio_link() -> None:
+    from tests.vehicle_helpers import build_endpoint
+
+    gcs = build_endpoint()
+    assert gcs.mission.radio_link is False
+    radio = mavlink.MAVLink(None, srcSystem=51, srcComponent=68)
+    status = mavlink.MAVLink(None).decode(bytearray(
+        mavlink.MAVLink_radio_status_message(200, 180, 90, 40, 30, 0, 0).pack(radio)))
+    gcs.receive(status, "radio", 0.0)
+    assert gcs.mission.radio_link is True
+
+
 def test_download_sends_copies_once_a_request_is_repeated() -> None:
     p = protocol(download_copies=3, copy_spacing_s=0.05)
     t = upload(p, 4) + 5.0

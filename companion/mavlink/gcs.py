@@ -488,6 +488,7 @@ class GcsEndpoint:
                                 link)
 
     def _on_radio_status(self, msg: Any) -> None:
+        self.mission.radio_link = True  # final MISSION_ACKs are repeated over a radio (see MissionProtocol)
         # SiK radios report their transmit buffer's free space in percent: back off while it fills.
         if msg.txbuf < 30:
             self._backoff = min(8.0, self._backoff * 2.0)

@@ -579,6 +579,9 @@ class MissionProtocol:
         self.system_id = system_id
         self.component_id = component_id
         self.timing = MissionTiming() if timing is None else timing
+        # A telemetry radio is in the path (the GCS endpoint saw RADIO_STATUS): its losses are random,
+        # so a clean upload's final ACK can be lost as well, and is repeated like a lossy one's.
+        self.radio_link = False
         self._uploads = {t: _Upload() for t in MISSION_TYPES}
         self._downloads = {t: _Download() for t in MISSION_TYPES}
         self._handlers: dict[str, Callable[[mavlink.MAVLink_message, Peer, float], list[Output]]] = {
@@ -816,7 +819,7 @@ class MissionProtocol:
             )
         up.move(Trigger.COMPLETE)
         self._remember(up, peer, len(items), mavlink.MAV_MISSION_ACCEPTED, now_s)
-        up.acks_left = self.timing.final_ack_repeats if up.lossy else 0
+        up.acks_left = self.timing.final_ack_repeats if up.lossy or self.radio_link else 0
         up.next_ack_s = now_s + self.timing.item_retry_s
         return [
             self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mission_type),
