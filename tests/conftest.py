@@ -42,6 +42,12 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         fixtures = set(getattr(item, "fixturenames", ()))
         if module in FIRMWARE_MODULES or fixtures & FIRMWARE_FIXTURES:
             item.add_marker(pytest.mark.firmware)
+        if item.get_closest_marker("sitl") is not None or item.get_closest_marker("firmware") is not None:
+            # Under pytest-xdist (``./dev test`` runs ``--dist loadgroup``) the tests that run processes in
+            # real time (SITL, the firmware in simavr) share one worker, one at a time: two of them side by
+            # side on a 2-core machine starved each other's processes, and a real-time companion starved
+            # of its CPU loses its base link (seen in CI-like runs), which is not what they test.
+            item.add_marker(pytest.mark.xdist_group("realtime"))
 
 
 @pytest.hookimpl(tryfirst=True)
