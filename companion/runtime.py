@@ -150,10 +150,10 @@ class Runtime:
         rover, the default; the world's shared time in the SITL; set by the lockstep simulator), and
         the transports the runtime opens are given it too. ``links`` replaces the transports the
         config's URLs would open (the lockstep simulator's in-memory lines); everything else is
-        built as on the rover. ``state_dir`` is the IO port
-        the mission, fence, rally, parameters and home are written through (by default a
-        ``StateDir`` on ``config.state_dir``); a state directory that is full, read-only or cannot
-        be created is said at start and never stops the program (companion.io.storage)."""
+        built as on the rover. ``state_dir`` is the IO port the mission, fence, rally, parameters
+        and home are written through (by default a ``StateDir`` on ``config.state_dir``); a state
+        directory that is full, read-only or cannot be created is said at start and never stops
+        the program (companion.io.storage)."""
         self.config = config
         self.clock: Clock = clock if clock is not None else MonotonicClock()
         self.state_dir = state_dir if state_dir is not None else StateDir(config.state_dir)
@@ -234,8 +234,7 @@ class Runtime:
 
     def run(self) -> None:
         sel = selectors.DefaultSelector()
-        transports = self.transports
-        for t in transports:
+        for t in self.transports:
             sel.register(t.fileno(), selectors.EVENT_READ, t)
         self.start()
         try:
@@ -245,7 +244,7 @@ class Runtime:
                 ready = {key.data for key, _ in sel.select(timeout)}
                 self.service(self.clock.now_s(), ready)
         finally:
-            self.close(sel, transports)
+            self.close(sel)
 
     def service(self, now: float, ready: set[Transport] | None = None) -> None:
         """One pass of the loop at ``now``: read what arrived (``ready``, or every link when None),
@@ -265,13 +264,14 @@ class Runtime:
             self._report_tlog_failure()
         self.clock.processed(now)  # in the SITL: the world may go on
 
-    def close(self, sel: selectors.BaseSelector | None = None, transports: list[Transport] | None = None) -> None:
+    def close(self, sel: selectors.BaseSelector | None = None) -> None:
+        """Leave the base neutral, close every link (unregistering it from ``sel``) and the log."""
         # Leave the base neutral and disarmed before the port closes, at once (not at the next
         # slot of the command grid, which may never come); its watchdog would, 500 ms later.
         self.base_link.neutral()
         self.base_transport.write(self.base_link.send_now(self.clock.now_s()))
         self.clock.detach()  # in the SITL: the world no longer waits for us
-        for t in transports or []:
+        for t in self.transports:
             if sel is not None:
                 with contextlib.suppress(KeyError, ValueError):
                     sel.unregister(t.fileno())

@@ -230,7 +230,6 @@ def run_sim(
     ended_at: float | None = None
     driving = False
     active = None  # the follower that drove the mission (the vehicle drops it when the mission ends)
-    bytes_lost = 0
     state_dir = tempfile.TemporaryDirectory(prefix="rover-sim-")
     runtime = None
     wall0 = time.perf_counter()
@@ -250,9 +249,7 @@ def run_sim(
             base_line.feed(world.base_bytes())
             gcs_line.feed(gcs.poll(t))
             base_line.up = base_outage_s is None or not base_outage_s[0] <= t < base_outage_s[1]
-            dropped = base_line.dropped_bytes
             runtime.service(t)
-            bytes_lost += base_line.dropped_bytes - dropped
             world.base_receive(base_line.take())
             gcs.receive(gcs_line.take(), t)
             if gcs.phase == Phase.FAILED:
@@ -301,7 +298,7 @@ def run_sim(
                 status = runtime.base_link.status
                 track.led_pattern.append(status.led_pattern if status is not None else None)
         wall_s = time.perf_counter() - wall0
-        base_stats = _base_stats(runtime, bytes_lost, gcs)
+        base_stats = _base_stats(runtime, base_line.dropped_bytes, gcs)
         mode_at_end = vehicle.mode.name
         last = plan_legs[-1]
         rest_e, rest_n = world.position_en()
@@ -310,7 +307,7 @@ def run_sim(
         glitches = vehicle.estimator.glitches_rejected if vehicle.estimator is not None else 0
     finally:
         if runtime is not None:
-            runtime.close(transports=runtime.transports)
+            runtime.close()
         if isinstance(world.base, SimavrBase):
             world.base.close()
         state_dir.cleanup()
@@ -376,35 +373,31 @@ def _own_position(follower) -> bool:  # noqa: ANN001 - a companion.nav.follower.
     return follower is not None and not isinstance(follower, LegFollower)
 
 
-def _estimate_world_en(vehicle, world: World, follower, now_s: float) -> tuple[float, float] | None:  # noqa: ANN001
-    """Where the rover believes it is, in the world's frame: the estimator's pose, or the paper's
-    own average while the paper's method drives."""
+def _believed_en(vehicle: Vehicle, follower, now_s: float) -> tuple[float, float] | None:  # noqa: ANN001
+    """Where the rover believes it is, in the vehicle's frame: the paper's own average of raw fixes
+    when ``follower`` is the paper's, else the estimator's pose."""
+    if _own_position(follower):
+        return follower.control_position_en()
+    pose = vehicle.pose(now_s)
+    return (pose.e_m, pose.n_m) if pose is not None else None
+
+
+def _estimate_world_en(vehicle: Vehicle, world: World, follower, now_s: float) -> tuple[float, float] | None:  # noqa: ANN001
+    """Where the rover believes it is, in the world's frame (the paper's average only while it drives)."""
     if vehicle.frame is None:
         return None
-    if _own_position(follower) and follower is vehicle.follower:
-        en = follower.control_position_en()
-    else:
-        pose = vehicle.pose(now_s)
-        en = (pose.e_m, pose.n_m) if pose is not None else None
-    if en is None:
-        return None
-    return world.frame.to_en(*vehicle.frame.to_ll(*en))
+    en = _believed_en(vehicle, follower if follower is vehicle.follower else None, now_s)
+    return world.frame.to_en(*vehicle.frame.to_ll(*en)) if en is not None else None
 
 
-def _control_stop_m(vehicle, follower, now_s: float) -> float:  # noqa: ANN001
+def _control_stop_m(vehicle: Vehicle, follower, now_s: float) -> float:  # noqa: ANN001
     """How far from the last waypoint the rover believes it stopped: its estimate at rest (the
     paper's average when it declared the stop)."""
     if follower is None or not follower.legs:
         return math.nan
     g = follower.legs[-1].geometry
-    if _own_position(follower):
-        where = follower.control_position_en()
-    else:
-        pose = vehicle.pose(now_s)
-        where = (pose.e_m, pose.n_m) if pose is not None else None
-    if where is None:
-        return math.nan
-    return math.hypot(where[0] - g.end_e_m, where[1] - g.end_n_m)
+    where = _believed_en(vehicle, follower, now_s)
+    return math.hypot(where[0] - g.end_e_m, where[1] - g.end_n_m) if where is not None else math.nan
 
 
 def _base_stats(runtime: Runtime, bytes_lost: int, gcs: LockstepGcs) -> dict:

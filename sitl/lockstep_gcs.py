@@ -17,6 +17,7 @@ Every COMMAND_ACK and STATUSTEXT is kept (``acks``, ``texts``) for the report an
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from dataclasses import dataclass, field
 from typing import Any
@@ -24,11 +25,13 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.mission.items import Mission, MissionItem
+from companion.mission.protocol import Peer, item_to_message
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190
 VEHICLE_SYSTEM_ID = 1
 VEHICLE_COMPONENT_ID = 1
+VEHICLE = Peer(VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID)
 COUNT_RESEND_S = 1.5  # QGC's ack timeout
 ARM_RETRY_S = 1.0
 EMERGENCY_DISARM_MAGIC = 21196
@@ -144,7 +147,7 @@ class LockstepGcs:
         if not 0 <= msg.seq < len(items):
             return
         item = items[msg.seq]
-        self._send(_item_message(item, msg.seq, msg.mission_type))
+        self._send(item_to_message(dataclasses.replace(item, seq=msg.seq), peer=VEHICLE, mission_type=msg.mission_type))
 
     def _on_mission_ack(self, msg: Any) -> None:
         if not self._uploads or msg.mission_type != self._uploads[0].mission_type:
@@ -164,11 +167,3 @@ class LockstepGcs:
         elif msg.command == mavlink.MAV_CMD_DO_SET_MODE and self.phase == Phase.AUTO:
             self.phase = Phase.STARTED
             self.started_at_s = now_s
-
-
-def _item_message(item: MissionItem, seq: int, mission_type: int) -> Any:
-    """MISSION_ITEM_INT for ``item`` at ``seq`` (home is seq 0 of a mission)."""
-    return mavlink.MAVLink_mission_item_int_message(
-        VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID, seq, item.frame, item.command, 0, int(item.autocontinue),
-        item.param1, item.param2, item.param3, item.param4,
-        int(round(item.lat_deg * 1e7)), int(round(item.lon_deg * 1e7)), item.alt_m, mission_type)
