@@ -42,7 +42,6 @@ DOES_NOT_EXIST, as in ArduPilot 4.6.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import logging
@@ -144,9 +143,11 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
     _direct("FS_TIMEOUT", REAL32, 1.5, 1.0, 100.0, "s", "failsafe", "companion.vehicle",
             "GPS lost: with no valid fix for this long while driving, the rover holds (whatever FS_ACTION: RTL "
             "needs a position). A lost base link holds at once (the base's own watchdog stops it in 0.5 s)."),
-    _direct("FS_GCS_ENABLE", INT8, 0, 0, 1, "", "failsafe", "companion.vehicle",
-            "Take FS_ACTION when no ground station heartbeat arrives for FS_GCS_TIMEOUT.",
-            values="0:Disabled,1:Enabled"),
+    _direct("FS_GCS_ENABLE", INT8, 0, 0, 2, "", "failsafe", "companion.vehicle",
+            "Take FS_ACTION (armed, not in HOLD or RTL) when no ground station heartbeat arrives for "
+            "FS_GCS_TIMEOUT; 2 lets a mission in AUTO go on and only reports it. When heartbeats return the "
+            "failsafe clears and the mode stays: select AUTO again to resume.",
+            values="0:Disabled,1:Enabled,2:Enabled Continue with Mission in Auto"),
     _direct("FS_GCS_TIMEOUT", REAL32, 5.0, 2.0, 120.0, "s", "failsafe", "companion.vehicle",
             "Time without a ground station heartbeat before the GCS failsafe triggers."),
     _direct("FENCE_ENABLE", INT8, 0, 0, 1, "", "fence", "companion.vehicle",
@@ -157,6 +158,22 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
             "What the rover does when it leaves the fence in AUTO or GUIDED (MANUAL is left to the driver). "
             "Hold is the default: RTL drives a straight leg home, which may cross an exclusion area.",
             values="0:Report only,1:RTL,2:Hold"),
+    _direct("BATT_LOW_VOLT", REAL32, 0.0, 0.0, 100.0, "V", "battery", "companion.battery",
+            "Battery voltage (BASE_STATUS) below which, for BATT_LOW_TIMER while armed, the low-battery failsafe "
+            "takes BATT_FS_LOW_ACT; arming is refused below it. 0 disables it (ArduPilot Rover's default). "
+            "SYS_STATUS calls the battery unhealthy below it."),
+    _direct("BATT_CRT_VOLT", REAL32, 0.0, 0.0, 100.0, "V", "battery", "companion.battery",
+            "Battery voltage below which, for BATT_LOW_TIMER while armed, the critical-battery failsafe takes "
+            "BATT_FS_CRT_ACT; arming is refused below it. 0 disables it."),
+    _direct("BATT_LOW_TIMER", INT32, 10, 0, 120, "s", "battery", "companion.battery",
+            "How long the voltage must stay below BATT_LOW_VOLT or BATT_CRT_VOLT before the failsafe triggers "
+            "(a motor start's sag does not). 0 disables the voltage failsafes."),
+    _direct("BATT_FS_LOW_ACT", INT8, 0, 0, 2, "", "battery", "companion.vehicle",
+            "What the rover does when the battery failsafe reaches low. Battery failsafes stay until restart.",
+            values="0:Nothing,1:RTL,2:Hold"),
+    _direct("BATT_FS_CRT_ACT", INT8, 0, 0, 2, "", "battery", "companion.vehicle",
+            "What the rover does when the battery failsafe reaches critical.",
+            values="0:Nothing,1:RTL,2:Hold"),
     _direct("ARMING_CHECK", INT32, 1, 0, 1, "", "arming", "companion.vehicle",
             "Pre-arm checks (GPS fix, base link, valid mission): 1 runs them all, 0 skips them. Arming is "
             "refused while the base's hardware e-stop input is active, even with 0 or a force-arm; an accepted "
@@ -181,7 +198,8 @@ _INDEX_ORDER = (
     "EST_REACQ_TIME", "EST_REACQ_DIST", "EST_NHC_ENABLE", "EST_NHC_HDG_SIG", "EST_NHC_SLIP", "EST_HDG_BIAS_TAU",
     "EST_HDG_MIN_SPD", "EST_HDG_MAX_YAW",
     "COMPASS_DEC",
-    "FS_ACTION", "FS_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FENCE_ENABLE", "FENCE_ACTION", "ARMING_CHECK",
+    "FS_ACTION", "FS_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FENCE_ENABLE", "FENCE_ACTION",
+    "BATT_LOW_VOLT", "BATT_CRT_VOLT", "BATT_LOW_TIMER", "BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT", "ARMING_CHECK",
 )
 
 
@@ -428,8 +446,9 @@ class ParamFile:
         self._storage: StateWriter = storage if storage is not None else StateDir(self.path.parent)
 
     def load(self) -> LoadResult:
-        """Never raises for bad content: a missing file is no values; a corrupt one is no values, a
-        warning, and the file moved aside to ``NAME.corrupt`` so the next save does not destroy it;
+        """Never raises for bad content: a missing file is no values; a corrupt one (not JSON, no
+        "params" object, another format or version) is no values, a warning, and the file moved
+        aside to ``NAME.corrupt-<UTC time>`` so the next save does not destroy it;
         unknown names and bad values are skipped with a warning each."""
         warnings: list[str] = []
         try:
@@ -446,6 +465,8 @@ class ParamFile:
             return self._corrupt('has no "params" object')
         if doc.get("format") not in (None, PARAM_FILE_FORMAT):
             return self._corrupt(f"is not a parameter file (format {doc.get('format')!r})")
+        if doc.get("version", PARAM_FILE_VERSION) != PARAM_FILE_VERSION:
+            return self._corrupt(f"has version {doc.get('version')!r}, not {PARAM_FILE_VERSION}")
         values: dict[str, float] = {}
         for name, raw in doc["params"].items():
             defn = find_def(name)
@@ -461,11 +482,9 @@ class ParamFile:
         return LoadResult(values, tuple(warnings))
 
     def _corrupt(self, why: str) -> LoadResult:
-        aside = self.path.with_name(self.path.name + ".corrupt")
-        moved = ""
-        with contextlib.suppress(OSError):
-            os.replace(self.path, aside)
-            moved = f"; it was moved to {aside.name}"
+        kept = self._storage.set_aside(self.path.name)
+        moved = f"; it could not be kept aside ({kept.reason.value})" if isinstance(kept, WriteFailed) \
+            else f"; it was moved to {kept}"
         message = f"parameter file {self.path.name} {why}: all parameters are at their defaults{moved}"
         log.warning("%s", message)
         return LoadResult({}, (message,))

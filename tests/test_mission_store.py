@@ -447,16 +447,17 @@ def test_corrupt_file_gives_a_clear_error_and_an_empty_list(
     assert str(tmp_path / "mission.json") in message
     assert phrase in message
     assert "the mission is empty" in message
-    assert "kept as mission.json.corrupt" in message
+    (kept,) = tmp_path.glob("mission.json.corrupt-*")
+    assert f"kept as {kept.name}" in message
     assert store.load_errors == errors
     assert message in caplog.text
     assert store.items(MAV_MISSION_TYPE_MISSION) == ()
     assert store.items(MAV_MISSION_TYPE_RALLY) == rally_items()  # the other types still load
-    assert (tmp_path / "mission.json.corrupt").read_bytes() == content
+    assert kept.read_bytes() == content
     assert not (tmp_path / "mission.json").exists()
     # The store works on: the next save does not touch the kept file.
     store.replace(MAV_MISSION_TYPE_MISSION, mdrs_items())
-    assert (tmp_path / "mission.json.corrupt").read_bytes() == content
+    assert kept.read_bytes() == content
     assert MissionStore(tmp_path).load() == ()
 
 

@@ -451,7 +451,8 @@ def test_corrupt_file_gives_defaults_a_clear_warning_and_is_kept_aside(tmp_path:
     assert result.values == {}
     (warning,) = result.warnings
     assert "params.json" in warning and "defaults" in warning
-    assert (tmp_path / "params.json.corrupt").read_text() == content
+    (kept,) = tmp_path.glob("params.json.corrupt-*")
+    assert kept.read_text() == content and kept.name in warning
     assert not path.exists()
 
 

@@ -15,6 +15,17 @@ home: small JSON files in ``STATE_DIR``) and the vocabulary of a failed write:
   returning None when the file is on the disk and a ``WriteFailed`` otherwise. ``check()``, at
   start, creates the directory and writes and removes a small probe file, so a full, read-only or
   uncreatable state directory is said at once instead of at the first save.
+* ``StateDir.set_aside(name)``: a state file that does not load is renamed
+  ``<name>.corrupt-<UTC time>`` (``corrupt_name``), never overwritten by the next save nor by a
+  later corrupt file; ``StateDir.remove_leftovers()``: the temporary files of writes a crash
+  (``kill -9``, power cut) interrupted between creating and renaming them are removed at start.
+
+Atomicity: every state file is written whole by one ``atomic_write_text`` (temporary file in the
+same directory, fsync, rename over the old file, fsync of the directory), and every change the
+companion persists is one file: an upload writes only its type's file, a parameter set writes
+``params.json`` (all non-default values), a new home rewrites ``mission.json`` (home is its seq 0).
+Nothing is split across two files, so no crash can leave a state half old and half new; the
+mission cursor is not persisted (a restart begins the mission at item 1, MIS_RESTART = 0).
 
 Why a port and not effects queued for later: the mission protocol must answer the final
 MISSION_ACK of an upload truthfully (ACCEPTED only once the list is on the disk, else
@@ -33,6 +44,7 @@ import enum
 import errno
 import logging
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,11 +52,15 @@ from typing import Protocol
 
 from companion.mission.plan_files import atomic_write_text
 
-__all__ = ["PROBE_NAME", "StateDir", "StateWriter", "WriteFailed", "WriteFailure", "failure_of"]
+__all__ = ["CORRUPT_MARK", "PROBE_NAME", "StateDir", "StateWriter", "WriteFailed", "WriteFailure", "corrupt_name",
+           "failure_of"]
 
 log = logging.getLogger(__name__)
 
 PROBE_NAME = ".write-probe"
+CORRUPT_MARK = ".corrupt-"
+# atomic_write_text's temporary files: ".<name>.<random>.tmp" beside the file they replace.
+_TEMP_GLOB = ".*.tmp"
 _PROBE_TEXT = "rover-companion checks that its state directory takes writes\n" * 8  # about 500 bytes
 
 
@@ -94,10 +110,17 @@ class WriteFailed:
         return f"{self.what}: {self.reason.value}"
 
 
+def corrupt_name(name: str, epoch_s: float) -> str:
+    """``mission.json.corrupt-20261216T212300Z``: where a file that did not load is kept (UTC)."""
+    return f"{name}{CORRUPT_MARK}{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime(epoch_s))}"
+
+
 class StateWriter(Protocol):
     """What the store and the parameter file need of the state directory."""
 
     def write_text(self, name: str, text: str) -> WriteFailed | None: ...
+
+    def set_aside(self, name: str) -> str | WriteFailed: ...
 
 
 Writer = Callable[[Path, str], None]
@@ -108,11 +131,14 @@ class StateDir:
 
     :param path: the directory (created, with its parents, on ``check`` and on each write).
     :param writer: writes one file atomically or raises OSError; ``atomic_write_text`` by default.
+    :param epoch_s: the wall clock (seconds since 1970) that names set-aside files.
     """
 
-    def __init__(self, path: str | os.PathLike[str], writer: Writer = atomic_write_text) -> None:
+    def __init__(self, path: str | os.PathLike[str], writer: Writer = atomic_write_text,
+                 epoch_s: Callable[[], float] = time.time) -> None:
         self.path = Path(path)
         self._writer = writer
+        self._epoch_s = epoch_s
 
     def file(self, name: str) -> Path:
         return self.path / name
@@ -128,13 +154,43 @@ class StateDir:
             return failed
         return None
 
+    def set_aside(self, name: str) -> str | WriteFailed:
+        """Rename ``name`` to ``corrupt_name`` (with ``-2``, ``-3`` ... if that name is taken): the
+        new name, or why the rename failed (then the file is where it was)."""
+        kept = corrupt_name(name, self._epoch_s())
+        candidate, n = kept, 1
+        while (self.path / candidate).exists():
+            n += 1
+            candidate = f"{kept}-{n}"
+        try:
+            os.rename(self.path / name, self.path / candidate)
+        except OSError as exc:
+            failed = WriteFailed.from_os_error(name, exc)
+            log.warning("could not set %s aside: %s (%s)", name, failed.reason.value, exc)
+            return failed
+        return candidate
+
+    def remove_leftovers(self) -> tuple[str, ...]:
+        """Remove the temporary files of interrupted writes (their file holds the old text, whole);
+        the names removed."""
+        removed = []
+        with contextlib.suppress(OSError):
+            for leftover in sorted(self.path.glob(_TEMP_GLOB)):
+                with contextlib.suppress(OSError):
+                    leftover.unlink()
+                    removed.append(leftover.name)
+        if removed:
+            log.info("removed %d temporary file(s) of interrupted writes: %s", len(removed), ", ".join(removed))
+        return tuple(removed)
+
     def check(self) -> WriteFailed | None:
-        """Create the directory and write (then remove) a probe file: None if the directory takes
-        writes now, else why not (``what`` is the directory's name)."""
+        """Create the directory, remove what interrupted writes left, and write (then remove) a probe
+        file: None if the directory takes writes now, else why not (``what`` is the directory's name)."""
         try:
             self.path.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             return WriteFailed.from_os_error(self.path.name or str(self.path), exc)
+        self.remove_leftovers()
         failed = self.write_text(PROBE_NAME, _PROBE_TEXT)
         with contextlib.suppress(OSError):
             (self.path / PROBE_NAME).unlink()

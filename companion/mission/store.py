@@ -32,9 +32,11 @@ MAV_MISSION_ERROR and the old list stays in force. ``set_home`` is the exception
 vehicle's, not the plan's, and it is in force whether or not the disk takes it, so the store
 keeps the new home (downloads show it at seq 0) and returns the failure for the ground station
 to be told; ``unsaved`` lists the types whose memory differs from their file. ``load`` reads the files at
-start; a file that cannot be read or does not validate leaves that type empty, is renamed to
-``<name>.corrupt`` (kept for a person to look at, not overwritten by the next save) and its
-problem is logged and kept in ``load_errors``: never a crash, never a half-loaded list.
+start; a file that cannot be read or does not validate (truncated, garbage, another schema, another
+version) leaves that type empty, is renamed to ``<name>.corrupt-<UTC time>`` (kept for a person
+to look at, not overwritten by the next save; ``StateDir.set_aside``) and its problem is logged
+and kept in ``load_errors`` (the runtime says them by STATUSTEXT to every ground station that
+connects): never a crash, never a half-loaded list, and the other types load as usual.
 
 File format (version ``STORE_VERSION``): ``{"format": STORE_FORMAT, "version": 1,
 "mission_type": t, "items": [{"seq", "command", "frame", "params": [p1..p4], "lat_deg",
@@ -131,7 +133,6 @@ FILE_NAMES = {
     MAV_MISSION_TYPE_FENCE: "fence.json",
     MAV_MISSION_TYPE_RALLY: "rally.json",
 }
-CORRUPT_SUFFIX = ".corrupt"
 
 
 def mission_type_name(mission_type: int) -> str:
@@ -597,8 +598,8 @@ class MissionStore:
         """Read the three files (a missing file is an empty list) and return the problems met.
 
         A file that cannot be read or does not validate leaves its type empty; it is renamed to
-        ``<name>.corrupt`` so the next save does not destroy it, and its problem is logged and
-        returned (also in ``load_errors``).
+        ``<name>.corrupt-<UTC time>`` so the next save does not destroy it, and its problem is
+        logged and returned (also in ``load_errors``).
         """
         self._load_errors = []
         self._unsaved.clear()
@@ -637,12 +638,11 @@ class MissionStore:
         return ()
 
     def _set_aside(self, path: Path) -> str:
-        corrupt = path.with_name(path.name + CORRUPT_SUFFIX)
-        try:
-            os.replace(path, corrupt)
-        except OSError as exc:
-            return f" (could not keep the bad file as {corrupt.name}: {exc.strerror or exc})"
-        return f" (the bad file is kept as {corrupt.name})"
+        assert self._storage is not None  # a store with files has a port
+        kept = self._storage.set_aside(path.name)
+        if isinstance(kept, WriteFailed):
+            return f" (could not keep the bad file aside: {kept.reason.value})"
+        return f" (the bad file is kept as {kept})"
 
     def _problem(self, message: str) -> None:
         log.warning("%s", message)
