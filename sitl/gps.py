@@ -13,7 +13,8 @@ Error model, per horizontal axis (east, north), in metres:
 * multipath jumps (a Poisson process of ``multipath_rate_hz``): an offset of 10-30 m in a random
   direction for 0.4-2 s; a new jump during one replaces it;
 * dropouts (a Poisson process of ``dropout_rate_hz``) of 2-10 s, during which the receiver sends
-  no-fix sentences (RMC status V, GGA quality 0, empty position fields).
+  no-fix sentences (RMC status V, GGA quality 0, empty position fields); ``scheduled_dropouts_s``
+  adds dropouts at given (start, end) sim times, for tests that need one at a known moment.
 
 The combined per-axis sigma s = sqrt(white^2 + bias^2) gives CEP = sqrt(2 ln 2) * s = 1.1774 * s
 (the u-blox NEO-6M datasheet: 2.5 m CEP, 2.0 m with SBAS). Each receiver draws from its own
@@ -92,6 +93,8 @@ class GpsModelSpec:
     dropout_rate_hz: float = 0.0
     dropout_min_s: float = 2.0
     dropout_max_s: float = 10.0
+    scheduled_dropouts_s: tuple[tuple[float, float], ...] = ()
+    """(start_s, end_s) of dropouts at fixed sim times, besides the random ones (they draw no random number)."""
 
     def __post_init__(self) -> None:
         for name in ("white_sigma_m", "bias_sigma_m", "vel_sigma_mps", "alt_sigma_m", "latency_s"):
@@ -101,6 +104,8 @@ class GpsModelSpec:
             raise ValueError(f"bias_tau_s must be > 0: {self.bias_tau_s}")
         if not (self.multipath_rate_hz >= 0.0 and self.dropout_rate_hz >= 0.0):
             raise ValueError("event rates must be >= 0")
+        if any(not 0.0 <= start < end for start, end in self.scheduled_dropouts_s):
+            raise ValueError(f"scheduled dropouts need 0 <= start < end: {self.scheduled_dropouts_s}")
         if not 0 <= self.sats_min <= self.sats_max <= 99:
             raise ValueError(f"bad satellite range {self.sats_min}..{self.sats_max}")
         if not 1 <= self.minute_decimals <= 9:
@@ -478,7 +483,8 @@ class GpsReceiver:
             self._drop_end_t_s = max(self._drop_end_t_s, end)
             self.dropout_events.append((start, end))
             self._drop_next_t_s = start + ev.expovariate(spec.dropout_rate_hz)
-        return epoch_t_s < self._mp_end_t_s, epoch_t_s < self._drop_end_t_s
+        scheduled = any(start <= epoch_t_s < end for start, end in spec.scheduled_dropouts_s)
+        return epoch_t_s < self._mp_end_t_s, scheduled or epoch_t_s < self._drop_end_t_s
 
     def _date(self, day: int) -> str:
         if day != self._date_day:
@@ -518,7 +524,8 @@ class GpsReceiver:
         hdop = spec.hdop + gauss(0.0, spec.hdop_sigma) if spec.hdop_sigma > 0.0 else spec.hdop
         itow_ms = (self._start_gps_ms + round(epoch_t_s * 1000.0)) % _MS_PER_WEEK
         if dropped:
-            num_sats = self._event_rng.randint(0, 3)
+            # A scheduled dropout draws nothing: the random events after it stay those of the seed.
+            num_sats = self._event_rng.randint(0, 3) if epoch_t_s < self._drop_end_t_s else 0
             if self.protocol == "ubx":
                 data = format_ubx_epoch(itow_ms, None, alt_m, 0.0, 0.0, num_sats, 99.9)
                 self.fixes.append(FixRecord(epoch_t_s, False, None, None, lat_deg, lon_deg, math.nan, multipath))

@@ -295,6 +295,20 @@ def test_dropouts_emit_no_fix_sentences() -> None:
         assert spec.dropout_min_s <= end - start <= spec.dropout_max_s
 
 
+def test_a_scheduled_dropout_is_exactly_where_asked_and_leaves_the_random_events_alone() -> None:
+    plain = _receiver("neo6m", seed=5)
+    spec = dataclasses.replace(GPS_MODELS["neo6m"], scheduled_dropouts_s=((30.0, 38.0),))
+    scheduled = _receiver(spec, seed=5)
+    _run(plain, 1200.0)
+    _run(scheduled, 1200.0)
+    invalid = [r.epoch_t_s for r in scheduled.fixes if not r.valid and r.epoch_t_s < 100.0]
+    assert invalid == pytest.approx([30.0 + 0.2 * k for k in range(40)])  # 30.0 .. 37.8 s, at 5 Hz
+    assert scheduled.dropout_events == plain.dropout_events  # the random dropouts of the seed, unchanged
+    assert scheduled.multipath_events == plain.multipath_events
+    with pytest.raises(ValueError, match="scheduled dropouts"):
+        dataclasses.replace(GPS_MODELS["neo6m"], scheduled_dropouts_s=((5.0, 5.0),))
+
+
 def test_multipath_jumps_appear_at_the_configured_rate() -> None:
     spec = dataclasses.replace(
         GPS_MODELS["neo6m"], white_sigma_m=0.05, bias_sigma_m=0.05, multipath_rate_hz=1 / 20, dropout_rate_hz=0.0
