@@ -1,4 +1,4 @@
-"""The ``rover-companion`` command line: sim, bench nav, bench link, demo, run, sitl, plot.
+"""The ``rover-companion`` command line: sim, bench nav, bench link, bench kill, demo, run, sitl, plot.
 
 Each command is a thin shell over a library function; errors a user can cause (a bad mission
 file, an unknown option) end with a one-line message and exit status 2, never a traceback.
@@ -151,6 +151,24 @@ def cmd_bench_link(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_kill(args: argparse.Namespace) -> int:
+    from sitl.kill_bench import run_kill_bench, summary_line
+
+    mission = load_mission(args.plan or bundled_course("purbachal_square.plan"))
+    progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
+    try:
+        report = run_kill_bench(mission, kills=args.kills, lossy_kills=args.lossy_kills, seed=args.seed,
+                                base=args.base, progress=progress)
+    except RuntimeError as exc:  # no AVR toolchain, a failed firmware build, or a rover that never started
+        print(f"rover-companion: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        write_json_atomic(args.json, report)
+    print(json.dumps(report, indent=2))
+    print(summary_line(report), file=sys.stderr)
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from sitl.bench import run_bench
     from sitl.lockstep import run_sim
@@ -256,6 +274,17 @@ def build_parser() -> argparse.ArgumentParser:
     link.add_argument("--seed", type=int, default=0, help="seed of the radio's losses and the simulator")
     link.add_argument("--json", required=True, help="where to write the JSON report")
     link.set_defaults(func=cmd_bench_link)
+    kill = bench_sub.add_parser("kill", help="kill switch latency at the firmware's PWM registers (prints JSON)")
+    kill.add_argument("--kills", type=int, default=200, help="kills on the direct link (default 200)")
+    kill.add_argument("--lossy-kills", type=int, default=40,
+                      help="kills through the radio model, 57600 baud, 40 ms, 30%% loss each way (default 40)")
+    kill.add_argument("--seed", type=int, default=1, help="seed of the kill moments, the variants and the radio")
+    kill.add_argument("--plan", help="the mission the rover drives between kills (default: purbachal_square)")
+    kill.add_argument("--base", choices=("simavr", "sim"), default="simavr",
+                      help="simavr: the firmware (the figures); sim: the stand-in, a quick check of the behaviour")
+    kill.add_argument("--json", help="also write the report here")
+    kill.add_argument("--quiet", action="store_true", help="no progress lines")
+    kill.set_defaults(func=cmd_bench_kill)
 
     run = sub.add_parser("run", help="run the companion (on the rover's Pi) with a TOML config")
     run.add_argument("--config", required=True, help="config file (see docs/raspberry-pi.md)")

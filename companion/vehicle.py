@@ -441,12 +441,18 @@ class Vehicle:
         return Result(ACCEPTED)
 
     def kill(self, request: KillRequest) -> Result:
-        """Disarm and latch the base's kill, armed or not (E-stop, DO_FLIGHTTERMINATION)."""
+        """Disarm and latch the base's kill, armed or not (E-stop, DO_FLIGHTTERMINATION).
+
+        A repeat before the next accepted arm (a ground station repeats the kill until it hears the
+        ack) is accepted and sends BASE_KILL again, but keeps the first request and says nothing
+        more: one STATUSTEXT per kill, not one per copy."""
+        repeat = self.kill_request is not None
         self._arm_transition(ArmTrigger.KILL)
         self.follower = None
-        self.kill_request = request
         self._base_action = BaseAction.KILL
-        self._events.append(KillRequested(request))
+        if not repeat:
+            self.kill_request = request
+            self._events.append(KillRequested(request))
         return Result(ACCEPTED)
 
     def take_base_action(self) -> BaseAction:
