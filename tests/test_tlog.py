@@ -239,3 +239,16 @@ def test_a_log_on_a_real_full_file_system_stops_at_its_last_whole_record(tmp_pat
         assert 0 < len(got) <= log.records and all(p == packet for _, p in got)
     finally:
         subprocess.run(["umount", "-l", str(mount_point)], capture_output=True, check=False)
+
+
+def test_received_data_that_is_not_one_packet_is_skipped_not_raised(tmp_path: Path):
+    """What a link delivered is not trusted: garbage (pymavlink's BAD_DATA), a torn frame or two
+    frames at once are counted and left out; whole packets go in; nothing raises."""
+    packets = [p for _, p in sample_packets()]
+    with TlogWriter(tmp_path / "a.tlog") as log:
+        for bad in (b"", b"\xdd" * 40, packets[0][:-1], packets[0] + packets[1][:3], bytes(packets[1][:2])):
+            assert log.write_received(bad, T0) is False
+        for packet in packets:
+            assert log.write_received(packet, T0 + 1.0) is True
+        assert (log.skipped, log.records) == (5, len(packets))
+    assert [p for _, p in iter_records(log.path)] == packets

@@ -24,6 +24,11 @@ kept in ``failure`` and handed out once by ``take_failure``, for the runtime to 
 STATUSTEXT; every later write is a no-op. Logging stops rather than retries, because a retry
 after a partial write would leave a torn record in the middle of the file, which no reader can
 skip.
+
+Received bytes are not trusted: ``write_received`` writes what a link delivered only when it is
+one whole MAVLink packet and counts the rest (``skipped``) without raising, so random or mutated
+frames at a ground-station port (which pymavlink's robust parser hands back as BAD_DATA) can
+neither stop the program nor put a record in the log that readers would choke on.
 """
 
 from __future__ import annotations
@@ -97,6 +102,7 @@ class TlogWriter:
         self._last_flush_s = start_unix_s
         self.records = 0
         self.bytes_written = 0
+        self.skipped = 0  # received data that was not one whole packet (write_received)
         self.failure: WriteFailed | None = None
         self._failure_reported = False
 
@@ -128,8 +134,9 @@ class TlogWriter:
 
     # ----- writing ----------------------------------------------------------------------------
     def write_packet(self, packet: bytes | bytearray, unix_time_s: float) -> None:
-        """Append one whole MAVLink packet (ValueError if ``packet`` is not exactly one). A no-op
-        once the disk has refused the log."""
+        """Append one whole MAVLink packet (ValueError if ``packet`` is not exactly one: for the
+        packets the caller made itself; what a link delivered goes through ``write_received``). A
+        no-op once the disk has refused the log."""
         if self.failure is not None:
             return
         f = self._open_file()
@@ -146,6 +153,21 @@ class TlogWriter:
         self.records += 1
         self.bytes_written += _TIMESTAMP.size + len(packet)
         self.maybe_flush(unix_time_s)
+
+    def write_received(self, packet: bytes | bytearray, unix_time_s: float) -> bool:
+        """Append a packet a link delivered, if it is one whole MAVLink packet; anything else (the
+        garbage a robust parser hands back as BAD_DATA, a torn frame) is not written, only counted
+        in ``skipped``, and never raises: a hostile radio must not be able to stop the program
+        through its log. True when written (or when the disk has already refused the log)."""
+        try:
+            whole = packet_length(packet) == len(packet)
+        except ValueError:
+            whole = False
+        if not whole:
+            self.skipped += 1
+            return False
+        self.write_packet(packet, unix_time_s)
+        return True
 
     def write_message(self, msg: _HasMsgbuf, unix_time_s: float) -> None:
         """Append a pymavlink message as it was received or packed (its ``get_msgbuf()``)."""
