@@ -1,4 +1,4 @@
-"""The ``rover-companion`` command line: sim, bench nav, bench link, bench kill, demo, run, sitl, plot.
+"""The ``rover-companion`` command line: sim, bench nav, bench link, bench kill, bench soak, demo, run, sitl, plot.
 
 Each command is a thin shell over a library function; errors a user can cause (a bad mission
 file, an unknown option) end with a one-line message and exit status 2, never a traceback.
@@ -169,6 +169,24 @@ def cmd_bench_kill(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_soak(args: argparse.Namespace) -> int:
+    from sitl.soak import run_soak
+
+    plan = args.plan or bundled_course("purbachal_square.plan")
+    progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
+    try:
+        report = run_soak(plan, which=args.run, sim_s=args.hours * 3600.0, speedup=args.speedup, seed=args.seed,
+                          radio_spec=args.radio, sitl_radio=args.sitl_radio, sample_s=args.sample_s,
+                          warmup_s=args.warmup_s, trace=not args.no_trace, progress=progress)
+    except RuntimeError as exc:  # the SITL did not start, or stopped during the soak
+        print(f"rover-companion: error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        write_json_atomic(args.json, report)
+    print(json.dumps(report, indent=2))
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from sitl.bench import run_bench
     from sitl.lockstep import run_sim
@@ -285,6 +303,25 @@ def build_parser() -> argparse.ArgumentParser:
     kill.add_argument("--json", help="also write the report here")
     kill.add_argument("--quiet", action="store_true", help="no progress lines")
     kill.set_defaults(func=cmd_bench_kill)
+    soak = bench_sub.add_parser("soak", help="a mission looped for simulated hours, two GCS, a lossy radio: memory "
+                                             "and control-loop timing (prints JSON)")
+    soak.add_argument("--hours", type=float, default=1.0, help="simulated hours per run (default 1)")
+    soak.add_argument("--run", choices=("lockstep", "sitl", "both"), default="both",
+                      help="lockstep: memory, fast; sitl: the companion process at --speedup, its scheduling "
+                           "(default both)")
+    soak.add_argument("--speedup", type=float, default=10.0, help="the SITL run's speed-up (default 10)")
+    soak.add_argument("--seed", type=int, default=5)
+    soak.add_argument("--plan", help="the mission looped (default: purbachal_square)")
+    soak.add_argument("--radio", default="baud=57600,latency_ms=40,loss=0.2",
+                      help="the radio model both GCS share in the lockstep run (default 57600 baud, 40 ms, 20%% loss)")
+    soak.add_argument("--sitl-radio", action="store_true",
+                      help="the SITL run's GCS go through the radio relay too (its radio keeps wall time)")
+    soak.add_argument("--sample-s", type=float, default=60.0, help="simulated seconds between memory samples")
+    soak.add_argument("--warmup-s", type=float, default=300.0, help="simulated seconds left out of the growth figure")
+    soak.add_argument("--no-trace", action="store_true", help="lockstep: RSS only, no tracemalloc (4x faster)")
+    soak.add_argument("--json", help="also write the report here")
+    soak.add_argument("--quiet", action="store_true", help="no progress lines")
+    soak.set_defaults(func=cmd_bench_soak)
 
     run = sub.add_parser("run", help="run the companion (on the rover's Pi) with a TOML config")
     run.add_argument("--config", required=True, help="config file (see docs/raspberry-pi.md)")

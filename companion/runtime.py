@@ -16,6 +16,7 @@ loop until SIGINT or SIGTERM.
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import math
 import os
@@ -36,6 +37,7 @@ from companion.io.storage import StateDir, WriteFailed
 from companion.io.tlog import TLOG_SUBDIR, TlogWriter
 from companion.io.transports import Transport, open_transport, parse_url
 from companion.io.ubx import GnssReader
+from companion.loop_timing import LoopTiming
 from companion.mavlink.base import BaseLink, BaseStatus
 from companion.mavlink.gcs import COMPONENT_ID, GcsEndpoint, Outbound, RawFix
 from companion.mission.protocol import MissionProtocol, MissionTiming
@@ -64,6 +66,7 @@ CONTROL_HZ = 20.0
 LINK_MISSION_TIMING = MissionTiming(item_retry_s=0.25, item_retries=30, final_ack_repeats=3, download_copies=3,
                                     adaptive_retry=True)
 DEFAULT_GCS_URL = "udpout:127.0.0.1:14550"
+LOOP_TIMING_FILE = "loop-timing.json"  # in STATE_DIR: the last run's control-loop timing (companion.loop_timing)
 
 
 def default_state_dir() -> Path:
@@ -215,6 +218,7 @@ class Runtime:
         self._stop = threading.Event()
         self._next_control_s = now
         self.cycles = 0
+        self.loop_timing = LoopTiming(1.0 / CONTROL_HZ)  # read by the soak; written to LOOP_TIMING_FILE at close
 
     # ----- lifecycle ------------------------------------------------------------------------
     def stop(self) -> None:
@@ -225,8 +229,10 @@ class Runtime:
             signal.signal(sig, lambda *_: self.stop())
 
     def start(self) -> None:
-        """What happens once before the first ``service``: the start-up texts go out."""
+        """What happens once before the first ``service``: the start-up texts go out, and the control
+        cycles' grid starts now (not when the runtime was built: that time is not the loop's)."""
         self._send_all(self._startup_outbound())
+        self._next_control_s = self.clock.now_s()
 
     def _startup_outbound(self) -> list[Outbound]:
         """The start-up problems as STATUSTEXT (WARNING), for every link."""
@@ -250,18 +256,24 @@ class Runtime:
         """One pass of the loop at ``now``: read what arrived (``ready``, or every link when None),
         run the control cycle when due, send telemetry and the base's commands. ``run`` calls it
         after each wait; the lockstep simulator calls it once per simulated step."""
+        timing = self.loop_timing
+        pass_start = timing.wall_s()
         for t in self.transports:
             if ready is None or t in ready or t.needs_polling:
                 self._read(t, now)
             t.reopen_if_needed(now)
         if now >= self._next_control_s:
+            timing.cycle_started(now, self._next_control_s)
+            cycle_start = timing.wall_s()
             self._control_cycle(now)
+            timing.cycle_done(timing.wall_s() - cycle_start)
             self._next_control_s = max(self._next_control_s + 1.0 / CONTROL_HZ, now - 0.5)
         self._send_all(self.gcs.tick(now))
         self._pump_base(now)
         if self.tlog is not None:
             self.tlog.maybe_flush(self.clock.epoch_s())
             self._report_tlog_failure()
+        timing.pass_done(now, timing.wall_s() - pass_start)
         self.clock.processed(now)  # in the SITL: the world may go on
 
     def close(self, sel: selectors.BaseSelector | None = None) -> None:
@@ -278,6 +290,7 @@ class Runtime:
             t.close()
         if self.tlog is not None:
             self.tlog.close()
+        self.state_dir.write_text(LOOP_TIMING_FILE, json.dumps(self.loop_timing.stats().as_dict(), indent=1) + "\n")
 
     # ----- IO -------------------------------------------------------------------------------
     def _read(self, t: Transport, now: float) -> None:
@@ -329,6 +342,9 @@ class Runtime:
             if out.message is None:
                 continue
             packet = out.message.pack(self.mav)
+            # pack() leaves the sequence number alone (pymavlink's send() counts it): without this
+            # every packet went out as seq 0, and a ground station's link-loss figure was nonsense.
+            self.mav.seq = (self.mav.seq + 1) % 256
             if self.tlog is not None:
                 self.tlog.write_packet(packet, self.clock.epoch_s())
             for link in self.gcs_links:

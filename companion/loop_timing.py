@@ -1,0 +1,118 @@
+"""How the companion's control loop keeps time: cycle-to-cycle period, lateness and missed deadlines.
+
+The runtime (``companion.runtime.Runtime``) runs a control cycle every ``1 / CONTROL_HZ`` seconds
+on its clock: each cycle is *due* at a slot of that grid and starts at the first loop pass at or
+after it. This module owns the bookkeeping of that schedule, fed by the runtime:
+
+* ``period``: clock time between the starts of consecutive control cycles (50 ms when on time);
+* ``lateness``: how long after its slot a cycle started;
+* a **missed deadline**: a cycle that started one whole period or more after its slot, i.e. when
+  the next one was already due. Its motor command reached the base at least a period late (the
+  base's watchdog stops the motors after 500 ms without one);
+* ``busy``: the wall time the loop spent working, per control cycle and per loop pass (reading
+  the links, the cycle, telemetry, the base's commands), and the passes longer than a period.
+  Wall time, not the clock's: in the simulators the clock is simulated time, and the work is
+  what the CPU did.
+
+Times of the clock are in its seconds (simulated seconds in the SITL and the lockstep runner).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+__all__ = ["LoopTiming", "LoopTimingStats"]
+
+MISSES_KEPT = 20  # the latest missed deadlines kept with their times, for reports
+
+
+@dataclass(frozen=True, slots=True)
+class LoopTimingStats:
+    """A copy of the counters, for reports (``as_dict``: JSON-ready, times in ms)."""
+
+    period_s: float
+    cycles: int
+    missed_deadlines: int
+    max_period_s: float
+    max_late_s: float
+    passes: int
+    max_pass_busy_s: float
+    max_pass_at_s: float
+    max_cycle_busy_s: float
+    busy_total_s: float
+    overlong_passes: int
+    latest_misses: tuple[tuple[float, float], ...] = ()
+    """(clock time, lateness) of the latest missed deadlines, in seconds."""
+
+    def as_dict(self) -> dict[str, object]:
+        d = asdict(self)
+        out: dict[str, object] = {}
+        for key, value in d.items():
+            if key == "latest_misses":
+                out["latest_misses_at_s_late_ms"] = [[round(t, 3), round(late * 1000.0, 1)] for t, late in value]
+            elif key == "max_pass_at_s":
+                out[key] = round(value, 3)
+            elif key.endswith("_s"):  # durations, in ms
+                out[key[:-2] + "_ms"] = round(value * 1000.0, 3)
+            else:
+                out[key] = value
+        return out
+
+
+class LoopTiming:
+    """The counters; ``cycle_started`` / ``cycle_done`` / ``pass_done`` are called by the runtime,
+    which measures the busy times with ``wall_s`` (the CPU's wall clock, whatever the loop's clock)."""
+
+    def __init__(self, period_s: float, wall_s: Callable[[], float] = time.perf_counter) -> None:
+        if not period_s > 0.0:
+            raise ValueError(f"period_s must be positive: {period_s}")
+        self.period_s = period_s
+        self.wall_s = wall_s
+        self.cycles = 0
+        self.missed_deadlines = 0
+        self.max_period_s = 0.0
+        self.max_late_s = 0.0
+        self.passes = 0
+        self.max_pass_busy_s = 0.0
+        self.max_pass_at_s = 0.0
+        self.max_cycle_busy_s = 0.0
+        self.busy_total_s = 0.0
+        self.overlong_passes = 0
+        self._last_start_s: float | None = None
+        self._misses: deque[tuple[float, float]] = deque(maxlen=MISSES_KEPT)
+
+    def cycle_started(self, now_s: float, due_s: float) -> bool:
+        """A control cycle starts at ``now_s`` for the slot ``due_s``; True if it missed its deadline."""
+        self.cycles += 1
+        if self._last_start_s is not None:
+            self.max_period_s = max(self.max_period_s, now_s - self._last_start_s)
+        self._last_start_s = now_s
+        late_s = max(0.0, now_s - due_s)
+        self.max_late_s = max(self.max_late_s, late_s)
+        # A small tolerance: float slots (k * 0.05) and a clock stepped by the same amount compare unevenly.
+        missed = late_s >= self.period_s - 1e-6
+        if missed:
+            self.missed_deadlines += 1
+            self._misses.append((now_s, late_s))
+        return missed
+
+    def cycle_done(self, busy_s: float) -> None:
+        self.max_cycle_busy_s = max(self.max_cycle_busy_s, busy_s)
+
+    def pass_done(self, now_s: float, busy_s: float) -> None:
+        """A loop pass at ``now_s`` (clock time) took ``busy_s`` (wall)."""
+        self.passes += 1
+        self.busy_total_s += busy_s
+        if busy_s > self.max_pass_busy_s:
+            self.max_pass_busy_s = busy_s
+            self.max_pass_at_s = now_s
+        if busy_s > self.period_s:
+            self.overlong_passes += 1
+
+    def stats(self) -> LoopTimingStats:
+        return LoopTimingStats(self.period_s, self.cycles, self.missed_deadlines, self.max_period_s, self.max_late_s,
+                               self.passes, self.max_pass_busy_s, self.max_pass_at_s, self.max_cycle_busy_s,
+                               self.busy_total_s, self.overlong_passes, tuple(self._misses))

@@ -1,0 +1,107 @@
+"""The soak (sitl.soak, ``rover-companion bench soak``): a mission loops, both ground stations are
+served through a lossy radio, and memory and control-loop timing come out as figures.
+
+A few simulated minutes on a short mission here; the hour is a benchmark (docs/safety.md, Soak).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from companion.cli import main
+from companion.loop_timing import LoopTiming
+from sitl.soak import memory_growth, run_realtime_soak, run_soak
+
+HOME = (38.40645, -110.79192)
+
+
+def short_plan(tmp_path: Path) -> Path:
+    """Two waypoints 12 m apart beside home: a loop takes about half a minute."""
+    lat, lon = HOME
+    dlat = 12.0 / 111_320.0
+    dlon = 12.0 / (111_320.0 * math.cos(math.radians(lat)))
+    rows = [(0, 1, 0, lat, lon, 1380.0), (1, 0, 3, lat + dlat, lon, 0.0), (2, 0, 3, lat + dlat, lon + dlon, 0.0)]
+    lines = [f"{seq}\t{cur}\t{frame}\t16\t0\t0\t0\t0\t{la:.8f}\t{lo:.8f}\t{alt}\t1\n"
+             for seq, cur, frame, la, lo, alt in rows]
+    text = "QGC WPL 110\n" + "".join(lines)
+    path = tmp_path / "short.waypoints"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_loop_timing_counts_a_cycle_a_period_late_as_a_missed_deadline() -> None:
+    walls = iter(float(i) * 0.001 for i in range(100))
+    timing = LoopTiming(0.05, wall_s=lambda: next(walls))
+    for k in range(5):  # on time
+        assert not timing.cycle_started(k * 0.05, k * 0.05)
+    assert not timing.cycle_started(0.25 + 0.049, 0.25)  # late, but before the next slot
+    assert timing.cycle_started(0.30 + 0.05, 0.30)  # the next slot had come: missed
+    timing.pass_done(0.35, 0.06)
+    stats = timing.stats()
+    assert (stats.cycles, stats.missed_deadlines) == (7, 1)
+    assert stats.max_period_s == pytest.approx(0.299 - 0.20)
+    assert stats.max_late_s == pytest.approx(0.05)
+    assert stats.overlong_passes == 1 and stats.max_pass_at_s == pytest.approx(0.35)
+    assert stats.as_dict()["latest_misses_at_s_late_ms"] == [[0.35, 50.0]]
+
+
+def test_memory_growth_compares_the_last_quarter_with_the_first_after_warmup() -> None:
+    samples = [(t, 1000 if t < 10 else 100 + (10 if t >= 70 else 0)) for t in range(0, 90, 5)]
+    g = memory_growth(samples, warmup_s=10)
+    assert g["samples"] == 16 and g["first_quarter_mean"] == 100 and g["last_quarter_mean"] == 110
+    assert g["growth_pct"] == pytest.approx(10.0)
+
+
+def test_lockstep_soak_loops_the_mission_and_serves_both_ground_stations(tmp_path: Path) -> None:
+    report = run_soak(short_plan(tmp_path), which="lockstep", sim_s=240.0, sample_s=10.0, warmup_s=30.0,
+                      trace=False)
+    run = report["runs"]["lockstep"]
+    assert run["sim_hours"] == pytest.approx(240.0 / 3600.0, abs=1e-3)
+    # The mission loops: started again at its end (and uploaded again every third time).
+    assert run["missions_completed"] >= 3, run["mode_changes"]
+    operator, observer = run["gcs"]["operator"], run["gcs"]["observer"]
+    assert operator["mission_starts"] >= run["missions_completed"] >= operator["missions_completed_seen"] >= 2
+    assert operator["uploads_ok"] >= 2
+    # Both ground stations are served, each by its own system id, through the lossy radio.
+    for gcs in (operator, observer):
+        assert gcs["by_type"]["HEARTBEAT"] > 150 and gcs["by_type"]["GLOBAL_POSITION_INT"] > 100
+        assert gcs["vehicle_packets_missed"] > 0  # the radio loses frames: the clients see the gaps
+    assert operator["by_type"]["MISSION_REQUEST_INT"] >= 2 * 3 and "MISSION_COUNT" not in operator["by_type"]
+    assert observer["downloads_ok"] >= 1 and observer["by_type"]["MISSION_COUNT"] >= 1
+    assert observer["params_answered"] >= 5 and "MISSION_REQUEST_INT" not in observer["by_type"]
+    for direction in ("to_vehicle", "to_gcs"):
+        assert run["radio"][direction]["frames_lost"] > 0
+    # The loop: a cycle every 50 ms of simulated time, none late, and its wall time measured.
+    loop = run["loop"]
+    assert loop["cycles"] == pytest.approx(240.0 * 20, abs=2) and loop["missed_deadlines"] == 0
+    assert loop["max_period_ms"] == pytest.approx(50.0) and loop["max_pass_busy_ms"] > 0.0
+    assert run["rss_bytes"]["samples"] >= 20 and run["rss_bytes"]["growth_pct"] is not None
+    assert report["verdict"]["missed_deadlines"] == 0 and report["verdict"]["no_missed_deadline"]
+
+
+def test_bench_soak_prints_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "soak.json"
+    assert main(["bench", "soak", "--run", "lockstep", "--hours", "0.01", "--plan", str(short_plan(tmp_path)),
+                 "--sample-s", "5", "--warmup-s", "10", "--no-trace", "--quiet", "--json", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads(out.read_text(encoding="utf-8"))
+    assert set(printed) == {"runs", "verdict", "measured_at"}
+    assert set(printed["verdict"]) >= {"max_growth_pct", "growth_within_limit", "missed_deadlines",
+                                       "no_missed_deadline"}
+
+
+@pytest.mark.sitl
+def test_realtime_soak_reads_the_companion_process_timing_and_memory(tmp_path: Path) -> None:
+    run = run_realtime_soak(short_plan(tmp_path), sim_s=90.0, speedup=10.0, sample_s=10.0, warmup_s=20.0)
+    loop = run["loop"]
+    assert loop is not None, "the companion wrote no loop-timing.json when it stopped"
+    assert loop["cycles"] > 60 * 20  # it ran its control cycles on the world's time
+    assert {"missed_deadlines", "max_period_ms", "max_late_ms", "max_pass_busy_ms"} <= set(loop)
+    assert run["rss_bytes"]["samples"] >= 5 and run["rss_bytes"]["start"] > 10_000_000  # the companion's, not ours
+    for gcs in run["gcs"].values():
+        assert gcs["by_type"].get("HEARTBEAT", 0) > 30
+    assert run["missions_completed"] >= 1
