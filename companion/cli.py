@@ -245,7 +245,8 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     try:
         return run_sitl(plan=args.plan, gcs_urls=args.gcs, speedup=args.speedup, seed=args.seed,
                         state_dir=args.state_dir, radio_spec=args.radio, gps_model=args.gps,
-                        gps_protocol=args.gps_protocol, ready_file=args.ready_file, base=args.base)
+                        gps_protocol=args.gps_protocol, ready_file=args.ready_file, base=args.base,
+                        signing_key=args.signing_key, secure_gcs=args.secure_gcs)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -341,6 +342,12 @@ def build_parser() -> argparse.ArgumentParser:
                       help="what the simulated receiver sends: NMEA GGA+RMC, or UBX as a NEO-6M configured for it")
     sitl.add_argument("--base", choices=("sim", "simavr"), default="sim",
                       help="the base on its pty: the Python stand-in, or the real firmware in simavr (speed-up <= 5)")
+    sitl.add_argument("--signing-key", metavar="FILE",
+                      help="MAVLink 2 signing: a key file of 64 hex characters; the companion signs its telemetry and "
+                           "drops unsigned, forged and replayed packets on the --gcs links (docs/safety.md)")
+    sitl.add_argument("--secure-gcs", action="append", metavar="URL",
+                      help="a ground-station URL marked secure (repeatable): unsigned packets and SETUP_SIGNING are "
+                           "taken there; straight to the companion, not through --radio")
     sitl.add_argument("--ready-file", help=argparse.SUPPRESS)  # written once the ptys exist (tests)
     sitl.set_defaults(func=cmd_sitl)
 

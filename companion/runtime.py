@@ -40,6 +40,8 @@ from companion.io.ubx import GnssReader
 from companion.loop_timing import LoopTiming
 from companion.mavlink.base import BaseLink, BaseStatus
 from companion.mavlink.gcs import COMPONENT_ID, GcsEndpoint, Outbound, RawFix
+from companion.mavlink.signing import DEFAULT_KEY_FILE, SetupOutcome, Signing, kill_request_of, load_key_file
+from companion.mavlink.texts import setup_signing_text, signing_counts_text, signing_not_saved_text
 from companion.mission.protocol import MissionProtocol, MissionTiming
 from companion.mission.store import MissionStore
 from companion.params import (
@@ -85,6 +87,8 @@ class RuntimeConfig:
     param_defaults: dict[str, float] = field(default_factory=dict)
     gcs_link_baud: int = 57600  # the telemetry budget assumes a SiK radio at this rate
     tlog: bool = True
+    signing_key: Path | None = None  # MAVLink 2 signing key file (64 hex characters); None: STATE_DIR/signing.key
+    secure_gcs: list[str] = field(default_factory=list)  # of gcs_urls: links that pass unsigned and take SETUP_SIGNING
 
     @classmethod
     def from_toml(cls, path: str | os.PathLike[str]) -> RuntimeConfig:
@@ -94,7 +98,8 @@ class RuntimeConfig:
             doc = tomllib.loads(path.read_text(encoding="utf-8"))
         except tomllib.TOMLDecodeError as exc:
             raise ValueError(f"{path}: not valid TOML: {exc}") from exc
-        known = {"gcs", "gps", "compass", "base", "state_dir", "params", "gcs_link_baud", "tlog"}
+        known = {"gcs", "gps", "compass", "base", "state_dir", "params", "gcs_link_baud", "tlog", "signing_key",
+                 "secure_gcs"}
         unknown = set(doc) - known
         if unknown:
             raise ValueError(f"{path}: unknown setting(s) {', '.join(sorted(unknown))}; "
@@ -127,6 +132,18 @@ class RuntimeConfig:
             cfg.gcs_link_baud = int(doc["gcs_link_baud"])
         if "tlog" in doc:
             cfg.tlog = bool(doc["tlog"])
+        if "signing_key" in doc:
+            if not isinstance(doc["signing_key"], str):
+                raise ValueError(f"{path}: signing_key must be the path of a key file")
+            cfg.signing_key = Path(os.path.expanduser(doc["signing_key"]))
+        if "secure_gcs" in doc:
+            secure = doc["secure_gcs"]
+            if not isinstance(secure, list) or not all(isinstance(u, str) for u in secure):
+                raise ValueError(f"{path}: secure_gcs must be a list of connection URLs")
+            stray = [u for u in secure if u not in cfg.gcs_urls]
+            if stray:
+                raise ValueError(f"{path}: secure_gcs names {', '.join(stray)}, which is not in gcs")
+            cfg.secure_gcs = secure
         return cfg
 
 
@@ -144,6 +161,7 @@ class RuntimeLinks:
 class _GcsLink:
     transport: Transport
     parsers: dict[Any, Any] = field(default_factory=dict)  # per peer (UDP can carry several)
+    secure: bool = False  # marked secure in the config (companion.mavlink.signing)
 
 
 class Runtime:
@@ -182,6 +200,8 @@ class Runtime:
                                system_id=self.system_id, boot_s=now, link_bytes_per_s=config.gcs_link_baud / 10.0)
         self.mav = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=COMPONENT_ID)
         self.mav.robust_parsing = True
+        self.signing = _open_signing(config, self.state_dir, self.clock.epoch_s(), self.system_id)
+        self.mav.signing = self.signing.outgoing  # pymavlink signs every packet packed with self.mav
         if links is None:
             clk = self.clock
             links = RuntimeLinks(
@@ -189,7 +209,9 @@ class Runtime:
                 gps=open_transport(config.gps_url, name="gps", clock=clk),
                 compass=open_transport(config.compass_url, name="compass", clock=clk) if config.compass_url else None,
                 base=open_transport(config.base_url, name="base", clock=clk))
-        self.gcs_links = [_GcsLink(t) for t in links.gcs]
+        secure = set(config.secure_gcs)
+        self.gcs_links = [_GcsLink(t, secure=i < len(config.gcs_urls) and config.gcs_urls[i] in secure)
+                          for i, t in enumerate(links.gcs)]
         self.gps_transport = links.gps
         self.compass_transport = links.compass
         self.base_transport = links.base
@@ -203,6 +225,8 @@ class Runtime:
         self.base_link = BaseLink()  # system BASE_SYSTEM_ID whatever SYSID_THISMAV: the firmware accepts no other
         self.tlog: TlogWriter | None = None
         startup: list[str] = []
+        if self.signing.state_problem is not None:
+            startup.append(f"Signing timestamp unreadable ({self.signing.state_problem}): starting from the clock")
         if state_problem is not None:
             startup.append(f"State dir refuses writes ({state_problem.reason.value}): mission, params, home not saved")
         if config.tlog:
@@ -269,6 +293,7 @@ class Runtime:
             timing.cycle_done(timing.wall_s() - cycle_start)
             self._next_control_s = max(self._next_control_s + 1.0 / CONTROL_HZ, now - 0.5)
         self._send_all(self.gcs.tick(now))
+        self._report_signing(now)
         self._pump_base(now)
         if self.tlog is not None:
             self.tlog.maybe_flush(self.clock.epoch_s())
@@ -325,6 +350,8 @@ class Runtime:
                 for msg in parser.parse_buffer(data) or []:
                     if self.tlog is not None:
                         self.tlog.write_packet(msg.get_msgbuf(), self.clock.epoch_s())
+                    if not self._admitted(msg, link):  # signing: unsigned, forged or replayed (counted)
+                        continue
                     self._send_all(self.gcs.receive(msg, id(t), now))
                     self._carry_out(self.vehicle.take_base_action(), now)  # a kill goes out on receipt
 
@@ -337,7 +364,41 @@ class Runtime:
             self._send_all(self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_ERROR,
                                                           f"Telemetry log stopped: {failed.reason.value}")]))
 
+    def _admitted(self, msg: Any, link: _GcsLink) -> bool:
+        """Whether a ground station's packet may go on to the vehicle (companion.mavlink.signing);
+        SETUP_SIGNING is handled here and goes no further."""
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":  # not a packet: nothing to check, nothing for the vehicle
+            return False
+        if mtype == "SETUP_SIGNING":
+            result = self.signing.setup(msg, link.secure, link.transport.name)
+            if result.outcome is not SetupOutcome.NOT_FOR_US:
+                log.warning("SETUP_SIGNING on %s: %s", link.transport.name, result.outcome.value)
+            if result.outcome in (SetupOutcome.KEY_SET, SetupOutcome.SIGNING_OFF):
+                self._send_all(self.gcs.on_param_texts([_Text(*setup_signing_text(result))]))
+            return False
+        if not self.signing.enabled:
+            return True
+        return self.signing.admit(msg.get_msgbuf(), msg.get_msgId(), link.secure,
+                                  kill=kill_request_of(msg) is not None).admitted
+
+    def _report_signing(self, now: float) -> None:
+        """Packets refused by signing, and a signing.json the disk refused: said at most every 10 s."""
+        if not self.signing.pending:
+            return
+        texts = []
+        counts = self.signing.report_due(now)
+        if counts is not None:
+            log.warning("signing: %s", counts)
+            texts.append(_Text(*signing_counts_text(counts)))
+        failed = self.signing.take_save_failure()
+        if failed is not None:
+            texts.append(_Text(*signing_not_saved_text(failed)))
+        if texts:
+            self._send_all(self.gcs.on_param_texts(texts))
+
     def _send_all(self, outputs: list[Outbound]) -> None:
+        self.signing.before_send(self.clock.epoch_s())
         for out in outputs:
             if out.message is None:
                 continue
@@ -391,6 +452,17 @@ class Runtime:
         self._carry_out(out.base_action, now)
         self.gcs.on_motor_outputs(out.command.left, out.command.right)
         self._send_all(self.gcs.on_vehicle_events(out.events, now))
+
+
+def _open_signing(config: RuntimeConfig, state_dir: StateDir, epoch_s: float, system_id: int) -> Signing:
+    """The signing state: the config's key file (an unreadable or malformed one is an error: the companion
+    does not start unsigned by mistake), else STATE_DIR/signing.key if SETUP_SIGNING wrote one."""
+    path = config.signing_key if config.signing_key is not None else state_dir.path / DEFAULT_KEY_FILE
+    key = load_key_file(path) if config.signing_key is not None or path.exists() else None
+    signing = Signing(key, path, state_dir, epoch_s, system_id=system_id)
+    log.info("MAVLink signing %s (key file %s; secure links: %s)", "on" if signing.enabled else "off", path,
+             ", ".join(config.secure_gcs) or "none")
+    return signing
 
 
 @dataclass(frozen=True, slots=True)

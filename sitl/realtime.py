@@ -75,6 +75,12 @@ def _toml_list(urls: list[str]) -> str:
     return "[" + ", ".join(f'"{u}"' for u in urls) + "]"
 
 
+def _signing_toml(signing_key: str | os.PathLike[str] | None, secure_gcs: list[str]) -> str:
+    """The companion config's signing entries (companion.runtime.RuntimeConfig)."""
+    lines = f'signing_key = "{Path(signing_key).resolve()}"\n' if signing_key is not None else ""
+    return lines + (f"secure_gcs = {_toml_list(secure_gcs)}\n" if secure_gcs else "")
+
+
 def _relay(radio: RadioLink, vehicle_side_url: str, gcs_urls: list[str], stop: threading.Event) -> None:
     """Move bytes between the companion's link and the ground stations through the radio model."""
     vehicle = open_transport(vehicle_side_url, name="radio-vehicle")
@@ -126,7 +132,16 @@ def run_sitl(
     gps_protocol: str = "nmea",
     ready_file: str | None = None,
     base: str = "sim",
+    signing_key: str | os.PathLike[str] | None = None,
+    secure_gcs: list[str] | None = None,
 ) -> int:
+    """Run the world and the companion until Ctrl-C or SIGTERM (or the companion exits).
+
+    ``signing_key``: the companion signs its
+    telemetry and takes only signed packets on the ``gcs_urls`` links (companion.mavlink.signing);
+    ``secure_gcs``: more ground-station URLs, straight to the companion (not through the radio
+    model), marked secure: unsigned packets and SETUP_SIGNING are taken there.
+    """
     if not gcs_urls or not state_dir:
         # Only for the defaults: companion.runtime brings the estimator's filterpy and scipy, seconds of
         # imports that this process (the world) does not need and that would delay the companion's start.
@@ -143,6 +158,10 @@ def run_sitl(
     max_speedup = MAX_SIMAVR_SPEEDUP if base == "simavr" else MAX_SPEEDUP
     if not (0.0 < speedup <= max_speedup):
         raise ValueError(f"--speedup must be in (0, {max_speedup:g}] with --base {base}: {speedup}")
+    if signing_key is not None:
+        from companion.mavlink.signing import load_key_file
+
+        load_key_file(signing_key)  # a bad key file is said here, before anything starts
     if plan:
         home = preload_plan(plan, state)
     else:
@@ -165,6 +184,7 @@ def run_sitl(
         companion_gcs = [f"udpout:127.0.0.1:{port}"]
         relay_thread = threading.Thread(target=_relay, args=(radio, f"udpin:127.0.0.1:{port}", gcs_urls, stop),
                                         daemon=True)
+    companion_gcs = companion_gcs + [u for u in secure_gcs or [] if u not in companion_gcs]
     config = state / "sitl-companion.toml"
     config.write_text(
         "# Written by rover-companion sitl for its companion process.\n"
@@ -172,7 +192,8 @@ def run_sitl(
         f'gps = "{gps_path}:9600"\n'
         f'compass = "{compass_path}:9600"\n'
         f'base = "{base_path}:115200"\n'
-        f'state_dir = "{state}"\n',
+        f'state_dir = "{state}"\n'
+        + _signing_toml(signing_key, secure_gcs or []),
         encoding="utf-8",
     )
     # One clock for both processes, so neither can leave the other behind (companion.io.simclock).

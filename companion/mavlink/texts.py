@@ -12,6 +12,8 @@ from __future__ import annotations
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.commander import ArmTrigger, FailsafeKind, FlightMode, Guard
+from companion.io.storage import WriteFailed
+from companion.mavlink.signing import SetupOutcome, SetupResult, SigningCounts
 from companion.nav.fence import FenceBreach
 from companion.refusals import (
     BadPosition,
@@ -47,7 +49,8 @@ from companion.vehicle import (
     VehicleEvent,
 )
 
-__all__ = ["event_text", "failsafe_text", "kill_text", "prearm_text", "refusal_text"]
+__all__ = ["event_text", "failsafe_text", "kill_text", "prearm_text", "refusal_text", "setup_signing_text",
+           "signing_counts_text", "signing_not_saved_text"]
 
 _KILL_REQUEST_WORDS = {KillRequest.EMERGENCY_STOP: "Emergency stop",
                        KillRequest.FLIGHT_TERMINATION: "Flight termination"}
@@ -165,3 +168,26 @@ def refusal_text(refusal: Refusal | None) -> str | None:
     if isinstance(refusal, MessageNotStreamed):
         return f"Message {refusal.msg_id} is not streamed by this vehicle"
     return "Flight termination is cleared by arming, not by param1=0"  # TerminationNotCleared
+
+def signing_counts_text(counts: SigningCounts) -> tuple[int, str]:
+    """What signing refused since the start (said at most every 10 s): "Signing dropped 3 unsigned, ..."."""
+    parts = [f"{n} {words}" for n, words in ((counts.unsigned, "unsigned"), (counts.bad_signature, "bad signature"),
+                                             (counts.replay, "replayed"), (counts.setup_refused, "SETUP_SIGNING"))
+             if n]
+    text = f"Signing dropped {', '.join(parts) or 'nothing'} since start"
+    if counts.unsigned_kills:
+        text += f"; took {counts.unsigned_kills} unsigned kill(s)"
+    return mavlink.MAV_SEVERITY_WARNING, text
+
+
+def setup_signing_text(result: SetupResult) -> tuple[int, str]:
+    """The answer to an accepted SETUP_SIGNING (MAVLink has no ack for it)."""
+    what = "Signing key changed" if result.outcome is SetupOutcome.KEY_SET else "Signing turned off"
+    if result.not_saved is not None:
+        return (mavlink.MAV_SEVERITY_ERROR,
+                f"{what} ({result.link_name}) but not saved: {result.not_saved.reason.value}; lost at restart")
+    return mavlink.MAV_SEVERITY_NOTICE, f"{what} ({result.link_name})"
+
+
+def signing_not_saved_text(failed: WriteFailed) -> tuple[int, str]:
+    return mavlink.MAV_SEVERITY_ERROR, f"Signing timestamp not saved: {failed.reason.value}"
