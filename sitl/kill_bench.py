@@ -16,7 +16,8 @@ COMMAND_ACK: from the first send to motors off.
 
 The clock is simulated time (see ``sitl.kill_rig``): simavr counts the ATmega2560's cycles and
 paces UART0 at 115200 baud; the companion's processing takes no simulated time, and its host CPU
-time for the loop pass that handled each kill is reported beside (``companion_pass_us``).
+time for the loop pass that handled each kill is reported beside (``companion_pass_us``), and
+added to each kill's latency (``latency_plus_pass_ms``: as if that pass had taken as long on the Pi).
 """
 
 from __future__ import annotations
@@ -43,10 +44,12 @@ AFTER_KILL_S = 0.3  # how long the bench watches the base after a kill (duplicat
 DRIVE_S = (0.15, 0.8)  # the kill comes this long (uniform) after the motors start
 UPLOAD_LEAD_S = (0.005, 0.04)  # an upload starts this long before the kill: still in progress at it
 DRIVE_TIMEOUT_S = 15.0
+RESUME_S = 1.5  # an arm in AUTO drives on the mission within this, unless the mission has finished
 MANUAL_MODE, AUTO_MODE = 0, 10
 CLOCK_TEXT = ("simulated time, one lockstep clock for the world, the firmware and the companion: simavr runs the "
               "ATmega2560 cycle by cycle and paces UART0 at 115200 baud (94 us a byte); the companion's processing "
-              "takes no simulated time (its host CPU time per kill is companion_pass_us)")
+              "takes no simulated time (its host CPU time per kill is companion_pass_us, added to the latency in "
+              "latency_plus_pass_ms)")
 
 
 class DriveState(enum.Enum):
@@ -78,6 +81,7 @@ class KillRecord:
     latch_texts: int  # "Base kill latched: ..."
     latched: bool  # the firmware reported its latch and still did at the end
     stayed_off: bool  # the outputs did not leave neutral after the kill (until the next arm)
+    pass_us: float | None = None  # host CPU time of the companion's loop pass that handled the first copy
     upload_in_progress: bool | None = None
     upload_result: int | None = None
 
@@ -104,19 +108,24 @@ class _Bench:
         self.records: list[KillRecord] = []
         self.skipped = 0  # a chosen moment at which the motors happened to be neutral
         self.no_drive = 0  # a cycle whose rover did not start driving in time
+        self.mode: int | None = AUTO_MODE  # the mode the operator last set (the setup's AUTO)
 
     def _drive(self, state: DriveState, lossy: bool) -> bool:
         """Arm and drive in ``state``; True once the base applies a non-neutral duty."""
         rig = self.rig
         rig.manual = None
         mode = MANUAL_MODE if state is DriveState.MANUAL else AUTO_MODE
-        rig.set_mode(mode)
+        if mode != self.mode:  # a kill leaves the mode as it was: only a change is asked for
+            self.mode = mode if rig.set_mode(mode) == mavlink.MAV_RESULT_ACCEPTED else None
         if state is DriveState.MANUAL:
             rig.manual = (0.6, self.rng.uniform(-0.3, 0.3))
         if not rig.arm():
             return False
-        if mode == AUTO_MODE:  # go on with the mission, or start it again once it is finished
-            rig.command_until_acked(mavlink.MAV_CMD_MISSION_START, 0, 0)
+        if mode == MANUAL_MODE or rig.wait_driving(RESUME_S):
+            return rig.wait_driving(DRIVE_TIMEOUT_S)
+        # Not driving: the mission had finished (HOLD), or a failsafe held it: start it again.
+        self.mode = AUTO_MODE if rig.command_until_acked(mavlink.MAV_CMD_MISSION_START, 0, 0) == \
+            mavlink.MAV_RESULT_ACCEPTED else None
         return rig.wait_driving(DRIVE_TIMEOUT_S)
 
     def cycle(self, request: KillRequest, state: DriveState, lossy: bool) -> None:
@@ -190,6 +199,7 @@ class _Bench:
             latch_texts=len(rig.sent.texts_since(t_k, "Base kill latched")),
             latched=latched,
             stayed_off=off_us is not None and not rig.probe.drove_between(off_us, rig.t_us),
+            pass_us=round(rig.kill_pass_cpu_s[delivered_before] * 1e6, 1) if delivered else None,
             upload_in_progress=in_progress,
             upload_result=upload.result if upload is not None and state is DriveState.UPLOAD else None,
         )
@@ -233,15 +243,15 @@ def run_kill_bench(mission: Mission, *, kills: int = 200, lossy_kills: int = 40,
                     progress(f"{done}/{lossy_kills} kills through the lossy radio, simulated {rig.t_s:.0f} s")
         lossy_records = bench.records[len(direct_records):]
         sim_s = rig.t_s
-        pass_us = [w * 1e6 for w in rig.kill_service_wall_s]
+        store_ms = [w * 1000.0 for w in rig.store_pass_wall_s]
         radio_stats = {d: asdict(rig.radio.stats(d)) for d in ("to_vehicle", "to_gcs")} if rig.radio else None
     wall_s = time.perf_counter() - wall0
     return _report(direct_records, lossy_records, bench, seed=seed, base=base, sim_s=sim_s, wall_s=wall_s,
-                   pass_us=pass_us, radio_stats=radio_stats)
+                   store_ms=store_ms, radio_stats=radio_stats)
 
 
 def _report(direct: list[KillRecord], lossy: list[KillRecord], bench: _Bench, *, seed: int, base: str,
-            sim_s: float, wall_s: float, pass_us: list[float], radio_stats: dict | None) -> dict:
+            sim_s: float, wall_s: float, store_ms: list[float], radio_stats: dict | None) -> dict:
     latencies = [r.latency_ms for r in direct if r.latency_ms is not None]
     lossy_ms = [r.from_send_ms for r in lossy if r.from_send_ms is not None]
     everyone = direct + lossy
@@ -273,7 +283,10 @@ def _report(direct: list[KillRecord], lossy: list[KillRecord], bench: _Bench, *,
         "failures": failures,
         "skipped_moments": bench.skipped,
         "no_drive_cycles": bench.no_drive,
-        "companion_pass_us": _summary(pass_us),
+        "companion_pass_us": _summary([r.pass_us for r in direct if r.pass_us is not None]),
+        "upload_store_pass_ms": _summary(store_ms),
+        "latency_plus_pass_ms": _summary([r.latency_ms + r.pass_us / 1000.0 for r in direct
+                                          if r.latency_ms is not None and r.pass_us is not None]),
         "seed": seed,
         "base": base,
         "clock": CLOCK_TEXT,

@@ -22,8 +22,10 @@ The base's serial line is paced by the base model: simavr's UART takes bytes at 
 (``sitl.harness.UART_BYTE_TIME_US`` a byte), the stand-in takes them at once.
 
 One clock: simulated time in integer microseconds, shared by the world, the base and the companion.
-The companion's own processing takes no simulated time; ``kill_service_wall_s`` records how long
-the loop pass that handled each kill took on the host's CPU.
+The companion's own processing takes no simulated time; ``kill_pass_cpu_s`` records the CPU time
+of the loop pass that handled each delivered kill on the host (one entry per ``delivered``), and
+``store_pass_wall_s`` the wall time of every pass that ended a mission upload (it writes and
+fsyncs the mission file: a kill arriving meanwhile waits for it).
 """
 
 from __future__ import annotations
@@ -212,14 +214,14 @@ class KillRig:
         self.sent = Downlink()  # what the companion wrote to the ground-station link
         self.received = Downlink() if self.radio is not None else self.sent  # what reached the operator
         self.delivered: list[tuple[float, Any]] = []  # kills that reached the companion (t_s, message)
-        self.kill_service_wall_s: list[float] = []
+        self.kill_pass_cpu_s: list[float] = []  # per delivered kill: the host CPU time of its loop pass
+        self.store_pass_wall_s: list[float] = []  # wall time of each loop pass that ended an upload
         self.base_latched = False
         self.base_latch_changes: list[tuple[float, bool]] = []
         self.gps_cut = False  # True: the receiver's bytes no longer reach the companion (an unplugged GPS)
         self.manual: tuple[float, float] | None = None  # (throttle, steering) streamed as MANUAL_CONTROL
         self.upload: _Upload | None = None
         self._answered = 0  # mission requests answered so far
-        self._kills_serviced = 0
         self._next_manual_s = 0.0
         self._t_us = 0
         self._pending: list[bytes] = []
@@ -307,12 +309,15 @@ class KillRig:
             self.lines["gcs"].feed(data)
 
     def _service(self, now: float) -> None:
+        cpu0 = time.thread_time()  # CPU time, not wall: other processes on the host do not count
         wall0 = time.perf_counter()
         self.runtime.service(now)
+        cpu_s = time.thread_time() - cpu0
         wall_s = time.perf_counter() - wall0
-        if len(self.delivered) > self._kills_serviced:  # this pass handled a kill
-            self._kills_serviced = len(self.delivered)
-            self.kill_service_wall_s.append(wall_s)
+        new_kills = len(self.delivered) - len(self.kill_pass_cpu_s)
+        if new_kills > 0:  # this pass handled them
+            self.kill_pass_cpu_s += [cpu_s] * new_kills
+        acks_before = len(self.sent.mission_acks)
         to_base = self.lines["base"].take()
         if to_base:
             self._watch_to_base(to_base, now)
@@ -320,6 +325,8 @@ class KillRig:
         down = self.lines["gcs"].take()
         if down:
             self.sent.feed(down, now)
+            if len(self.sent.mission_acks) > acks_before:  # this pass stored an upload (files written)
+                self.store_pass_wall_s.append(wall_s)
         if self.radio is not None:
             if down:
                 self.radio.send(Direction.TO_GCS, down, now)
