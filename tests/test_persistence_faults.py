@@ -308,13 +308,13 @@ class Rover:
     """A ``Runtime`` on its own thread: NMEA from a pty (a fix at HOME, 5 Hz), the base's serial line
     a pty nobody answers, and a pymavlink ground station on UDP (``gcs``)."""
 
-    def __init__(self, state: Path, port: StateDir | None = None) -> None:
+    def __init__(self, state: Path, port: StateDir | None = None, tlog: bool = True) -> None:
         self._stop = threading.Event()
         self._gps_master, gps_slave = os.openpty()
         self._base_master, base_slave = os.openpty()
         udp = free_udp_port()
         config = RuntimeConfig(gcs_urls=[f"udpout:127.0.0.1:{udp}"], gps_url=f"{os.ttyname(gps_slave)}:9600",
-                               base_url=f"{os.ttyname(base_slave)}:115200", state_dir=state)
+                               base_url=f"{os.ttyname(base_slave)}:115200", state_dir=state, tlog=tlog)
         self._slaves = (gps_slave, base_slave)
         self.runtime = Runtime(config, state_dir=port) if port is not None else Runtime(config)
         self._threads = [threading.Thread(target=self.runtime.run, daemon=True),
@@ -353,8 +353,8 @@ class Rover:
 
 
 @contextlib.contextmanager
-def rover(state: Path, port: StateDir | None = None) -> Iterator[Rover]:
-    r = Rover(state, port)
+def rover(state: Path, port: StateDir | None = None, tlog: bool = True) -> Iterator[Rover]:
+    r = Rover(state, port, tlog)
     try:
         yield r
     finally:
@@ -445,6 +445,82 @@ def test_runtime_starts_when_the_state_dir_cannot_be_created(tmp_path: Path) -> 
         assert wait_text(r.gcs, "State dir refuses writes") == \
             "State dir refuses writes (no such directory): mission, params, home not saved"
         arm_drive_and_go_on(r, WriteFailure.NO_DIRECTORY)
+
+
+def _remount_read_only(mount_point: Path) -> None:
+    done = subprocess.run(["mount", "-o", "remount,ro", str(mount_point)], capture_output=True, text=True, timeout=10)
+    assert done.returncode == 0, done.stderr
+
+
+@pytest.fixture
+def small_tmpfs(tmp_path: Path) -> Iterator[Path]:
+    """A real 1 MiB file system (root only), to be remounted read-only as an SD card does after errors."""
+    mount_point = tmp_path / "sd"
+    mount_point.mkdir()
+    why = _mount_tmpfs(mount_point, "size=1m")
+    if why is not None:
+        pytest.skip(why)
+    try:
+        yield mount_point
+    finally:
+        _umount(mount_point)
+
+
+def test_runtime_on_a_card_that_turns_read_only_keeps_the_old_mission_and_drives_on(small_tmpfs: Path) -> None:
+    """The kernel remounts a failing SD card read-only under the running companion: uploads are refused
+    (the old mission stays in force), parameters and home are in force but said unsaved, and the loop goes on."""
+    state = small_tmpfs / "state"
+    old = waypoints((0.0, 20.0), (10.0, 30.0))
+    with rover(state, tlog=False) as r:  # a tmpfs will not turn read-only under a file open for writing
+        assert r.gcs.upload([waypoint(i.seq, i.lat_deg, i.lon_deg, frame=0) for i in old]) == \
+            mavlink.MAV_MISSION_ACCEPTED
+        _remount_read_only(small_tmpfs)
+        new = waypoints((0.0, 60.0))
+        assert r.gcs.upload([waypoint(i.seq, i.lat_deg, i.lon_deg, frame=0) for i in new]) == mavlink.MAV_MISSION_ERROR
+        assert wait_text(r.gcs, "Mission upload failed") == \
+            "Mission upload failed: could not be saved (read-only file system); the old one is kept"
+        assert wire(r.runtime.store.items(0)) == wire(old)
+        arm_drive_and_go_on(r, WriteFailure.READ_ONLY)
+    reloaded = MissionStore(state)
+    assert reloaded.load() == () and wire(reloaded.items(0)) == wire(old)  # on the card: the old mission, whole
+
+
+def test_a_corrupt_file_on_a_read_only_card_is_said_and_its_state_is_empty(small_tmpfs: Path) -> None:
+    state = small_tmpfs / "state"
+    store = MissionStore(state)
+    assert store.replace(1, fence_square(50.0)) is None
+    (state / "mission.json").write_text('{"format": "rover-companion-mission-store", "vers')
+    _remount_read_only(small_tmpfs)
+    with rover(state) as r:
+        said = wait_text(r.gcs, str(state / "mission.json"))
+        assert "not valid JSON" in said and "could not keep the bad file aside: read-only file system" in said
+        assert r.runtime.store.item_count == 0 and wire(r.runtime.store.items(1)) == wire(fence_square(50.0))
+        arm_drive_and_go_on(r, WriteFailure.READ_ONLY)
+    assert (state / "mission.json").exists()  # where it was: nothing could move it
+
+
+def test_a_state_file_that_cannot_be_read_is_said_and_kept_aside(tmp_path: Path) -> None:
+    """EIO reading one file at start (a failing card): that type starts empty, the others load, the
+    file is renamed out of the way of the next save (the home the vehicle sets writes mission.json
+    at once), and the loop runs."""
+    state = tmp_path / "state"
+    store = MissionStore(state)
+    assert store.replace(0, waypoints((0.0, 20.0))) is None and store.replace(1, fence_square(50.0)) is None
+    original = (state / "mission.json").read_bytes()
+
+    def failing_card(path: Path) -> bytes:
+        if path.name == "mission.json":
+            raise OSError(errno.EIO, os.strerror(errno.EIO), str(path))
+        return path.read_bytes()
+
+    with rover(state, StateDir(state, reader=failing_card)) as r:
+        said = wait_text(r.gcs, str(state / "mission.json"))
+        assert "cannot be read (I/O error); the mission is empty (the bad file is kept as mission.json.corrupt-" in said
+        assert r.runtime.store.item_count == 0 and wire(r.runtime.store.items(1)) == wire(fence_square(50.0))
+        r.gcs.wait_type("HEARTBEAT", 5)
+        assert r.running
+    (kept,) = state.glob("mission.json.corrupt-*")
+    assert kept.read_bytes() == original
 
 
 # ----- the real program: rover-companion sitl on a state directory that fills up ----------------

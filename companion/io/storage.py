@@ -7,8 +7,8 @@ home: small JSON files in ``STATE_DIR``) and the vocabulary of a failed write:
   full (ENOSPC, EDQUOT), the file system is read-only (EROFS), the device failed (EIO),
   permission is denied (EACCES, EPERM), the directory is missing or not a directory, or another
   error. Control flow reads this enum, never an error's text.
-* ``WriteFailed``, the value a refused write returns: what was being written, the reason, the
-  errno. ``text`` is made from them for STATUSTEXT and the log.
+* ``WriteFailed``, the value a refused write (or read: ``read_bytes``) returns: what was being
+  written, the reason, the errno. ``text`` is made from them for STATUSTEXT and the log.
 * ``StateDir``, the port the runtime owns and hands to the ``MissionStore`` and the ``ParamFile``:
   ``write_text(name, text)`` creates the directory if needed and replaces the file atomically
   (``plan_files.atomic_write_text``: a failure leaves the old file whole and no temporary file),
@@ -120,10 +120,17 @@ class StateWriter(Protocol):
 
     def write_text(self, name: str, text: str) -> WriteFailed | None: ...
 
+    def read_bytes(self, name: str) -> bytes | None | WriteFailed: ...
+
     def set_aside(self, name: str) -> str | WriteFailed: ...
 
 
 Writer = Callable[[Path, str], None]
+Reader = Callable[[Path], bytes]
+
+
+def _read(path: Path) -> bytes:
+    return path.read_bytes()
 
 
 class StateDir:
@@ -132,13 +139,27 @@ class StateDir:
     :param path: the directory (created, with its parents, on ``check`` and on each write).
     :param writer: writes one file atomically or raises OSError; ``atomic_write_text`` by default.
     :param epoch_s: the wall clock (seconds since 1970) that names set-aside files.
+    :param reader: reads one file or raises OSError (tests make a failing SD card's EIO with it).
     """
 
     def __init__(self, path: str | os.PathLike[str], writer: Writer = atomic_write_text,
-                 epoch_s: Callable[[], float] = time.time) -> None:
+                 epoch_s: Callable[[], float] = time.time, reader: Reader = _read) -> None:
         self.path = Path(path)
         self._writer = writer
         self._epoch_s = epoch_s
+        self._reader = reader
+
+    def read_bytes(self, name: str) -> bytes | None | WriteFailed:
+        """The content of ``name``; None when there is no such file; why not when it cannot be read
+        (an I/O error, no permission: the file stays where it is)."""
+        try:
+            return self._reader(self.path / name)
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            failed = WriteFailed.from_os_error(name, exc)
+            log.warning("cannot read %s (%s)", failed.text, exc)
+            return failed
 
     def file(self, name: str) -> Path:
         return self.path / name

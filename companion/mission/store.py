@@ -32,8 +32,8 @@ MAV_MISSION_ERROR and the old list stays in force. ``set_home`` is the exception
 vehicle's, not the plan's, and it is in force whether or not the disk takes it, so the store
 keeps the new home (downloads show it at seq 0) and returns the failure for the ground station
 to be told; ``unsaved`` lists the types whose memory differs from their file. ``load`` reads the files at
-start; a file that cannot be read or does not validate (truncated, garbage, another schema, another
-version) leaves that type empty, is renamed to ``<name>.corrupt-<UTC time>`` (kept for a person
+start; a file that cannot be read (an I/O error) or does not validate (truncated, garbage, another
+schema, another version) leaves that type empty, is renamed to ``<name>.corrupt-<UTC time>`` (kept for a person
 to look at, not overwritten by the next save; ``StateDir.set_aside``) and its problem is logged
 and kept in ``load_errors`` (the runtime says them by STATUSTEXT to every ground station that
 connects): never a crash, never a half-loaded list, and the other types load as usual.
@@ -613,26 +613,26 @@ class MissionStore:
         if path is None:
             return self._items[mission_type]
         source = os.fspath(path)
-        try:
-            data = path.read_bytes()
-        except FileNotFoundError:
+        assert self._storage is not None  # a store with files has a port
+        data = self._storage.read_bytes(path.name)
+        if data is None:
             return ()
-        except OSError as exc:
-            self._problem(
-                f"{source}: cannot be read ({exc.strerror or exc}); the {mission_type_name(mission_type)} is empty"
-            )
-            return ()
-        try:
-            items = parse_store_file(data.decode("utf-8"), mission_type, source)
-        except UnicodeDecodeError as exc:
-            problem = f"{source}: not a text file (byte {exc.start} is not UTF-8)"
-        except MissionError as exc:
-            problem = str(exc)
+        if isinstance(data, WriteFailed):
+            # Unreadable now (a failing card) is kept aside too: the next save must not replace
+            # what a later read, or a person, may still get back.
+            problem = f"{source}: cannot be read ({data.reason.value})"
         else:
-            limit = self._max_items[mission_type]
-            if len(items) <= limit:
-                return items
-            problem = f"{source}: {len(items)} items is more than the {limit} allowed"
+            try:
+                items = parse_store_file(data.decode("utf-8"), mission_type, source)
+            except UnicodeDecodeError as exc:
+                problem = f"{source}: not a text file (byte {exc.start} is not UTF-8)"
+            except MissionError as exc:
+                problem = str(exc)
+            else:
+                limit = self._max_items[mission_type]
+                if len(items) <= limit:
+                    return items
+                problem = f"{source}: {len(items)} items is more than the {limit} allowed"
         kept = self._set_aside(path)
         self._problem(f"{problem}; the {mission_type_name(mission_type)} is empty{kept}")
         return ()
