@@ -235,6 +235,15 @@ class Rig:
         return gcs.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, f"ACK {cmd}").result
 
 
+def _until(cond: Callable[[], bool], what: str, timeout_s: float = 3.0) -> None:
+    """Wait until the runtime's thread has got that far (a counter moved, say)."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.01)
+
+
 @pytest.fixture
 def rig(tmp_path: Path) -> Iterator[Rig]:
     r = Rig(tmp_path)
@@ -274,10 +283,10 @@ def test_unsigned_and_wrongly_signed_packets_change_nothing_and_are_counted(rig:
     for enc in (stranger, wrong):
         for msg in _messages(rig):
             rig.owner.write(bytes(msg.pack(enc)))
+    counts = lambda: rig.runtime.signing.counts  # noqa: E731
+    _until(lambda: (counts().unsigned, counts().bad_signature) == (5, 5), "10 packets refused")
     rig.owner.quiet(_answers)  # no ack, no mission request, no parameter: as if nothing came
     assert _state(rig) == before
-    counts = rig.runtime.signing.counts
-    assert (counts.unsigned, counts.bad_signature) == (5, 5)
     report = [t for t in rig.owner.texts if t.startswith("Signing dropped")]
     assert report and "unsigned" in report[0]  # said at once, then at most every 10 s
 
@@ -294,9 +303,9 @@ def test_signed_packets_work_and_a_recorded_one_sent_again_is_refused(rig: Rig) 
         replayer.sendto(arm_frame, next(iter(rig.owner.conn.clients)))
         time.sleep(0.3)
     rig.owner.write(arm_frame)  # and from the owner's own address
+    _until(lambda: rig.runtime.signing.counts.replay == 2, "two replays refused")
     rig.owner.quiet(lambda m: m.get_type() == "COMMAND_ACK")
     assert not rig.vehicle.armed
-    assert rig.runtime.signing.counts.replay == 2
 
     # Mode, parameter, upload and clear, signed: each takes effect.
     assert rig.command(rig.owner, mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0) == 0
@@ -354,6 +363,7 @@ def test_the_kill_and_radio_status_pass_unsigned_a_plain_disarm_does_not(rig: Ri
     disarm = mavlink.MAVLink_command_long_message(rig.sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0,
                                                   0, 0, 0)
     rig.owner.write(bytes(disarm.pack(stranger)))
+    _until(lambda: rig.runtime.signing.counts.unsigned == 1, "the unsigned disarm refused")
     rig.owner.quiet(lambda m: m.get_type() == "COMMAND_ACK")
     assert rig.vehicle.armed  # a stranger cannot disarm (nor do anything else but stop it, below)
 
@@ -373,8 +383,9 @@ def test_the_kill_and_radio_status_pass_unsigned_a_plain_disarm_does_not(rig: Ri
 def test_setup_signing_only_on_the_secure_link(rig: Rig) -> None:
     setup = mavlink.MAVLink_setup_signing_message(rig.sysid, 1, list(NEW_KEY), timestamp_of(time.time()))
     rig.owner.conn.mav.send(setup)  # signed with the right key, but on the radio link: refused
+    _until(lambda: rig.runtime.signing.counts.setup_refused == 1, "SETUP_SIGNING refused")
     rig.owner.quiet(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("Signing key"))
-    assert load_key_file(rig.key_path) == KEY and rig.runtime.signing.counts.setup_refused == 1
+    assert load_key_file(rig.key_path) == KEY
 
     # On the secure link, unsigned commands pass, and SETUP_SIGNING sets the key, in the key file too.
     assert rig.command(rig.secure, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
@@ -387,8 +398,9 @@ def test_setup_signing_only_on_the_secure_link(rig: Rig) -> None:
 
     # The old key is now a wrong one; the new one works.
     rig.owner.conn.mav.command_long_send(rig.sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    _until(lambda: rig.runtime.signing.counts.bad_signature >= 1, "the old key refused")
     rig.owner.quiet(lambda m: m.get_type() == "COMMAND_ACK")
-    assert not rig.vehicle.armed and rig.runtime.signing.counts.bad_signature >= 1
+    assert not rig.vehicle.armed
     rig.owner.conn.setup_signing(NEW_KEY, sign_outgoing=True)
     assert rig.command(rig.owner, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
 
@@ -409,3 +421,41 @@ def test_config_entries_and_a_bad_key_file_stop_run_with_a_clear_error(tmp_path:
     stray.write_text('gcs = ["udpin:127.0.0.1:14998"]\nsecure_gcs = ["udpin:127.0.0.1:14999"]\n', encoding="utf-8")
     with pytest.raises(ValueError, match="not in gcs"):
         RuntimeConfig.from_toml(stray)
+
+
+@pytest.mark.sitl
+def test_sitl_signing_key_and_secure_gcs(tmp_path: Path) -> None:
+    """``rover-companion sitl --signing-key FILE --secure-gcs URL``: the companion process signs its
+    telemetry, refuses a stranger's arm, takes the owner's, and a laptop on the secure link changes the key."""
+    from tests.sitl_gcs import Gcs as SitlGcs
+    from tests.sitl_gcs import free_udp_port, sitl_process
+
+    key_path = tmp_path / "rover.key"
+    key_path.write_text(KEY.hex() + "\n", encoding="ascii")
+    port, secure_port = free_udp_port(), free_udp_port()
+    owner, laptop = SitlGcs(port), SitlGcs(secure_port)
+    owner.conn.setup_signing(KEY, sign_outgoing=True)
+    extra = ["--signing-key", str(key_path), "--secure-gcs", f"udpout:127.0.0.1:{secure_port}"]
+    try:
+        with sitl_process(tmp_path / "state", port, extra=extra):
+            beat = owner.wait_type("HEARTBEAT", 60.0)
+            frame = bytes(beat.get_msgbuf())
+            assert frame[2] & mavlink.MAVLINK_IFLAG_SIGNED
+            assert hashlib.sha256(KEY + frame[:-6]).digest()[:6] == frame[-6:]
+            owner.wait_ready()
+            stranger = _encoder(None, 0)
+            arm = mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0,
+                                                       0, 0)
+            owner.conn.write(bytes(arm.pack(stranger)))
+            with pytest.raises(AssertionError, match="timed out"):
+                owner.wait_type("COMMAND_ACK", 2.0)
+            owner.arm_when_ready()
+            assert owner.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_ACCEPTED
+
+            laptop.wait_type("HEARTBEAT", 10.0)
+            laptop.mav.setup_signing_send(1, 1, list(NEW_KEY), timestamp_of(time.time()))
+            laptop.wait_type("STATUSTEXT", 10.0, lambda m: m.text.startswith("Signing key changed"))
+            assert load_key_file(key_path) == NEW_KEY
+    finally:
+        owner.close()
+        laptop.close()
