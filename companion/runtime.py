@@ -202,6 +202,7 @@ class Runtime:
         self.mav.robust_parsing = True
         self.signing = _open_signing(config, self.state_dir, self.clock.epoch_s(), self.system_id)
         self.mav.signing = self.signing.outgoing  # pymavlink signs every packet packed with self.mav
+        self.gcs.set_frame_overhead(self.signing.frame_overhead_bytes)
         if links is None:
             clk = self.clock
             links = RuntimeLinks(
@@ -375,6 +376,7 @@ class Runtime:
             if result.outcome is not SetupOutcome.NOT_FOR_US:
                 log.warning("SETUP_SIGNING on %s: %s", link.transport.name, result.outcome.value)
             if result.outcome in (SetupOutcome.KEY_SET, SetupOutcome.SIGNING_OFF):
+                self.gcs.set_frame_overhead(self.signing.frame_overhead_bytes)
                 self._send_all(self.gcs.on_param_texts([_Text(*setup_signing_text(result))]))
             return False
         if not self.signing.enabled:

@@ -140,6 +140,7 @@ class GcsEndpoint:
         self._rates_hz = dict(DEFAULT_RATES_HZ)  # changed only through _set_rate (it resets the caches below)
         self._streamed: tuple[tuple[str, float], ...] = ()  # (name, rate) of every stream above 0 Hz
         self._streamed_bytes_per_s = 0.0  # what they take of the link at their nominal rates
+        self._frame_overhead_bytes = 0  # added to each frame: a signature's 13 bytes when telemetry is signed
         self._next_due: dict[str, float] = {}
         self._next_stream_s = -math.inf  # the earliest _next_due of a streamed message (-inf: one is new)
         self._rates_changed()
@@ -389,9 +390,14 @@ class GcsEndpoint:
         self._next_due.pop(name, None)
         self._rates_changed()
 
+    def set_frame_overhead(self, extra_bytes: int) -> None:
+        """Bytes every frame carries besides FRAME_BYTES (a MAVLink 2 signature: 13), for the budget."""
+        self._frame_overhead_bytes = extra_bytes
+        self._rates_changed()
+
     def _rates_changed(self) -> None:
         self._streamed = tuple((n, r) for n, r in self._rates_hz.items() if r > 0.0)
-        self._streamed_bytes_per_s = sum(FRAME_BYTES[n] * r for n, r in self._streamed)
+        self._streamed_bytes_per_s = sum((FRAME_BYTES[n] + self._frame_overhead_bytes) * r for n, r in self._streamed)
         self._next_stream_s = -math.inf
 
     def _ack(self, msg: Any, result: Result) -> Any:

@@ -219,6 +219,11 @@ class Signing:
         return self.outgoing.secret_key is not None
 
     @property
+    def frame_overhead_bytes(self) -> int:
+        """What signing adds to every frame sent (the telemetry budget counts it)."""
+        return _SIGNATURE_LEN if self.enabled else 0
+
+    @property
     def timestamp(self) -> int:
         """The timestamp the next signed packet will carry."""
         return self.outgoing.timestamp
