@@ -176,7 +176,7 @@ def cmd_bench_soak(args: argparse.Namespace) -> int:
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     try:
         report = run_soak(plan, which=args.run, sim_s=args.hours * 3600.0, speedup=args.speedup, seed=args.seed,
-                          radio_spec=args.radio, sitl_radio=args.sitl_radio, sample_s=args.sample_s,
+                          radio_spec=args.radio, sample_s=args.sample_s,
                           warmup_s=args.warmup_s, trace=not args.no_trace, progress=progress)
     except RuntimeError as exc:  # the SITL did not start, or stopped during the soak
         print(f"rover-companion: error: {exc}", file=sys.stderr)
@@ -315,8 +315,6 @@ def build_parser() -> argparse.ArgumentParser:
     soak.add_argument("--plan", help="the mission looped (default: purbachal_square)")
     soak.add_argument("--radio", default="baud=57600,latency_ms=40,loss=0.2",
                       help="the radio model both GCS share in the lockstep run (default 57600 baud, 40 ms, 20%% loss)")
-    soak.add_argument("--sitl-radio", action="store_true",
-                      help="the SITL run's GCS go through the radio relay too (its radio keeps wall time)")
     soak.add_argument("--sample-s", type=float, default=60.0, help="simulated seconds between memory samples")
     soak.add_argument("--warmup-s", type=float, default=300.0, help="simulated seconds left out of the growth figure")
     soak.add_argument("--no-trace", action="store_true", help="lockstep: RSS only, no tracemalloc (4x faster)")

@@ -10,9 +10,10 @@ after it. This module owns the bookkeeping of that schedule, fed by the runtime:
   the next one was already due. Its motor command reached the base at least a period late (the
   base's watchdog stops the motors after 500 ms without one);
 * ``busy``: the wall time the loop spent working, per control cycle and per loop pass (reading
-  the links, the cycle, telemetry, the base's commands), and the passes longer than a period.
-  Wall time, not the clock's: in the simulators the clock is simulated time, and the work is
-  what the CPU did.
+  the links, the cycle, telemetry, the base's commands), and the passes longer than a period;
+  ``cpu``: the CPU time of the same passes (the loop's thread), which leaves out the time the
+  operating system gave to other processes in the middle of a pass. Wall and CPU time, not the
+  clock's: in the simulators the clock is simulated time, and the work is what the CPU did.
 
 Times of the clock are in its seconds (simulated seconds in the SITL and the lockstep runner).
 """
@@ -41,6 +42,7 @@ class LoopTimingStats:
     passes: int
     max_pass_busy_s: float
     max_pass_at_s: float
+    max_pass_cpu_s: float
     max_cycle_busy_s: float
     busy_total_s: float
     overlong_passes: int
@@ -63,14 +65,19 @@ class LoopTimingStats:
 
 
 class LoopTiming:
-    """The counters; ``cycle_started`` / ``cycle_done`` / ``pass_done`` are called by the runtime,
-    which measures the busy times with ``wall_s`` (the CPU's wall clock, whatever the loop's clock)."""
+    """The counters. The runtime calls ``pass_begins`` / ``pass_ends`` around each loop pass and
+    ``cycle_begins`` / ``cycle_ends`` around each control cycle; ``wall_s`` and ``cpu_s`` are the
+    wall clock and the thread's CPU clock the busy times are read from."""
 
-    def __init__(self, period_s: float, wall_s: Callable[[], float] = time.perf_counter) -> None:
+    def __init__(self, period_s: float, wall_s: Callable[[], float] = time.perf_counter,
+                 cpu_s: Callable[[], float] = time.thread_time) -> None:
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive: {period_s}")
         self.period_s = period_s
         self.wall_s = wall_s
+        self.cpu_s = cpu_s
+        self._pass_wall_s = self._pass_cpu_s = self._cycle_wall_s = 0.0
+        self.max_pass_cpu_s = 0.0
         self.cycles = 0
         self.missed_deadlines = 0
         self.max_period_s = 0.0
@@ -83,6 +90,23 @@ class LoopTiming:
         self.overlong_passes = 0
         self._last_start_s: float | None = None
         self._misses: deque[tuple[float, float]] = deque(maxlen=MISSES_KEPT)
+
+    def pass_begins(self) -> None:
+        self._pass_wall_s = self.wall_s()
+        self._pass_cpu_s = self.cpu_s()
+
+    def pass_ends(self, now_s: float) -> None:
+        """The pass that began last ends; ``now_s`` is its clock time."""
+        self.max_pass_cpu_s = max(self.max_pass_cpu_s, self.cpu_s() - self._pass_cpu_s)
+        self.pass_done(now_s, self.wall_s() - self._pass_wall_s)
+
+    def cycle_begins(self, now_s: float, due_s: float) -> bool:
+        """A control cycle begins at ``now_s`` for the slot ``due_s``; True if it missed its deadline."""
+        self._cycle_wall_s = self.wall_s()
+        return self.cycle_started(now_s, due_s)
+
+    def cycle_ends(self) -> None:
+        self.cycle_done(self.wall_s() - self._cycle_wall_s)
 
     def cycle_started(self, now_s: float, due_s: float) -> bool:
         """A control cycle starts at ``now_s`` for the slot ``due_s``; True if it missed its deadline."""
@@ -114,5 +138,6 @@ class LoopTiming:
 
     def stats(self) -> LoopTimingStats:
         return LoopTimingStats(self.period_s, self.cycles, self.missed_deadlines, self.max_period_s, self.max_late_s,
-                               self.passes, self.max_pass_busy_s, self.max_pass_at_s, self.max_cycle_busy_s,
+                               self.passes, self.max_pass_busy_s, self.max_pass_at_s, self.max_pass_cpu_s,
+                               self.max_cycle_busy_s,
                                self.busy_total_s, self.overlong_passes, tuple(self._misses))

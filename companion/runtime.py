@@ -282,16 +282,15 @@ class Runtime:
         run the control cycle when due, send telemetry and the base's commands. ``run`` calls it
         after each wait; the lockstep simulator calls it once per simulated step."""
         timing = self.loop_timing
-        pass_start = timing.wall_s()
+        timing.pass_begins()
         for t in self.transports:
             if ready is None or t in ready or t.needs_polling:
                 self._read(t, now)
             t.reopen_if_needed(now)
         if now >= self._next_control_s:
-            timing.cycle_started(now, self._next_control_s)
-            cycle_start = timing.wall_s()
+            timing.cycle_begins(now, self._next_control_s)
             self._control_cycle(now)
-            timing.cycle_done(timing.wall_s() - cycle_start)
+            timing.cycle_ends()
             self._next_control_s = max(self._next_control_s + 1.0 / CONTROL_HZ, now - 0.5)
         self._send_all(self.gcs.tick(now))
         self._report_signing(now)
@@ -299,7 +298,7 @@ class Runtime:
         if self.tlog is not None:
             self.tlog.maybe_flush(self.clock.epoch_s())
             self._report_tlog_failure()
-        timing.pass_done(now, timing.wall_s() - pass_start)
+        timing.pass_ends(now)
         self.clock.processed(now)  # in the SITL: the world may go on
 
     def close(self, sel: selectors.BaseSelector | None = None) -> None:

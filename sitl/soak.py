@@ -14,7 +14,8 @@ run measures both things honestly:
   measures is the wall time each loop pass and each control cycle takes on this CPU.
 * **sitl** (``run_realtime_soak``): ``rover-companion sitl`` at a speed-up, the companion a
   process of its own on its real event loop, both ground stations on UDP sockets (through the
-  radio relay with ``radio``). The run for **scheduling**: the companion records every control
+  SITL's radio relay with ``radio_spec``, meant for a speed-up of 1: the relay keeps wall time).
+  The run for **scheduling**: the companion records every control
   cycle's start against its slot on its clock (the world's simulated time,
   ``companion.loop_timing``) and writes the counters to ``STATE_DIR/loop-timing.json`` when it
   stops; the soak samples the companion process's RSS from ``/proc``. At a speed-up of N every
@@ -362,26 +363,33 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
 
 
 def _verdict(report: dict[str, Any]) -> dict[str, Any]:
-    growth = [r["rss_bytes"].get("growth_pct") for r in report["runs"].values()]
-    traced = report["runs"].get("lockstep", {}).get("companion_traced_bytes") or {}
+    """The figures against the targets: memory growth (RSS of each run, and the companion's traced
+    memory) at most ``GROWTH_LIMIT_PCT``, no missed control deadline in any run."""
+    runs = report["runs"]
+    growth = {name: r["rss_bytes"].get("growth_pct") for name, r in runs.items()}
+    traced = (runs.get("lockstep") or {}).get("companion_traced_bytes") or {}
     if traced:
-        growth.append(traced.get("growth_pct"))
-    missed = [(r.get("loop") or {}).get("missed_deadlines") for r in report["runs"].values()]
-    known_growth = [g for g in growth if g is not None]
-    known_missed = [m for m in missed if m is not None]
+        growth["lockstep_traced"] = traced.get("growth_pct")
+    missed = {name: (r.get("loop") or {}).get("missed_deadlines") for name, r in runs.items()}
+    known_growth = [g for g in growth.values() if g is not None]
     return {
-        "max_growth_pct": max(known_growth) if known_growth else None,
-        "growth_within_limit": bool(known_growth) and max(known_growth) <= GROWTH_LIMIT_PCT,
-        "missed_deadlines": sum(known_missed) if known_missed else None,
-        "no_missed_deadline": bool(known_missed) and sum(known_missed) == 0,
+        "growth_pct": growth,
         "growth_limit_pct": GROWTH_LIMIT_PCT,
+        "growth_within_limit": bool(known_growth) and max(known_growth) <= GROWTH_LIMIT_PCT,
+        "missed_deadlines": missed,
+        "no_missed_deadline": all(m == 0 for m in missed.values()),
+        "max_pass_cpu_ms": {name: (r.get("loop") or {}).get("max_pass_cpu_ms") for name, r in runs.items()},
     }
 
 
 def run_soak(plan: str | os.PathLike[str], *, which: str = "both", sim_s: float = 3600.0, speedup: float = 10.0,
-             seed: int = 5, radio_spec: str = DEFAULT_RADIO, sitl_radio: bool = False, sample_s: float = 60.0,
+             seed: int = 5, radio_spec: str = DEFAULT_RADIO, sample_s: float = 60.0,
              warmup_s: float = 300.0, trace: bool = True, progress: Progress | None = None) -> dict[str, Any]:
-    """The soak's runs (``which``: ``lockstep``, ``sitl`` or ``both``) and a verdict against the targets."""
+    """The soak's runs (``which``: ``lockstep``, ``sitl`` or ``both``) and a verdict against the targets.
+
+    ``radio_spec`` is the lockstep run's radio. The SITL run's ground stations are on UDP: the SITL's
+    radio relay (``sitl --radio``) keeps wall time, so at a speed-up of N it would carry 1/N of a
+    radio's bytes per simulated second."""
     if which not in ("lockstep", "sitl", "both"):
         raise ValueError(f"unknown soak {which!r}: lockstep, sitl or both")
     if not (math.isfinite(sim_s) and sim_s > 0.0):
@@ -391,8 +399,7 @@ def run_soak(plan: str | os.PathLike[str], *, which: str = "both", sim_s: float 
         runs["lockstep"] = run_lockstep_soak(plan, sim_s=sim_s, seed=seed, radio_spec=radio_spec,
                                              sample_s=sample_s, warmup_s=warmup_s, trace=trace, progress=progress)
     if which in ("sitl", "both"):
-        runs["sitl"] = run_realtime_soak(plan, sim_s=sim_s, speedup=speedup, seed=seed,
-                                         radio_spec=radio_spec if sitl_radio else None, sample_s=sample_s,
+        runs["sitl"] = run_realtime_soak(plan, sim_s=sim_s, speedup=speedup, seed=seed, sample_s=sample_s,
                                          warmup_s=warmup_s, progress=progress)
     report: dict[str, Any] = {"runs": runs}
     report["verdict"] = _verdict(report)

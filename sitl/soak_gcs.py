@@ -80,6 +80,7 @@ class _Client:
     _out: list[bytes] = field(default_factory=list)
     _next_heartbeat_s: float = 0.0
     _last_seq: dict = field(default_factory=dict)
+    _chunks: dict = field(default_factory=dict)  # STATUSTEXT id -> the pieces so far (MAVLink 2 chunking)
 
     def __post_init__(self) -> None:
         self._mav = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=GCS_COMPONENT_ID)
@@ -122,8 +123,26 @@ class _Client:
                 continue  # the radios' RADIO_STATUS is counted as heard, then ignored; others' answers too
             self.received[mtype] += 1
             if mtype == "STATUSTEXT":
-                self.texts[msg.text] += 1
+                self._on_statustext(msg)
             self._on_message(msg, mtype, now_s)
+
+    def _on_statustext(self, msg: Any) -> None:
+        """Count each sentence once, its 50-character chunks joined (a chunk lost on the radio loses the
+        sentence; its other chunks are dropped when the next sentence starts)."""
+        text = msg.text
+        chunk_id = getattr(msg, "id", 0)
+        if chunk_id == 0:
+            self.texts[text] += 1
+            return
+        pieces = self._chunks.setdefault(chunk_id, [])
+        if getattr(msg, "chunk_seq", 0) != len(pieces):
+            self._chunks.pop(chunk_id, None)
+            return
+        pieces.append(text)
+        if len(text) < 50:  # the last chunk is the short one
+            self.texts["".join(self._chunks.pop(chunk_id))] += 1
+        for stale in [k for k in self._chunks if k != chunk_id]:
+            del self._chunks[stale]
 
     def _on_message(self, msg: Any, mtype: str, now_s: float) -> None:
         """What the client does with a message for it."""

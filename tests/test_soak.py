@@ -34,18 +34,28 @@ def short_plan(tmp_path: Path) -> Path:
 
 
 def test_loop_timing_counts_a_cycle_a_period_late_as_a_missed_deadline() -> None:
-    walls = iter(float(i) * 0.001 for i in range(100))
-    timing = LoopTiming(0.05, wall_s=lambda: next(walls))
+    wall = [0.0]
+    cpu = [0.0]
+    timing = LoopTiming(0.05, wall_s=lambda: wall[0], cpu_s=lambda: cpu[0])
+
+    def one_pass(now_s: float, due_s: float, wall_spent_s: float, cpu_spent_s: float) -> None:
+        timing.pass_begins()
+        timing.cycle_begins(now_s, due_s)
+        wall[0] += wall_spent_s
+        cpu[0] += cpu_spent_s
+        timing.cycle_ends()
+        timing.pass_ends(now_s)
+
     for k in range(5):  # on time
-        assert not timing.cycle_started(k * 0.05, k * 0.05)
-    assert not timing.cycle_started(0.25 + 0.049, 0.25)  # late, but before the next slot
-    assert timing.cycle_started(0.30 + 0.05, 0.30)  # the next slot had come: missed
-    timing.pass_done(0.35, 0.06)
+        one_pass(k * 0.05, k * 0.05, 0.002, 0.002)
+    one_pass(0.25 + 0.049, 0.25, 0.002, 0.002)  # late, but before the next slot
+    one_pass(0.30 + 0.05, 0.30, 0.06, 0.01)  # the next slot had come: missed; a long pass, mostly waiting
     stats = timing.stats()
     assert (stats.cycles, stats.missed_deadlines) == (7, 1)
     assert stats.max_period_s == pytest.approx(0.299 - 0.20)
     assert stats.max_late_s == pytest.approx(0.05)
     assert stats.overlong_passes == 1 and stats.max_pass_at_s == pytest.approx(0.35)
+    assert stats.max_pass_busy_s == pytest.approx(0.06) and stats.max_pass_cpu_s == pytest.approx(0.01)
     assert stats.as_dict()["latest_misses_at_s_late_ms"] == [[0.35, 50.0]]
 
 
@@ -80,7 +90,8 @@ def test_lockstep_soak_loops_the_mission_and_serves_both_ground_stations(tmp_pat
     assert loop["cycles"] == pytest.approx(240.0 * 20, abs=2) and loop["missed_deadlines"] == 0
     assert loop["max_period_ms"] == pytest.approx(50.0) and loop["max_pass_busy_ms"] > 0.0
     assert run["rss_bytes"]["samples"] >= 20 and run["rss_bytes"]["growth_pct"] is not None
-    assert report["verdict"]["missed_deadlines"] == 0 and report["verdict"]["no_missed_deadline"]
+    assert report["verdict"]["missed_deadlines"] == {"lockstep": 0} and report["verdict"]["no_missed_deadline"]
+    assert 0.0 < report["verdict"]["max_pass_cpu_ms"]["lockstep"] < 50.0
 
 
 def test_bench_soak_prints_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -90,8 +101,8 @@ def test_bench_soak_prints_json(tmp_path: Path, capsys: pytest.CaptureFixture[st
     printed = json.loads(capsys.readouterr().out)
     assert printed == json.loads(out.read_text(encoding="utf-8"))
     assert set(printed) == {"runs", "verdict", "measured_at"}
-    assert set(printed["verdict"]) >= {"max_growth_pct", "growth_within_limit", "missed_deadlines",
-                                       "no_missed_deadline"}
+    assert set(printed["verdict"]) >= {"growth_pct", "growth_within_limit", "missed_deadlines", "no_missed_deadline",
+                                       "max_pass_cpu_ms"}
 
 
 @pytest.mark.sitl
@@ -99,7 +110,7 @@ def test_realtime_soak_reads_the_companion_process_timing_and_memory(tmp_path: P
     run = run_realtime_soak(short_plan(tmp_path), sim_s=90.0, speedup=10.0, sample_s=10.0, warmup_s=20.0)
     loop = run["loop"]
     assert loop is not None, "the companion wrote no loop-timing.json when it stopped"
-    assert loop["cycles"] > 60 * 20  # it ran its control cycles on the world's time
+    assert loop["cycles"] > 20 * 20  # it ran its control cycles on the world's time (it starts some 30 s in)
     assert {"missed_deadlines", "max_period_ms", "max_late_ms", "max_pass_busy_ms"} <= set(loop)
     assert run["rss_bytes"]["samples"] >= 5 and run["rss_bytes"]["start"] > 10_000_000  # the companion's, not ours
     for gcs in run["gcs"].values():
