@@ -246,6 +246,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
         return run_sitl(plan=args.plan, gcs_urls=args.gcs, speedup=args.speedup, seed=args.seed,
                         state_dir=args.state_dir, radio_spec=args.radio, gps_model=args.gps,
                         gps_protocol=args.gps_protocol, ready_file=args.ready_file, base=args.base,
+                        truth_path=args.truth, restart_companion_s=args.restart_companion,
                         signing_key=args.signing_key, secure_gcs=args.secure_gcs)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
@@ -346,6 +347,12 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--secure-gcs", action="append", metavar="URL",
                       help="a ground-station URL marked secure (repeatable): unsigned packets and SETUP_SIGNING are "
                            "taken there; straight to the companion, not through --radio")
+    sitl.add_argument("--truth", metavar="FILE.csv",
+                      help="write the simulated world's ground truth at 10 Hz of simulated time (t_s, lat_deg, "
+                           "lon_deg, speed_mps, heading_deg, left_duty, right_duty), line by line")
+    sitl.add_argument("--restart-companion", type=float, metavar="SECONDS",
+                      help="when the companion dies, start it again this many simulated seconds later (as "
+                           "systemd's Restart=always); the world runs on meanwhile. Default: the run ends")
     sitl.add_argument("--ready-file", help=argparse.SUPPRESS)  # written once the ptys exist (tests)
     sitl.set_defaults(func=cmd_sitl)
 

@@ -38,10 +38,10 @@ from companion.io.tlog import TLOG_SUBDIR, TlogWriter
 from companion.io.transports import Transport, open_transport, parse_url
 from companion.io.ubx import GnssReader
 from companion.loop_timing import LoopTiming
-from companion.mavlink.base import BaseLink, BaseStatus
+from companion.mavlink.base import BaseLink, BasePortEvent, BaseStatus
 from companion.mavlink.gcs import COMPONENT_ID, GcsEndpoint, Outbound, RawFix
 from companion.mavlink.signing import DEFAULT_KEY_FILE, SetupOutcome, Signing, kill_request_of, load_key_file
-from companion.mavlink.texts import setup_signing_text, signing_counts_text, signing_not_saved_text
+from companion.mavlink.texts import base_port_text, setup_signing_text, signing_counts_text, signing_not_saved_text
 from companion.mission.protocol import MissionProtocol, MissionTiming
 from companion.mission.store import MissionStore
 from companion.params import (
@@ -224,6 +224,12 @@ class Runtime:
         self.gnss = GnssReader()  # NMEA, UBX, or both interleaved
         self.heading = HeadingReader(declination_deg=compass_declination_deg(self.params))
         self.base_link = BaseLink()  # system BASE_SYSTEM_ID whatever SYSID_THISMAV: the firmware accepts no other
+        # A base port that is not there (unplugged, not yet enumerated) is retried by its transport;
+        # the companion runs meanwhile and says so, and again when the port fails or comes back.
+        self._base_port_open = self.base_transport.connected
+        self._base_port_absent = not self._base_port_open  # said at start, to every new ground station
+        if self._base_port_absent:
+            log.warning("base port %s not found (%s): retrying", config.base_url, self.base_transport.last_error)
         self.tlog: TlogWriter | None = None
         startup: list[str] = []
         if self.signing.state_problem is not None:
@@ -260,8 +266,11 @@ class Runtime:
         self._next_control_s = self.clock.now_s()
 
     def _startup_outbound(self) -> list[Outbound]:
-        """The start-up problems as STATUSTEXT (WARNING), for every link."""
-        return self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_WARNING, text) for text in self._startup_texts])
+        """The start-up problems as STATUSTEXT (WARNING; a missing base port CRITICAL), for every link."""
+        texts = [_Text(mavlink.MAV_SEVERITY_WARNING, text) for text in self._startup_texts]
+        if self._base_port_absent:
+            texts.append(_Text(*base_port_text(BasePortEvent.ABSENT)))
+        return self.gcs.on_param_texts(texts)
 
     def run(self) -> None:
         sel = selectors.DefaultSelector()
@@ -287,6 +296,8 @@ class Runtime:
             if ready is None or t in ready or t.needs_polling:
                 self._read(t, now)
             t.reopen_if_needed(now)
+        if self.base_transport.connected != self._base_port_open:
+            self._on_base_port(self.base_transport.connected)
         if now >= self._next_control_s:
             timing.cycle_begins(now, self._next_control_s)
             self._control_cycle(now)
@@ -418,6 +429,20 @@ class Runtime:
         data = self.base_link.poll(now)
         if data:
             self.base_transport.write(data)
+
+    def _on_base_port(self, is_open: bool) -> None:
+        """The base's serial port failed or came back: say it (the vehicle's failsafe follows from
+        the missing BASE_STATUS), and start the reopened port's parser afresh."""
+        self._base_port_open = is_open
+        self._base_port_absent = False
+        if is_open:
+            self.base_link.reset_parser()
+            log.info("base port %s open", self.config.base_url)
+        else:
+            log.error("base port %s lost (%s): reopening when it returns", self.config.base_url,
+                      self.base_transport.last_error)
+        event = BasePortEvent.OPENED if is_open else BasePortEvent.LOST
+        self._send_all(self.gcs.on_param_texts([_Text(*base_port_text(event))]))
 
     def _on_base_status(self, status: BaseStatus, now: float) -> None:
         self.gcs.on_base_status(BaseState(True), status.battery_v,

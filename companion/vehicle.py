@@ -108,7 +108,9 @@ class PrearmFailed:
 
 @dataclass(frozen=True, slots=True)
 class BaseLinkUp:
-    """The base's BASE_STATUS arrives (again)."""
+    """The base's BASE_STATUS arrives: for the first time, or again after the link was lost (``restored``)."""
+
+    restored: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -234,6 +236,7 @@ class Vehicle:
         self.guided_target: tuple[float, float] | None = None
         self.speed_override_mps: float | None = None
         self.base = BaseState(connected=False)
+        self._base_seen = False  # the base link was up once: a later link-up is a restoration
         self.kill_request: KillRequest | None = None  # our kill command, until an accepted arm clears it
         self._base_action = BaseAction.NONE  # decided, not yet taken by the runtime
         self._last_fix_s: float | None = None
@@ -307,7 +310,8 @@ class Vehicle:
         if was.connected and not state.connected:
             self._failsafe(FailsafeKind.BASE_LINK_LOST, FailsafeAction.HOLD)
         elif state.connected and not was.connected:
-            self._events.append(BaseLinkUp())
+            self._events.append(BaseLinkUp(restored=self._base_seen))
+        self._base_seen = self._base_seen or state.connected
         if state.estop_input and not was.estop_input:
             self._events.append(EstopPressed())
         if state.killed and not was.killed:

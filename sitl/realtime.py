@@ -37,7 +37,8 @@ from companion.mission.plan_files import load_mission
 from companion.mission.store import MissionStore
 from sitl.base_models import BASE_CHOICES, SimavrBase
 from sitl.radio import RadioLink, parse_radio_spec
-from sitl.world import World, make_pty, run_world_realtime
+from sitl.truth import TruthWriter
+from sitl.world import PtyLine, World, make_pty, run_world_realtime
 
 DEFAULT_HOME = (38.40645, -110.79192)  # MDRS, Utah
 MAV_MISSION_TYPE_MISSION = 0
@@ -132,15 +133,21 @@ def run_sitl(
     gps_protocol: str = "nmea",
     ready_file: str | None = None,
     base: str = "sim",
+    truth_path: str | os.PathLike[str] | None = None,
+    restart_companion_s: float | None = None,
     signing_key: str | os.PathLike[str] | None = None,
     secure_gcs: list[str] | None = None,
 ) -> int:
     """Run the world and the companion until Ctrl-C or SIGTERM (or the companion exits).
 
-    ``signing_key``: the companion signs its
+    ``truth_path``: write the world's ground truth there (``sitl.truth``, 10 Hz of simulated time).
+    ``restart_companion_s``: when the companion exits by itself (killed, crashed), start it again
+    this many simulated seconds later, as systemd's ``Restart=always`` does on the rover; the world
+    runs on meanwhile (None: the run ends with it). ``signing_key``: the companion signs its
     telemetry and takes only signed packets on the ``gcs_urls`` links (companion.mavlink.signing);
     ``secure_gcs``: more ground-station URLs, straight to the companion (not through the radio
-    model), marked secure: unsigned packets and SETUP_SIGNING are taken there.
+    model), marked secure: unsigned packets and SETUP_SIGNING are taken there. SIGUSR1 unplugs
+    the base's serial device and SIGUSR2 plugs it back in (``sitl.world.PtyLine``).
     """
     if not gcs_urls or not state_dir:
         # Only for the defaults: companion.runtime brings the estimator's filterpy and scipy, seconds of
@@ -158,6 +165,8 @@ def run_sitl(
     max_speedup = MAX_SIMAVR_SPEEDUP if base == "simavr" else MAX_SPEEDUP
     if not (0.0 < speedup <= max_speedup):
         raise ValueError(f"--speedup must be in (0, {max_speedup:g}] with --base {base}: {speedup}")
+    if restart_companion_s is not None and not restart_companion_s >= 0.0:
+        raise ValueError(f"--restart-companion must be a number of seconds, 0 or more: {restart_companion_s}")
     if signing_key is not None:
         from companion.mavlink.signing import load_key_file
 
@@ -174,7 +183,9 @@ def run_sitl(
                   base=firmware)
     gps_fd, gps_path = make_pty()
     compass_fd, compass_path = make_pty()
-    base_fd, base_path = make_pty()
+    # The base under a stable name, so that it can be unplugged and come back as /dev/ttyACM0 does.
+    base_line = PtyLine(state.resolve() / "sitl-base.tty")
+    truth = TruthWriter(truth_path) if truth_path else None
 
     companion_gcs = gcs_urls
     relay_thread = None
@@ -191,7 +202,7 @@ def run_sitl(
         f"gcs = {_toml_list(companion_gcs)}\n"
         f'gps = "{gps_path}:9600"\n'
         f'compass = "{compass_path}:9600"\n'
-        f'base = "{base_path}:115200"\n'
+        f'base = "{base_line.link}:115200"\n'
         f'state_dir = "{state}"\n'
         + _signing_toml(signing_key, secure_gcs or []),
         encoding="utf-8",
@@ -208,8 +219,10 @@ def run_sitl(
         stop.set()
 
     old = {sig: signal.signal(sig, _stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, lambda *_: base_line.unplug())
+    old[signal.SIGUSR2] = signal.signal(signal.SIGUSR2, lambda *_: base_line.plug())
     base_text = "firmware in simavr" if firmware is not None else "Python stand-in"
-    print(f"rover-companion sitl: GPS {gps_path}, compass {compass_path}, base {base_path} ({base_text}); "
+    print(f"rover-companion sitl: GPS {gps_path}, compass {compass_path}, base {base_line.link} ({base_text}); "
           f"ground stations {', '.join(gcs_urls)}{' via a radio model' if radio else ''}; speed-up {speedup:g}; "
           f"state in {state}", flush=True)
     if ready_file:
@@ -218,32 +231,52 @@ def run_sitl(
 
     def _run_world() -> None:
         try:
-            run_world_realtime(world, gps_fd, compass_fd, base_fd, speedup, stop, shared_clock=shared_clock)
+            run_world_realtime(world, gps_fd, compass_fd, base_line, speedup, stop, shared_clock=shared_clock,
+                               on_step=truth)
         except BaseException as exc:  # the harness died, say: end the run, and say why
             world_failed.append(exc)
             print(f"rover-companion sitl: the simulator failed: {exc}", file=sys.stderr, flush=True)
         finally:
             stop.set()
 
+    if truth is not None:
+        truth(world)  # the row at time 0
     world_thread = threading.Thread(target=_run_world, daemon=True)
     world_thread.start()
+    exited_at_s: float | None = None  # simulated time the companion exited, while it is to be restarted
+    plugged = base_line.plugged
     try:
         while not stop.is_set():
-            if companion.poll() is not None:
-                print(f"rover-companion sitl: the companion exited with status {companion.returncode}",
-                      file=sys.stderr)
-                stop.set()
-                break
-            stop.wait(0.2)
+            if exited_at_s is None and companion.poll() is not None:
+                print(f"rover-companion sitl: the companion exited with status {companion.returncode} "
+                      f"at {world.t_s:.2f} s simulated", file=sys.stderr, flush=True)
+                if restart_companion_s is None:
+                    stop.set()
+                    break
+                shared_clock.detach_companion()  # the world goes on without it, as the rover's base does
+                exited_at_s = world.t_s
+            if exited_at_s is not None and world.t_s >= exited_at_s + restart_companion_s:
+                print(f"rover-companion sitl: restarting the companion at {world.t_s:.2f} s simulated",
+                      file=sys.stderr, flush=True)
+                companion = subprocess.Popen(cmd)
+                exited_at_s = None
+            if base_line.plugged != plugged:
+                plugged = base_line.plugged
+                print(f"rover-companion sitl: base {'plugged back in' if plugged else 'unplugged'} at "
+                      f"{world.t_s:.2f} s simulated", file=sys.stderr, flush=True)
+            stop.wait(0.05)
     finally:
         stop.set()
         terminate(companion, 5.0)
         world_thread.join(timeout=5.0)
         if relay_thread is not None:
             relay_thread.join(timeout=5.0)
-        for fd in (gps_fd, compass_fd, base_fd):
+        for fd in (gps_fd, compass_fd):
             with contextlib.suppress(OSError):
                 os.close(fd)
+        base_line.close()
+        if truth is not None:
+            truth.close()
         if firmware is not None:
             firmware.close()
         for sig, handler in old.items():

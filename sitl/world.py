@@ -19,6 +19,7 @@ world waits for a companion that has not processed its time or read its bytes.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import math
 import os
@@ -40,6 +41,7 @@ from sitl.gps import GpsModelSpec, GpsReceiver, nmea_sentence
 from sitl.physics import RoverParams, RoverPhysics, RoverState
 
 __all__ = [
+    "PtyLine",
     "RealtimeStats",
     "World",
     "format_hdt",
@@ -273,6 +275,54 @@ def make_pty(link: str | os.PathLike[str] | None = None) -> tuple[int, str]:
     return master_fd, slave_path
 
 
+class PtyLine:
+    """A simulated serial device under a stable name that can be unplugged and plugged back in.
+
+    The companion opens ``link``, a symlink to a pty slave, as it opens /dev/ttyACM0 (or a udev
+    by-id name) on the rover. ``unplug`` removes the name and closes the master: the companion's
+    open port hangs up (its reads fail, as when a USB cable is pulled) and reopening finds no
+    device. ``plug`` makes a new pty under the same name. Both are requests, safe to make from a
+    signal handler or another thread; the world's thread carries them out (``apply``).
+    """
+
+    def __init__(self, link: str | os.PathLike[str]) -> None:
+        self.link = Path(link)
+        self.fd: int | None = None
+        self.slave_path: str | None = None
+        self._want_plugged = True
+        self.unplugs = 0
+        self.apply()
+
+    @property
+    def plugged(self) -> bool:
+        return self.fd is not None
+
+    def unplug(self) -> None:
+        self._want_plugged = False
+
+    def plug(self) -> None:
+        self._want_plugged = True
+
+    def apply(self) -> bool:
+        """Carry out a pending unplug or plug; True when the descriptor changed."""
+        if self._want_plugged == self.plugged:
+            return False
+        if self._want_plugged:
+            self.fd, self.slave_path = make_pty(self.link)
+        else:
+            self.close()
+            self.unplugs += 1
+        return True
+
+    def close(self) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            self.link.unlink()
+        if self.fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self.fd)
+            self.fd = None
+
+
 class StopEvent(Protocol):
     def is_set(self) -> bool: ...
 
@@ -313,7 +363,7 @@ def run_world_realtime(
     world: World,
     gps_fd: int,
     compass_fd: int | None,
-    base_fd: int,
+    base_fd: int | PtyLine,
     speedup: float = 1.0,
     stop_event: StopEvent | None = None,
     *,
@@ -321,12 +371,16 @@ def run_world_realtime(
     max_sim_s: float | None = None,
     clock: Callable[[], float] = time.monotonic,
     shared_clock: SharedSimClock | None = None,
+    on_step: Callable[[World], None] | None = None,
 ) -> RealtimeStats:
     """Step ``world`` in real time (x ``speedup``) and pump its bytes through the descriptors.
 
     ``gps_fd`` gets the GPS's NMEA, ``compass_fd`` the compass's ``$HCHDT`` (None: discarded; the
     same fd as ``gps_fd`` mixes both on one line), ``base_fd`` carries the base's MAVLink both
-    ways. Runs until ``stop_event.is_set()`` or ``max_sim_s`` of simulated time; returns stats.
+    ways; a ``PtyLine`` there can be unplugged and plugged back while the world runs (unplugged,
+    the base hears nothing and what it sends is lost). Runs until ``stop_event.is_set()`` or
+    ``max_sim_s`` of simulated time; returns stats. ``on_step(world)`` is called after every step
+    (the truth file).
     The descriptors are set non-blocking and are not closed. With ``shared_clock`` the world
     publishes its time and the bytes written per line after every step (the companion's clock)
     and waits while it is more than ``MAX_WORLD_LEAD_S`` ahead of the time the companion has
@@ -339,7 +393,9 @@ def run_world_realtime(
     if stop_event is None and max_sim_s is None:
         raise ValueError("give stop_event or max_sim_s, or the run never ends")
     now = clock
-    for fd in (gps_fd, compass_fd, base_fd):
+    base_line = base_fd if isinstance(base_fd, PtyLine) else None
+    line_fd: int | None = base_line.fd if base_line is not None else base_fd  # type: ignore[assignment]
+    for fd in (gps_fd, compass_fd, line_fd):
         if fd is not None:
             os.set_blocking(fd, False)
     stats = RealtimeStats(
@@ -348,8 +404,9 @@ def run_world_realtime(
     outputs: list[tuple[str, int | None, Callable[[], bytes]]] = [
         ("gps", gps_fd, world.gps_bytes),
         ("compass", compass_fd, world.compass_bytes),
-        ("base", base_fd, world.base_bytes),
+        ("base", line_fd, world.base_bytes),
     ]
+    base_slot = len(outputs) - 1
     # The streams on each of the companion's serial lines (LINES): the compass may share the GPS's.
     lines = [("gps", "compass") if compass_fd == gps_fd else ("gps",), () if compass_fd == gps_fd else ("compass",),
              ("base",)]
@@ -361,8 +418,10 @@ def run_world_realtime(
     end_sim_s = math.inf if max_sim_s is None else sim0 + max_sim_s
 
     def read_base() -> bool:
+        if line_fd is None:  # unplugged
+            return False
         try:
-            data = os.read(base_fd, 4096)
+            data = os.read(line_fd, 4096)
         except (BlockingIOError, InterruptedError):
             return True
         except OSError as exc:
@@ -378,15 +437,22 @@ def run_world_realtime(
         target_sim_s = min(sim0 + (now() - wall0) * speedup, end_sim_s)
         n = 0
         waiting = False
+        if base_line is not None and base_line.apply():
+            line_fd = base_line.fd
+            outputs[base_slot] = ("base", line_fd, world.base_bytes)
+            base_open = line_fd is not None
         while world.t_s + step_s <= target_sim_s + 1e-9 and n < MAX_CATCH_UP_STEPS:
             if shared_clock is not None and not shared_clock.world_may_step(world.t_s):
                 waiting = True  # the companion is behind (starved of CPU): do not run away from it
                 stats.companion_waits += 1
                 break
-            if not base_open:
-                base_open = read_base()
+            # Every step, not only between passes: a world catching up runs up to MAX_CATCH_UP_STEPS
+            # in one pass, and the companion's commands held back that long trip the base's watchdog.
+            base_open = read_base()
             world.step(step_s)
             n += 1
+            if on_step is not None:
+                on_step(world)
             for name, fd, take in outputs:
                 data = take()
                 if data and fd is not None:
@@ -404,7 +470,7 @@ def run_world_realtime(
         if waiting:
             wait_s = COMPANION_POLL_S
         if base_open:
-            readable, _, _ = select.select([base_fd], [], [], wait_s)
+            readable, _, _ = select.select([line_fd], [], [], wait_s)
             if readable:
                 base_open = read_base()
         elif wait_s > 0.0:

@@ -18,6 +18,11 @@ a millisecond or two. The companion's clock then passes base statuses it cannot 
 also waits while a byte it wrote more than ``MAX_WORLD_LEAD_S`` ago has not been read. Neither
 process can then starve the other of time or of data, and on an idle machine nothing changes.
 
+Waiting has a limit, because a companion can also die or hang, and the SITL must then show what
+the rover would do (its base's watchdog stops it): a companion whose time has stood still for
+``COMPANION_HANG_S`` of wall time is left behind until its time moves again, and one the world saw
+exit is detached by the world (``detach_companion``).
+
 Only the SITL uses this (``rover-companion run --sim-clock FILE``); on the rover the companion's
 clock is the monotonic clock.
 """
@@ -34,13 +39,17 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Protocol
 
-__all__ = ["LINES", "LINE_STALL_S", "MAX_WORLD_LEAD_S", "NOT_WATCHED", "SharedSimClock"]
+__all__ = ["COMPANION_HANG_S", "LINES", "LINE_STALL_S", "MAX_WORLD_LEAD_S", "NOT_WATCHED", "SharedSimClock"]
 
 MAX_WORLD_LEAD_S = 0.2  # below the 0.5 s base watchdog and status timeout, above a 50 ms control cycle
 LINES = ("gps", "compass", "base")  # the serial lines from the world to the companion, in slot order
 LINE_STALL_S = 1.0
 """Wall seconds the world waits for bytes the companion never reads (its port was reopened and lost
 them) before it counts them lost and goes on; the kernel delivers within milliseconds otherwise."""
+COMPANION_HANG_S = 2.5
+"""Wall seconds the world waits for a companion whose time stands still (stopped, hung, killed
+without a word) before it goes on without it, as the real world would: the base's watchdog then
+stops the rover. Longer than any pause of a live process on a busy machine, and than LINE_STALL_S."""
 NOT_WATCHED = -1  # a line's read count while the companion does not read it (the world does not wait for it)
 _FMT = "<dd3q3q"  # world time, companion time (s; NaN = not yet / no longer there), written, read
 _SIZE = struct.calcsize(_FMT)
@@ -90,6 +99,10 @@ class SharedSimClock:
         self._written: tuple[int, ...] = (0,) * len(LINES)
         self._never_read: list[int] | None = None
         self._stalled_since: float | None = None
+        self._waiting_since: float | None = None
+        self._hung_at_s: float | None = None  # the companion time that stood still COMPANION_HANG_S
+        self.hangs = 0
+        """Times the world stopped waiting for a companion that stood still (world side)."""
         self.lost_bytes = 0
         """Bytes the world stopped waiting for after ``LINE_STALL_S`` (world side)."""
 
@@ -128,16 +141,37 @@ class SharedSimClock:
 
     def world_may_step(self, world_t_s: float) -> bool:
         """False while the world is more than MAX_WORLD_LEAD_S ahead of an attached companion, or
-        a byte written more than MAX_WORLD_LEAD_S ago has not been read by it."""
+        a byte written more than MAX_WORLD_LEAD_S ago has not been read by it; True again once
+        the companion's time has stood still for COMPANION_HANG_S of wall time (it is hung or
+        dead: the world goes on without it until its time moves)."""
         companion = self.companion_time_s()
         if math.isnan(companion):
             self._never_read = None  # (re)attaching: counted afresh
             self._stalled_since = None
+            self._waiting_since = self._hung_at_s = None
             return True
+        if self._hung_at_s is not None:
+            if companion == self._hung_at_s:
+                return True
+            self._hung_at_s = None  # it moves again
+            self._never_read = None  # what it missed while hung is counted afresh
         if world_t_s - companion > MAX_WORLD_LEAD_S:
             self._stalled_since = None  # waiting for the companion's time, not for bytes
+            now = self._wall_clock()
+            if self._waiting_since is None:
+                self._waiting_since = now
+            elif now - self._waiting_since > COMPANION_HANG_S:
+                self._hung_at_s = companion
+                self._waiting_since = None
+                self.hangs += 1
+                return True
             return False
+        self._waiting_since = None
         return self._lines_read_up_to(world_t_s - MAX_WORLD_LEAD_S)
+
+    def detach_companion(self) -> None:
+        """World side: the companion process is gone (the world saw it exit); wait for it no more."""
+        struct.pack_into("<d", self._map, _COMPANION, math.nan)
 
     def _lines_read_up_to(self, t_s: float) -> bool:
         read = self.read_bytes()

@@ -22,6 +22,7 @@ import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from enum import Enum
 from typing import Any
 
 import serial
@@ -42,6 +43,7 @@ from companion.safety import BaseKillSource
 __all__ = [
     "BaseHeartbeat",
     "BaseLink",
+    "BasePortEvent",
     "BaseStatus",
     "LedPattern",
     "LinkHealth",
@@ -55,6 +57,14 @@ DEFAULT_SEND_RATE_HZ = 25.0
 DEFAULT_STATUS_TIMEOUT_S = 0.5
 HEARTBEAT_PERIOD_S = 1.0
 LED_REFRESH_PERIOD_S = 1.0
+
+
+class BasePortEvent(Enum):
+    """What happened to the base's serial port itself (below the link's BASE_STATUS timeout)."""
+
+    ABSENT = "absent"  # not there when the companion started: it is retried, the companion runs
+    LOST = "lost"  # the open port failed (USB cable pulled, device gone): reopened when it returns
+    OPENED = "opened"  # the device is there (again, or at last) and open
 
 
 class LedPattern:

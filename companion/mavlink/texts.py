@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.commander import ArmTrigger, FailsafeKind, FlightMode, Guard
 from companion.io.storage import WriteFailed
+from companion.mavlink.base import BasePortEvent
 from companion.mavlink.signing import SetupOutcome, SetupResult, SigningCounts
 from companion.nav.fence import FenceBreach
 from companion.refusals import (
@@ -49,8 +50,8 @@ from companion.vehicle import (
     VehicleEvent,
 )
 
-__all__ = ["event_text", "failsafe_text", "kill_text", "prearm_text", "refusal_text", "setup_signing_text",
-           "signing_counts_text", "signing_not_saved_text"]
+__all__ = ["base_port_text", "event_text", "failsafe_text", "kill_text", "prearm_text", "refusal_text",
+           "setup_signing_text", "signing_counts_text", "signing_not_saved_text"]
 
 _KILL_REQUEST_WORDS = {KillRequest.EMERGENCY_STOP: "Emergency stop",
                        KillRequest.FLIGHT_TERMINATION: "Flight termination"}
@@ -113,8 +114,22 @@ def failsafe_text(event: FailsafeTriggered) -> tuple[int, str]:
     return mavlink.MAV_SEVERITY_CRITICAL, f"{words}: {_RESPONSE_WORDS[event.mode]}"
 
 
+_BASE_PORT_TEXTS = {
+    BasePortEvent.ABSENT: (mavlink.MAV_SEVERITY_CRITICAL, "Base port not found: motors off, retrying"),
+    BasePortEvent.LOST: (mavlink.MAV_SEVERITY_CRITICAL, "Base port lost: reopening when it returns"),
+    BasePortEvent.OPENED: (mavlink.MAV_SEVERITY_NOTICE, "Base port open"),
+}
+
+
+def base_port_text(event: BasePortEvent) -> tuple[int, str]:
+    """The STATUSTEXT (severity, text) for what happened to the base's serial port."""
+    return _BASE_PORT_TEXTS[event]
+
+
 def event_text(event: VehicleEvent) -> tuple[int, str] | None:
     """The STATUSTEXT (severity, text) an event is said as, or None when it is not said."""
+    if isinstance(event, BaseLinkUp) and event.restored:
+        return mavlink.MAV_SEVERITY_NOTICE, "Base link restored"
     fixed = _FIXED_TEXTS.get(type(event))
     if fixed is not None:
         return fixed
