@@ -113,6 +113,25 @@ def test_signing_timestamp_never_goes_back_across_a_restart(tmp_path: Path) -> N
         assert restarted.timestamp > max(sent)
 
 
+def test_streams_survive_a_restart(tmp_path: Path) -> None:
+    """A ground station's stream is kept in signing.json: after a restart its next packet is taken
+    although its timestamp is minutes behind the rover's (pymavlink counts one per packet from when
+    the key was set up; a new stream so far behind would be refused), and a packet recorded before
+    the restart is refused."""
+    signing = _signing(tmp_path)
+    owner = _encoder(KEY, timestamp_of(WALL_S))
+    first, second, third = (_arm(owner) for _ in range(3))
+    assert signing.admit(first, mavlink.MAVLINK_MSG_ID_COMMAND_LONG, secure=False) is Admission.SIGNED
+    assert signing.admit(second, mavlink.MAVLINK_MSG_ID_COMMAND_LONG, secure=False) is Admission.SIGNED
+    signing.close()  # SIGTERM; a kill -9 keeps what the last save had (a new stream is saved at once)
+
+    later = _signing(tmp_path, wall_s=WALL_S + 600)  # ten minutes on
+    assert later.admit(second, mavlink.MAVLINK_MSG_ID_COMMAND_LONG, secure=False) is Admission.REPLAY
+    assert later.admit(third, mavlink.MAVLINK_MSG_ID_COMMAND_LONG, secure=False) is Admission.SIGNED
+    unseen = _arm(_encoder(KEY, timestamp_of(WALL_S), sysid=200))  # as old, a stream never seen
+    assert later.admit(unseen, mavlink.MAVLINK_MSG_ID_COMMAND_LONG, secure=False) is Admission.REPLAY
+
+
 def test_a_forged_future_timestamp_does_not_lock_the_owner_out(tmp_path: Path) -> None:
     """A frame with the owner's stream and a far-future timestamp but a wrong signature is refused
     and leaves no trace; pymavlink's own check records the timestamp first and would then refuse

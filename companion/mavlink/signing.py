@@ -201,7 +201,6 @@ class Signing:
         self._state = state_dir
         self.outgoing = mavlink.MAVLinkSigning()  # the runtime's MAVLink object signs with this
         self.outgoing.link_id = 0
-        self._streams: dict[tuple[int, int, int], int] = {}  # (link id, sysid, compid) -> last timestamp
         self.counts = SigningCounts()
         self._reported = SigningCounts()
         self.pending = False  # something to report: counts changed, or signing.json refused a write
@@ -209,7 +208,8 @@ class Signing:
         self.state_problem: str | None = None  # a signing.json that did not load, for the start-up texts
         self.save_failed: WriteFailed | None = None  # signing.json refused a write: said once
         self._saving = True
-        self._promised = self._load_promise()
+        self._streams: dict[tuple[int, int, int], int]  # (link id, sysid, compid) -> its last timestamp
+        self._promised, self._streams = self._load_state()
         self.outgoing.timestamp = max(self._promised, timestamp_of(epoch_s))
         self._set_key(key)
 
@@ -235,25 +235,33 @@ class Signing:
         if on:
             self._keep_promise()
 
-    def _load_promise(self) -> int:
+    def _load_state(self) -> tuple[int, dict[tuple[int, int, int], int]]:
+        """signing.json: the promised timestamp and the streams' last timestamps (none: 0 and {})."""
         path = self._state.file(STATE_FILE)
         try:
-            value = json.loads(path.read_text(encoding="utf-8"))["timestamp"]
+            doc = json.loads(path.read_text(encoding="utf-8"))
+            value = doc["timestamp"]
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"timestamp {value!r}")
-            return value
+            streams = {}
+            for entry in doc.get("streams", [])[:MAX_STREAMS]:
+                if isinstance(entry, list) and len(entry) == 4 and all(isinstance(v, int) and v >= 0 for v in entry):
+                    streams[(entry[0], entry[1], entry[2])] = entry[3]
+            return value, streams
         except FileNotFoundError:
-            return 0
+            return 0, {}
         except (OSError, ValueError, KeyError, TypeError) as exc:
             self.state_problem = f"{STATE_FILE}: {exc.__class__.__name__}"
-            return 0
+            return 0, {}
 
-    def _keep_promise(self) -> None:
-        """Before the timestamp gets near what signing.json promised, promise more (written first)."""
-        if self.outgoing.timestamp + REFRESH_TICKS <= self._promised:
+    def _keep_promise(self, save_now: bool = False) -> None:
+        """Before the timestamp gets near what signing.json promised, promise more (written first);
+        ``save_now``: write it anyway (a new stream, the end of the run)."""
+        if self.outgoing.timestamp + REFRESH_TICKS <= self._promised and not save_now:
             return
-        promise = self.outgoing.timestamp + RESERVE_TICKS
-        failed = self._state.write_text(STATE_FILE, json.dumps({"timestamp": promise}) + "\n")
+        promise = max(self._promised, self.outgoing.timestamp + RESERVE_TICKS)
+        streams = [[*stream, last] for stream, last in self._streams.items()]
+        failed = self._state.write_text(STATE_FILE, json.dumps({"timestamp": promise, "streams": streams}) + "\n")
         if failed is None:
             self._promised = promise
             self._saving = True
@@ -319,8 +327,14 @@ class Signing:
         self._streams[stream] = stamp
         if stamp > self.outgoing.timestamp:  # our next timestamp is at least theirs (as the C library)
             self.outgoing.timestamp = stamp
-            self._keep_promise()
+        self._keep_promise(save_now=last is None)  # a new stream is kept at once: it survives a restart
         return Admission.SIGNED
+
+    def close(self) -> None:
+        """At the end of a run: the streams' last timestamps are kept, so none is taken twice after a
+        restart."""
+        if self.enabled:
+            self._keep_promise(save_now=True)
 
     # ----- SETUP_SIGNING ----------------------------------------------------------------------------
     def setup(self, msg: Any, secure: bool, link_name: str) -> SetupResult:
