@@ -177,7 +177,7 @@ class Runtime:
         the program (companion.io.storage)."""
         self.config = config
         self.clock: Clock = clock if clock is not None else MonotonicClock()
-        self.state_dir = state_dir if state_dir is not None else StateDir(config.state_dir)
+        self.state_dir = state_dir if state_dir is not None else StateDir(config.state_dir, epoch_s=self.clock.epoch_s)
         state = self.state_dir.path
         state_problem = self.state_dir.check()
         self.param_file = ParamFile(state / "params.json", storage=self.state_dir)
@@ -186,11 +186,11 @@ class Runtime:
         self.system_id = int(self.params["SYSID_THISMAV"])
         self.store = MissionStore(state, storage=self.state_dir)
         store_problems = self.store.load()
-        home = self.store.home
-        home_tuple = (home.lat_deg, home.lon_deg, home.alt_m) if home is not None and (home.lat_deg or home.lon_deg) \
-            else None
+        home = self.store.saved_home  # the vehicle's home before the restart, not the last upload's seq 0
+        home_tuple = (home.lat_deg, home.lon_deg, home.alt_m) if home is not None else None
         self.vehicle = Vehicle(self.params, follower_config_from(self.params), estimator_config_from(self.params),
                                mission=self.store.mission(), home=home_tuple)
+        self.vehicle.home_locked = home is not None and home.locked  # a DO_SET_HOME home stays where it was set
         self.protocol = MissionProtocol(self.store, system_id=self.system_id, component_id=COMPONENT_ID,
                                         timing=LINK_MISSION_TIMING)
         self.param_service = ParamService(self.params, sysid=self.system_id, compid=COMPONENT_ID,

@@ -40,9 +40,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.io.storage import CORRUPT_MARK, StateDir
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, MissionItem
-from companion.mission.store import MissionStore, format_store_file
+from companion.mission.store import MissionStore, SavedHome, format_store_file
 from companion.params import ParamFile, Params
 from tests.sitl_gcs import REPO, Gcs, free_udp_port
+from tests.test_persistence_faults import HOME as ROVER_STANDS
+from tests.test_persistence_faults import rover
 
 HOME_E7 = (384064500, -1107919200)  # MDRS, Utah
 SEED = 8
@@ -151,24 +153,30 @@ def test_saves_killed_at_random_moments_leave_whole_files_of_one_generation(tmp_
 # ----- level 2: the real program ------------------------------------------------------------------------
 @dataclass
 class Model:
-    """What the ground station knows: per kind (mission, fence, rally, params), the last state the
-    companion acknowledged and, while a request is in flight, the state it would make."""
+    """What the ground station knows: per kind (mission, fence, rally, params, home), the last state
+    the companion acknowledged and, while a request is in flight, the states it would make (a new
+    home changes two kinds, home and the mission's seq 0, in one file)."""
 
     confirmed: dict[str, Any] = field(default_factory=lambda: {"mission": (), "fence": (), "rally": (),
-                                                               "params": dict(PARAM_DEFAULTS)})
-    pending: tuple[str, Any] | None = None
+                                                               "params": dict(PARAM_DEFAULTS), "home": None})
+    pending: dict[str, Any] | None = None
 
-    def allowed(self, kind: str) -> list[Any]:
-        states = [self.confirmed[kind]]
-        if self.pending is not None and self.pending[0] == kind:
-            states.append(self.pending[1])
-        return states
+    def check(self, seen: dict[str, Any], when: str) -> None:
+        """Every kind is the acknowledged state, or the in-flight request's; never some kinds of
+        one and some of the other."""
+        pending = self.pending or {}
+        for kind, value in seen.items():
+            assert value == self.confirmed[kind] or value == pending.get(kind, self.confirmed[kind]), \
+                f"{when}: {kind} is neither the acknowledged state nor the one in flight: {value}"
+        if pending:
+            done = {kind: seen[kind] == new for kind, new in pending.items() if new != self.confirmed[kind]}
+            assert len(set(done.values())) <= 1, f"{when}: half of a request is on the disk: {done}"
 
     def settle(self, seen: dict[str, Any], outcomes: dict[str, int]) -> None:
         """Take what the restarted companion serves as the new truth; count what the in-flight request became."""
-        if self.pending is not None:
-            kind, new = self.pending
-            outcomes["new" if seen[kind] == new and new != self.confirmed[kind] else "old"] += 1
+        if self.pending:
+            done = any(seen[kind] == new != self.confirmed[kind] for kind, new in self.pending.items())
+            outcomes["new" if done else "old"] += 1
         self.confirmed.update(seen)
         self.pending = None
 
@@ -250,12 +258,9 @@ def home_position(gcs: Gcs) -> tuple[int, int] | None:
 
 
 def served_state(gcs: Gcs) -> dict[str, Any]:
-    """Everything the restarted companion serves, as the model holds it; its home is the mission's seq 0."""
-    seen = {"mission": download(gcs, MISSION), "fence": download(gcs, FENCE), "rally": download(gcs, RALLY),
-            "params": {name: read_param(gcs, name) for name in PARAM_CHOICES}}
-    home = home_position(gcs)
-    assert home == (seen["mission"][0][2:] if seen["mission"] else None), (home, seen["mission"][:1])
-    return seen
+    """Everything the restarted companion serves, as the model holds it."""
+    return {"mission": download(gcs, MISSION), "fence": download(gcs, FENCE), "rally": download(gcs, RALLY),
+            "params": {name: read_param(gcs, name) for name in PARAM_CHOICES}, "home": home_position(gcs)}
 
 
 def upload(gcs: Gcs, wire: Wire, mission_type: int, killed: threading.Event, timeout_s: float = 5.0) -> bool:
@@ -298,31 +303,33 @@ def operate(gcs: Gcs, model: Model, rng: random.Random, killed: threading.Event,
         g = gen[0]
         choice = rng.random()
         mission = model.confirmed["mission"]
-        home = mission[0][2:] if mission else HOME_E7
-        if choice < 0.35:  # a mission, its seq 0 the current home (as QGroundControl sends it)
-            kind, new = "mission", mission_wire(g, home, rng.randint(5, 80))
-            model.pending = (kind, new)
-            done = upload(gcs, new, MISSION, killed)
+        if choice < 0.35:
+            # Seq 0 as QGroundControl sends it: the vehicle's home, or a planned one (not the home)
+            home = model.confirmed["home"] or HOME_E7
+            seq0 = home if rng.random() < 0.5 else (HOME_E7[0] - 20 * g, HOME_E7[1] + 30 * g)
+            new = {"mission": mission_wire(g, seq0, rng.randint(5, 80))}
+            model.pending = new
+            done = upload(gcs, new["mission"], MISSION, killed)
         elif choice < 0.5:
-            kind, new = "fence", fence_wire(g)
-            model.pending = (kind, new)
-            done = upload(gcs, new, FENCE, killed)
+            new = {"fence": fence_wire(g)}
+            model.pending = new
+            done = upload(gcs, new["fence"], FENCE, killed)
         elif choice < 0.6:
-            kind, new = "rally", rally_wire(g)
-            model.pending = (kind, new)
-            done = upload(gcs, new, RALLY, killed)
+            new = {"rally": rally_wire(g)}
+            model.pending = new
+            done = upload(gcs, new["rally"], RALLY, killed)
         elif choice < 0.9:
             name = rng.choice(sorted(PARAM_CHOICES))
             value = rng.choice(PARAM_CHOICES[name])
-            kind, new = "params", {**model.confirmed["params"], name: value}
-            model.pending = (kind, new)
+            new = {"params": {**model.confirmed["params"], name: value}}
+            model.pending = new
             gcs.mav.param_set_send(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
             done = wait_for(gcs, lambda m, n=name, v=value: m.get_type() == "PARAM_VALUE" and m.param_id == n
                             and m.param_value == v, killed)
-        else:  # DO_SET_HOME: seq 0 of the stored mission (a mission of home only when there was none)
+        else:  # DO_SET_HOME: the home, and seq 0 of the stored mission (a mission of home only when there was none)
             lat, lon = HOME_E7[0] + 50 * g, HOME_E7[1] - 40 * g
-            kind, new = "mission", ((0, MAV_CMD_NAV_WAYPOINT, lat, lon), *mission[1:])
-            model.pending = (kind, new)
+            new = {"home": (lat, lon), "mission": ((0, MAV_CMD_NAV_WAYPOINT, lat, lon), *mission[1:])}
+            model.pending = new
             # COMMAND_INT: its x, y are e7 integers (COMMAND_LONG's float32 would round the position)
             gcs.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, 0, 0,
                                      lat, lon, 0.0)
@@ -330,7 +337,7 @@ def operate(gcs: Gcs, model: Model, rng: random.Random, killed: threading.Event,
                             and m.result == mavlink.MAV_RESULT_ACCEPTED, killed)
         if not done:
             return  # killed with the request in flight
-        model.confirmed[kind] = new
+        model.confirmed.update(new)
         model.pending = None
 
 
@@ -346,6 +353,7 @@ def test_kill_9_at_random_moments_leaves_the_old_state_or_the_new(tmp_path: Path
     gen = [0]
     kills = {"at start": 0, "mid-operations": 0}
     outcomes = {"old": 0, "new": 0}  # a request in flight at the kill: found undone, or done
+    homes_apart = 0  # restarts that found the home elsewhere than the uploaded seq 0 (and kept it)
     companion: Companion | None = None
     try:
         for cycle in range(10):
@@ -358,10 +366,9 @@ def test_kill_9_at_random_moments_leaves_the_old_state_or_the_new(tmp_path: Path
                 continue
             gcs.wait_type("HEARTBEAT", 30)
             seen = served_state(gcs)
-            for kind, value in seen.items():
-                assert value in model.allowed(kind), \
-                    f"cycle {cycle}: {kind} is neither the acknowledged state nor the one in flight: {value}"
+            model.check(seen, f"cycle {cycle}")
             model.settle(seen, outcomes)
+            homes_apart += bool(seen["home"] and seen["mission"] and seen["home"] != seen["mission"][0][2:])
             assert not [t for t in gcs.texts if "corrupt" in t or "kept" in t], gcs.texts
             assert not list(state.glob(f"*{CORRUPT_MARK}*")) and not list(state.glob(".*.tmp"))
             timer = threading.Timer(rng.uniform(0.05, 1.5), lambda c=companion, k=killed: (k.set(), c.kill()))
@@ -373,10 +380,9 @@ def test_kill_9_at_random_moments_leaves_the_old_state_or_the_new(tmp_path: Path
         companion = Companion(config)
         gcs.wait_type("HEARTBEAT", 30)
         seen = served_state(gcs)
-        for kind, value in seen.items():
-            assert value in model.allowed(kind), f"after the last kill: {kind} is {value}"
+        model.check(seen, "after the last kill")
         model.settle(seen, outcomes)
-        assert seen["mission"] and seen["fence"] and seen["rally"], "a kind was never stored: the test did not try it"
+        assert all(seen.values()), f"a kind was never stored, the test did not try it: {seen}"
         assert sum(outcomes.values()) >= kills["mid-operations"] // 2, "the kills seldom met a request in flight"
     except BaseException:
         if companion is not None:
@@ -386,7 +392,7 @@ def test_kill_9_at_random_moments_leaves_the_old_state_or_the_new(tmp_path: Path
         if companion is not None:
             companion.kill()
         gcs.close()
-    print(f"kills: {kills}, requests: {gen[0]}, in flight at a kill: {outcomes}")
+    print(f"kills: {kills}, requests: {gen[0]}, in flight at a kill: {outcomes}, home apart from seq 0: {homes_apart}")
 
 
 # ----- corrupt files at start -------------------------------------------------------------------------
@@ -516,3 +522,67 @@ def test_the_real_program_keeps_corrupt_files_aside_says_so_and_starts_with_the_
     finally:
         companion.kill()
         gcs.close()
+
+
+# ----- home: the vehicle's, with its lock, not the seq 0 of the last upload ------------------------------
+def test_the_vehicles_home_and_its_lock_survive_a_restart_whatever_seq_0_an_upload_brought(tmp_path: Path) -> None:
+    store = MissionStore(tmp_path)
+    assert store.set_home(38.4071, -110.7925, 1401.5, locked=True) is None
+    planned = as_items(mission_wire(3, (HOME_E7[0] + 99_999, HOME_E7[1]), 5))  # a stale planned home at seq 0
+    assert store.replace(MISSION, planned) is None
+    again = MissionStore(tmp_path)
+    assert again.load() == ()
+    assert again.saved_home == SavedHome(38.4071, -110.7925, 1401.5, locked=True)
+    assert again.items(MISSION) == planned  # downloads show what was uploaded, as before the restart
+    assert again.clear(MISSION) is None
+    cleared = MissionStore(tmp_path)
+    cleared.load()
+    assert cleared.saved_home == again.saved_home
+
+
+def test_home_of_a_file_without_the_key_is_its_seq_0_and_null_is_no_home(tmp_path: Path) -> None:
+    items = as_items(mission_wire(1, HOME_E7, 3))
+    doc = json.loads(format_store_file(MISSION, items))
+    assert doc["home"] is None
+    (tmp_path / "mission.json").write_text(json.dumps(doc))
+    store = MissionStore(tmp_path)
+    assert store.load() == () and store.saved_home is None
+    del doc["home"]  # as written before the key
+    (tmp_path / "mission.json").write_text(json.dumps(doc))
+    assert store.load() == () and store.saved_home == SavedHome(HOME_E7[0] / 1e7, HOME_E7[1] / 1e7, 0.0)
+
+
+@pytest.mark.parametrize("home", [{"lat_deg": 38.4}, {"lat_deg": 91.0, "lon_deg": 0.0, "alt_m": 0.0, "locked": False},
+                                  {"lat_deg": 38.4, "lon_deg": -110.7, "alt_m": 0.0, "locked": 1}, [38.4, -110.7]])
+def test_a_malformed_home_makes_the_mission_file_corrupt(tmp_path: Path, home: Any) -> None:
+    doc = json.loads(format_store_file(MISSION, as_items(mission_wire(1, HOME_E7, 3))))
+    doc["home"] = home
+    (tmp_path / "mission.json").write_text(json.dumps(doc))
+    store = MissionStore(tmp_path)
+    (problem,) = store.load()
+    assert "home" in problem and store.items(MISSION) == () and store.saved_home is None
+    assert list(tmp_path.glob(f"mission.json{CORRUPT_MARK}*"))
+
+
+@pytest.mark.parametrize("locked", [True, False])
+def test_a_restarted_runtime_keeps_a_ground_stations_home_through_the_next_arming(tmp_path: Path,
+                                                                                 locked: bool) -> None:
+    """DO_SET_HOME's home (locked) is where the restarted rover returns to, also after it is armed
+    elsewhere; a home that only came from arming (not locked) moves to the next arming place, as before."""
+    state = tmp_path / "state"
+    store = MissionStore(state)
+    set_e7 = (HOME_E7[0] + 9_000, HOME_E7[1] + 9_000)  # about 100 m from where the rover stands
+    assert store.set_home(set_e7[0] / 1e7, set_e7[1] / 1e7, 0.0, locked=locked) is None
+    assert store.replace(MISSION, as_items(mission_wire(2, (HOME_E7[0] - 50_000, HOME_E7[1]), 3))) is None
+    with rover(state) as r:
+        assert r.runtime.vehicle.home_locked is locked
+        assert home_position(r.gcs) == set_e7
+        r.gcs.wait_type("GPS_RAW_INT", 15, lambda m: m.fix_type >= 3)
+        r.gcs.wait_type("GLOBAL_POSITION_INT", 15, lambda m: m.lat != 0)
+        assert r.gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 2989) == mavlink.MAV_RESULT_ACCEPTED
+        after = home_position(r.gcs)
+    stands_e7 = (round(ROVER_STANDS[0] * 1e7), round(ROVER_STANDS[1] * 1e7))
+    if locked:
+        assert after == set_e7
+    else:
+        assert after is not None and abs(after[0] - stands_e7[0]) < 200 and abs(after[1] - stands_e7[1]) < 200

@@ -447,7 +447,7 @@ class GcsEndpoint:
             elif isinstance(ev, HomeChanged):
                 # Home is in force whether or not the disk takes it (a full SD card never stops
                 # the loop): a refused write is a value, said once per change.
-                failed = self.store.set_home(ev.lat_deg, ev.lon_deg, ev.alt_m)
+                failed = self.store.set_home(ev.lat_deg, ev.lon_deg, ev.alt_m, locked=self.vehicle.home_locked)
                 if failed is not None:
                     out += self._statustext(mavlink.MAV_SEVERITY_ERROR,
                                             f"Home set but not saved: {failed.reason.value}")

@@ -41,7 +41,15 @@ connects): never a crash, never a half-loaded list, and the other types load as 
 File format (version ``STORE_VERSION``): ``{"format": STORE_FORMAT, "version": 1,
 "mission_type": t, "items": [{"seq", "command", "frame", "params": [p1..p4], "lat_deg",
 "lon_deg", "alt_m", "autocontinue"}, ...]}``; a NaN param is written as null (JSON has no NaN).
-Floats are written exactly (shortest repr), so a reload gives equal items.
+Floats are written exactly (shortest repr), so a reload gives equal items. The mission's file
+also holds ``"home": {"lat_deg", "lon_deg", "alt_m", "locked"}`` (or null): the vehicle's home
+(``SavedHome``), which is not the uploaded seq 0. A ground station may upload a stale or planned
+seq 0 (the vehicle keeps its own home then, and says so); a restart must come back with the home
+the vehicle had, and with its lock (a DO_SET_HOME home is not moved by the next arming), not with
+the seq 0 of the last upload. Home and mission are in one file, written by one atomic write, so a
+crash never leaves a home of one state beside the items of another. ``"home": null``: the vehicle
+had none (a plan stored by ``sitl`` before the first fix); a file from before the key gives home
+from seq 0 when it is not 0, 0.
 
 ``current_seq`` (the mission item being flown, 1..N; 0 when there are no items) is kept in
 memory only: after a restart the mission begins again at item 1, as ArduPilot does with its
@@ -56,6 +64,7 @@ import logging
 import math
 import os
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -133,6 +142,17 @@ FILE_NAMES = {
     MAV_MISSION_TYPE_FENCE: "fence.json",
     MAV_MISSION_TYPE_RALLY: "rally.json",
 }
+
+
+@dataclass(frozen=True, slots=True)
+class SavedHome:
+    """The vehicle's home as it is kept across a restart: where, and whether a ground station fixed
+    it (DO_SET_HOME: arming no longer moves it)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float = 0.0
+    locked: bool = False
 
 
 def mission_type_name(mission_type: int) -> str:
@@ -329,15 +349,44 @@ def _item_to_json(item: MissionItem) -> dict[str, Any]:
     }
 
 
-def format_store_file(mission_type: int, items: tuple[MissionItem, ...]) -> str:
-    """The JSON text of one type's file."""
-    doc = {
+def format_store_file(mission_type: int, items: tuple[MissionItem, ...], home: SavedHome | None = None) -> str:
+    """The JSON text of one type's file (the mission's holds the vehicle's ``home`` too)."""
+    doc: dict[str, Any] = {
         "format": STORE_FORMAT,
         "version": STORE_VERSION,
         "mission_type": mission_type,
         "items": [_item_to_json(item) for item in items],
     }
+    if mission_type == MAV_MISSION_TYPE_MISSION:
+        doc["home"] = None if home is None else {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg,
+                                                 "alt_m": home.alt_m, "locked": home.locked}
     return json.dumps(doc, indent=1, allow_nan=False) + "\n"
+
+
+def parse_saved_home(text: str, source: str) -> SavedHome | None:
+    """The vehicle's home of a mission file's text (valid by ``parse_store_file`` first): its
+    ``home`` (null: none); in a file without the key, seq 0 when that is not 0, 0. MissionError if
+    malformed."""
+    doc = json.loads(text)
+    if "home" not in doc:  # a file from before the key: its seq 0 was the home
+        items = doc["items"]
+        if not items or not (items[0]["lat_deg"] or items[0]["lon_deg"]):
+            return None
+        return SavedHome(float(items[0]["lat_deg"]), float(items[0]["lon_deg"]), float(items[0]["alt_m"]))
+    raw = doc["home"]
+    if raw is None:  # the vehicle had no home
+        return None
+    try:
+        if not isinstance(raw, dict) or not isinstance(raw.get("locked"), bool):
+            raise ValueError("'home' must be an object with 'locked' true or false")
+        home = SavedHome(_number(raw, "lat_deg", "home"), _number(raw, "lon_deg", "home"),
+                         _number(raw, "alt_m", "home"), raw["locked"])
+    except ValueError as exc:
+        raise MissionError(source, str(exc)) from None
+    if not (math.isfinite(home.lat_deg) and abs(home.lat_deg) <= 90.0 and math.isfinite(home.lon_deg)
+            and abs(home.lon_deg) <= 180.0 and math.isfinite(home.alt_m)):
+        raise MissionError(source, f"home {home.lat_deg}, {home.lon_deg} is not a position")
+    return home
 
 
 def _number(raw: dict[str, Any], key: str, where: str) -> float:
@@ -443,6 +492,7 @@ class MissionStore:
                 limits[mission_type] = limit
         self._max_items = limits
         self._items: dict[int, tuple[MissionItem, ...]] = {t: () for t in MISSION_TYPES}
+        self._saved_home: SavedHome | None = None
         self._current_seq = 0
         self._load_errors: list[str] = []
 
@@ -477,6 +527,12 @@ class MissionStore:
     def home(self) -> MissionItem | None:
         mission = self._items[MAV_MISSION_TYPE_MISSION]
         return mission[0] if mission else None
+
+    @property
+    def saved_home(self) -> SavedHome | None:
+        """The vehicle's home as the last ``set_home`` gave it (or as loaded), whatever seq 0 an
+        upload brought since: what a restarted vehicle takes as its home. None: never set."""
+        return self._saved_home
 
     @property
     def item_count(self) -> int:
@@ -535,13 +591,14 @@ class MissionStore:
         keep = (self.home,) if mission_type == MAV_MISSION_TYPE_MISSION and self.home is not None else ()
         return self.replace(mission_type, keep, source="clear")
 
-    def set_home(self, lat_deg: float, lon_deg: float, alt_m: float) -> WriteFailed | None:
+    def set_home(self, lat_deg: float, lon_deg: float, alt_m: float, *, locked: bool = False) -> WriteFailed | None:
         """Make seq 0 of the mission this position (a NAV_WAYPOINT in frame GLOBAL), keeping the items.
 
         The vehicle calls this when its home is set, so that a download shows the real home at
         seq 0, as ArduPilot does. MissionError if the position is invalid (nothing changes). A
         home the disk refuses is kept all the same (the vehicle drives by it) and the failure is
-        returned; the file is brought up to date by the next save that succeeds.
+        returned; the file is brought up to date by the next save that succeeds. ``locked``: a
+        ground station set it (DO_SET_HOME); kept with it (``saved_home``).
         """
         home = MissionItem(
             seq=0,
@@ -553,8 +610,10 @@ class MissionStore:
         )
         rest = self._items[MAV_MISSION_TYPE_MISSION][1:]
         new_items = self._checked(MAV_MISSION_TYPE_MISSION, (home, *rest), "home")
-        failed = self._save(MAV_MISSION_TYPE_MISSION, new_items)
+        saved = SavedHome(lat_deg, lon_deg, alt_m, locked)
+        failed = self._save(MAV_MISSION_TYPE_MISSION, new_items, saved)
         self._keep(MAV_MISSION_TYPE_MISSION, new_items)
+        self._saved_home = saved
         if failed is not None:
             self._unsaved.add(MAV_MISSION_TYPE_MISSION)
         return failed
@@ -586,10 +645,13 @@ class MissionStore:
         _check_type(mission_type)
         return None if self._state_dir is None else self._state_dir / FILE_NAMES[mission_type]
 
-    def _save(self, mission_type: int, items: tuple[MissionItem, ...]) -> WriteFailed | None:
+    def _save(self, mission_type: int, items: tuple[MissionItem, ...],
+              home: SavedHome | None = None) -> WriteFailed | None:
+        """Write one type's file; the mission's with ``home`` (by default the home in force)."""
         if self._storage is None:
             return None
-        failed = self._storage.write_text(FILE_NAMES[mission_type], format_store_file(mission_type, items))
+        home = home if home is not None else self._saved_home
+        failed = self._storage.write_text(FILE_NAMES[mission_type], format_store_file(mission_type, items, home))
         if failed is None:
             self._unsaved.discard(mission_type)
         return failed
@@ -603,6 +665,7 @@ class MissionStore:
         """
         self._load_errors = []
         self._unsaved.clear()
+        self._saved_home = None
         for mission_type in MISSION_TYPES:
             self._items[mission_type] = self._load_one(mission_type)
         self._current_seq = 1 if self.item_count else 0
@@ -623,7 +686,9 @@ class MissionStore:
             problem = f"{source}: cannot be read ({data.reason.value})"
         else:
             try:
-                items = parse_store_file(data.decode("utf-8"), mission_type, source)
+                text = data.decode("utf-8")
+                items = parse_store_file(text, mission_type, source)
+                home = parse_saved_home(text, source) if mission_type == MAV_MISSION_TYPE_MISSION else None
             except UnicodeDecodeError as exc:
                 problem = f"{source}: not a text file (byte {exc.start} is not UTF-8)"
             except MissionError as exc:
@@ -631,6 +696,8 @@ class MissionStore:
             else:
                 limit = self._max_items[mission_type]
                 if len(items) <= limit:
+                    if mission_type == MAV_MISSION_TYPE_MISSION:
+                        self._saved_home = home
                     return items
                 problem = f"{source}: {len(items)} items is more than the {limit} allowed"
         kept = self._set_aside(path)
