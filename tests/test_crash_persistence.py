@@ -48,6 +48,9 @@ from tests.test_persistence_faults import rover
 
 HOME_E7 = (384064500, -1107919200)  # MDRS, Utah
 SEED = 8
+# How many kills: the suite's defaults; a longer run (docs/safety.md, Nothing lost) sets them larger.
+SAVE_KILLS = int(os.environ.get("CRASH_TEST_SAVE_KILLS", "100"))
+PROCESS_KILLS = int(os.environ.get("CRASH_TEST_PROCESS_KILLS", "10"))
 PARAM_CHOICES: dict[str, tuple[float, ...]] = {  # float32-exact values, so PARAM_VALUE echoes them exactly
     "WP_RADIUS": (1.0, 1.5, 2.5, 3.0, 4.25),
     "CRUISE_SPEED": (0.5, 1.0, 1.25, 2.0),
@@ -127,7 +130,7 @@ def _generation_on_disk(state: Path) -> tuple[int | None, int | None]:
 def test_saves_killed_at_random_moments_leave_whole_files_of_one_generation(tmp_path: Path) -> None:
     rng = random.Random(SEED)
     state = tmp_path / "state"
-    kills, interrupted, gen = 100, 0, 0
+    kills, interrupted, gen = SAVE_KILLS, 0, 0
     for _ in range(kills):
         pid = os.fork()
         if pid == 0:  # the child saves until it is killed; it never returns into pytest
@@ -356,7 +359,7 @@ def test_kill_9_at_random_moments_leaves_the_old_state_or_the_new(tmp_path: Path
     homes_apart = 0  # restarts that found the home elsewhere than the uploaded seq 0 (and kept it)
     companion: Companion | None = None
     try:
-        for cycle in range(10):
+        for cycle in range(PROCESS_KILLS):
             companion = Companion(config)
             killed = threading.Event()
             if cycle % 4 == 3:  # now and then while it starts: loading, the write probe, the first packets
