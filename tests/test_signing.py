@@ -478,3 +478,41 @@ def test_sitl_signing_key_and_secure_gcs(tmp_path: Path) -> None:
     finally:
         owner.close()
         laptop.close()
+
+
+@pytest.mark.sitl
+def test_mavproxy_signing_key_from_a_passphrase(tmp_path: Path) -> None:
+    """MAVProxy, the real program, on a signing rover: its commands are dropped until ``signing key
+    PASSPHRASE`` (its key is the SHA-256 of the passphrase, docs/ground-stations.md), then it arms."""
+    pytest.importorskip("MAVProxy")
+    from tests.sitl_gcs import Gcs as SitlGcs
+    from tests.sitl_gcs import free_udp_port, sitl_process
+    from tests.test_sitl_mavproxy import MavProxy
+
+    passphrase = "rover-passphrase"
+    key = hashlib.sha256(passphrase.encode()).digest()
+    key_path = tmp_path / "rover.key"
+    key_path.write_text(key.hex() + "\n", encoding="ascii")
+    port, mavproxy_port = free_udp_port(), free_udp_port()
+    observer = SitlGcs(port)
+    observer.conn.setup_signing(key, sign_outgoing=True)
+    extra = ["--signing-key", str(key_path), "--gcs", f"udpout:127.0.0.1:{mavproxy_port}"]
+    try:
+        with sitl_process(tmp_path / "state", port, extra=extra):
+            observer.wait_ready()
+            mavproxy = MavProxy(mavproxy_port, tmp_path / "mavproxy", observer)
+            try:
+                mavproxy.expect(r"online system 1", 30.0)
+                mavproxy.send("module load signing")
+                mavproxy.expect(r"Loaded module signing")
+                mavproxy.send("arm throttle")
+                mavproxy.idle(2.0)
+                assert not observer.wait_type("HEARTBEAT", 5.0).base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+                mavproxy.send(f"signing key {passphrase}")
+                mavproxy.expect(r"Setup signing key")
+                mavproxy.send("arm throttle")
+                observer.wait_type("HEARTBEAT", 10.0, lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            finally:
+                mavproxy.close()
+    finally:
+        observer.close()
