@@ -63,6 +63,7 @@ class ModeReason(enum.Enum):
     BASE_LINK_LOST = "base_link_lost"
     GCS_LOST = "gcs_lost"
     FENCE_BREACH = "fence_breach"
+    BATTERY_FAILSAFE = "battery_failsafe"  # BATT_FS_LOW_ACT or BATT_FS_CRT_ACT (ArduPilot's BATTERY_FAILSAFE)
 
 
 class ModeTrigger(enum.Enum):
@@ -84,6 +85,8 @@ class ModeTrigger(enum.Enum):
     GCS_LOST_RTL = "gcs_lost_rtl"
     FENCE_BREACH_HOLD = "fence_breach_hold"
     FENCE_BREACH_RTL = "fence_breach_rtl"
+    BATTERY_HOLD = "battery_hold"
+    BATTERY_RTL = "battery_rtl"
 
 
 TRIGGER_REASONS: Mapping[ModeTrigger, ModeReason] = {
@@ -103,6 +106,8 @@ TRIGGER_REASONS: Mapping[ModeTrigger, ModeReason] = {
     ModeTrigger.GCS_LOST_RTL: ModeReason.GCS_LOST,
     ModeTrigger.FENCE_BREACH_HOLD: ModeReason.FENCE_BREACH,
     ModeTrigger.FENCE_BREACH_RTL: ModeReason.FENCE_BREACH,
+    ModeTrigger.BATTERY_HOLD: ModeReason.BATTERY_FAILSAFE,
+    ModeTrigger.BATTERY_RTL: ModeReason.BATTERY_FAILSAFE,
 }
 
 _SELECT = {
@@ -125,9 +130,13 @@ def _rows() -> dict[FlightMode, dict[ModeTrigger, FlightMode]]:
                 row[trigger] = target
         row[ModeTrigger.MISSION_START] = _A  # in AUTO: the mission restarts, the mode is entered again
         row[ModeTrigger.GO_TO] = _G  # in GUIDED: a new target
-        row[ModeTrigger.GCS_LOST_RTL] = _R  # ArduPilot's FS_ACTION 1, from any mode
-        if mode != _H:
+        if mode not in (_H, _R):  # ArduPilot Rover takes no GCS failsafe action in HOLD or RTL
+            row[ModeTrigger.GCS_LOST_RTL] = _R  # FS_ACTION 1
             row[ModeTrigger.GCS_LOST_HOLD] = _H  # FS_ACTION 2, MANUAL included
+        if mode != _R:
+            row[ModeTrigger.BATTERY_RTL] = _R  # BATT_FS_*_ACT 1, from any mode (ArduPilot's)
+        if mode != _H:
+            row[ModeTrigger.BATTERY_HOLD] = _H  # BATT_FS_*_ACT 2, an RTL included
     table[_A][ModeTrigger.MISSION_COMPLETE] = _H
     table[_A][ModeTrigger.MISSION_CLEARED] = _H
     table[_R][ModeTrigger.HOME_REACHED] = _H
@@ -151,19 +160,22 @@ class Guard(enum.Enum):
     MISSION = "mission"  # a stored mission with at least one waypoint
     HOME = "home"  # a home position
     ARMED = "armed"  # MISSION_START needs the rover armed
+    LEGS_IN_FENCE = "legs_in_fence"  # armed with FENCE_ENABLE: no mission leg crosses the fence
 
 
 MODE_GUARDS: Mapping[ModeTrigger, tuple[Guard, ...]] = {
-    ModeTrigger.SELECT_AUTO: (Guard.POSITION, Guard.MISSION),
+    ModeTrigger.SELECT_AUTO: (Guard.POSITION, Guard.MISSION, Guard.LEGS_IN_FENCE),
     ModeTrigger.SELECT_RTL: (Guard.POSITION, Guard.HOME),
     ModeTrigger.SELECT_GUIDED: (Guard.POSITION,),
-    ModeTrigger.MISSION_START: (Guard.MISSION, Guard.ARMED),
+    ModeTrigger.MISSION_START: (Guard.MISSION, Guard.ARMED, Guard.LEGS_IN_FENCE),
     ModeTrigger.GO_TO: (Guard.POSITION,),
     ModeTrigger.GCS_LOST_RTL: (Guard.POSITION, Guard.HOME),
     ModeTrigger.FENCE_BREACH_RTL: (Guard.HOME,),
+    ModeTrigger.BATTERY_RTL: (Guard.POSITION, Guard.HOME),
 }
 GUARD_RESULTS: Mapping[Guard, int] = {
     Guard.POSITION: TEMPORARILY_REJECTED, Guard.MISSION: DENIED, Guard.HOME: DENIED, Guard.ARMED: DENIED,
+    Guard.LEGS_IN_FENCE: DENIED,
 }
 
 
@@ -175,10 +187,11 @@ class Conditions:
     has_mission: bool
     has_home: bool
     armed: bool
+    legs_in_fence: bool = True  # False: armed, FENCE_ENABLE, and a leg of the mission crosses the fence
 
     def holds(self, guard: Guard) -> bool:
         return {Guard.POSITION: self.has_position, Guard.MISSION: self.has_mission, Guard.HOME: self.has_home,
-                Guard.ARMED: self.armed}[guard]
+                Guard.ARMED: self.armed, Guard.LEGS_IN_FENCE: self.legs_in_fence}[guard]
 
 
 @dataclass(frozen=True, slots=True)
@@ -220,10 +233,12 @@ class FailsafeKind(enum.Enum):
     BASE_LINK_LOST = "base_link_lost"  # BASE_STATUS stopped arriving
     GCS_LOST = "gcs_lost"  # no ground-station HEARTBEAT for FS_GCS_TIMEOUT (FS_GCS_ENABLE)
     FENCE_BREACH = "fence_breach"  # outside the fence (FENCE_ENABLE)
+    BATTERY_LOW = "battery_low"  # below BATT_LOW_VOLT for BATT_LOW_TIMER (BATT_FS_LOW_ACT)
+    BATTERY_CRITICAL = "battery_critical"  # below BATT_CRT_VOLT for BATT_LOW_TIMER (BATT_FS_CRT_ACT)
 
 
 class FailsafeAction(enum.IntEnum):
-    """FS_ACTION and FENCE_ACTION values (ArduPilot Rover's)."""
+    """FS_ACTION, FENCE_ACTION and BATT_FS_LOW_ACT / BATT_FS_CRT_ACT values (ArduPilot Rover's)."""
 
     REPORT = 0
     RTL = 1
@@ -237,6 +252,10 @@ FAILSAFE_RESPONSES: Mapping[tuple[FailsafeKind, FailsafeAction], ModeTrigger] = 
     (FailsafeKind.GCS_LOST, FailsafeAction.RTL): ModeTrigger.GCS_LOST_RTL,
     (FailsafeKind.FENCE_BREACH, FailsafeAction.HOLD): ModeTrigger.FENCE_BREACH_HOLD,
     (FailsafeKind.FENCE_BREACH, FailsafeAction.RTL): ModeTrigger.FENCE_BREACH_RTL,
+    (FailsafeKind.BATTERY_LOW, FailsafeAction.HOLD): ModeTrigger.BATTERY_HOLD,
+    (FailsafeKind.BATTERY_LOW, FailsafeAction.RTL): ModeTrigger.BATTERY_RTL,
+    (FailsafeKind.BATTERY_CRITICAL, FailsafeAction.HOLD): ModeTrigger.BATTERY_HOLD,
+    (FailsafeKind.BATTERY_CRITICAL, FailsafeAction.RTL): ModeTrigger.BATTERY_RTL,
 }
 """(kind, action) -> the mode trigger it fires; REPORT (and GPS or base loss: always HOLD) has none."""
 
@@ -263,7 +282,8 @@ def failsafe_mode_change(mode: FlightMode, kind: FailsafeKind, action: int,
 
 
 _RTL_FALLBACK = {ModeTrigger.GCS_LOST_RTL: ModeTrigger.GCS_LOST_HOLD,
-                 ModeTrigger.FENCE_BREACH_RTL: ModeTrigger.FENCE_BREACH_HOLD}
+                 ModeTrigger.FENCE_BREACH_RTL: ModeTrigger.FENCE_BREACH_HOLD,
+                 ModeTrigger.BATTERY_RTL: ModeTrigger.BATTERY_HOLD}
 
 
 class ArmState(enum.Enum):

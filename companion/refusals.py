@@ -10,8 +10,10 @@ import enum
 from dataclasses import dataclass
 
 from companion.commander import ACCEPTED, FlightMode, Guard
+from companion.nav.fence_legs import LegCrossing
 
-__all__ = ["BadPosition", "EstopEngaged", "GuardFailed", "MessageNotStreamed", "MissionStartRefused", "NoPosition",
+__all__ = ["BadPosition", "EstopEngaged", "GuardFailed", "MessageNotStreamed", "MissionCrossesFence",
+           "MissionStartRefused", "NoPosition",
            "NoSuchItem", "PrearmRefused", "Refusal", "Request", "Result", "SpeedImpossible", "TerminationNotCleared",
            "UnsupportedMode"]
 
@@ -52,6 +54,13 @@ class MissionStartRefused:
 
 
 @dataclass(frozen=True, slots=True)
+class MissionCrossesFence:
+    """Arming in AUTO, MISSION_START or AUTO while armed refused (FENCE_ENABLE): a leg breaks the fence."""
+
+    leg: LegCrossing
+
+
+@dataclass(frozen=True, slots=True)
 class NoSuchItem:
     seq: int
     count: int  # the mission's items
@@ -87,7 +96,8 @@ class TerminationNotCleared:
 
 
 Refusal = (EstopEngaged | PrearmRefused | UnsupportedMode | GuardFailed | MissionStartRefused | NoSuchItem
-           | BadPosition | NoPosition | SpeedImpossible | MessageNotStreamed | TerminationNotCleared)
+           | BadPosition | NoPosition | SpeedImpossible | MessageNotStreamed | TerminationNotCleared
+           | MissionCrossesFence)
 
 
 @dataclass(frozen=True, slots=True)

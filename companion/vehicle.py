@@ -21,6 +21,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from companion.battery import BatteryLevel, BatteryMonitor
 from companion.commander import (
     ACCEPTED,
     DENIED,
@@ -34,6 +35,7 @@ from companion.commander import (
     FailsafeAction,
     FailsafeKind,
     FlightMode,
+    Guard,
     ModeDecision,
     ModeReason,
     ModeTrigger,
@@ -46,6 +48,7 @@ from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.mission.runner import CurrentChanged, Cursor, ItemReached, MemoryCursor, MissionRunner
 from companion.nav.estimator import EstimatorConfig, Pose, PoseEstimator
 from companion.nav.fence import Fence, FenceBreach
+from companion.nav.fence_legs import LegCrossing, first_leg_crossing
 from companion.nav.follower import Follower, FollowerConfig, FollowerOutput
 from companion.nav.followers import FollowerKind, make_follower
 from companion.nav.geo import LocalFrame, haversine_m
@@ -54,6 +57,7 @@ from companion.refusals import (
     BadPosition,
     EstopEngaged,
     GuardFailed,
+    MissionCrossesFence,
     MissionStartRefused,
     NoPosition,
     NoSuchItem,
@@ -72,6 +76,7 @@ GPS_TIMEOUT_S = 2.0  # GPS healthy (pre-arm, SYS_STATUS): the latest fix valid a
 DEFAULT_FS_TIMEOUT_S = 1.5  # FS_TIMEOUT: no valid fix this long while driving is the GPS-lost failsafe
 BASE_TIMEOUT_S = 1.0
 MANUAL_TIMEOUT_S = 0.5  # teleoperation goes neutral when MANUAL_CONTROL stops arriving
+GCS_FS_CONTINUE_IN_AUTO = 2  # FS_GCS_ENABLE: the GCS failsafe is only reported while AUTO drives
 
 
 class PrearmProblem(enum.Enum):
@@ -84,6 +89,8 @@ class PrearmProblem(enum.Enum):
     ESTOP_ENGAGED = "estop_engaged"  # the base's hardware e-stop input
     NO_MISSION = "no_mission"  # AUTO with no mission that has a waypoint
     FENCE_BREACH = "fence_breach"  # outside the fence (the vehicle's fence_breach says where)
+    BATTERY_LOW = "battery_low"  # below BATT_LOW_VOLT now (companion.battery)
+    BATTERY_CRITICAL = "battery_critical"  # below BATT_CRT_VOLT now
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,6 +162,7 @@ class FailsafeTriggered:
     kind: FailsafeKind
     mode: FlightMode | None
     breach: FenceBreach | None = None  # for FENCE_BREACH: which zone
+    battery_v: float | None = None  # for BATTERY_LOW and BATTERY_CRITICAL: the voltage then
 
 
 @dataclass(frozen=True, slots=True)
@@ -245,6 +253,7 @@ class Vehicle:
         self._manual_s: float | None = None
         self._last_gcs_s: float | None = None
         self._gcs_failsafe = False
+        self.battery = BatteryMonitor(params)  # low and critical voltage from BASE_STATUS
         self.fence = Fence()
         self.rally_points: tuple[tuple[float, float], ...] = ()  # RTL goes to the nearest of these and home
         self._rtl_rally: int | None = None  # the rally point (from 1) the current RTL drives to; None: home
@@ -340,6 +349,7 @@ class Vehicle:
         legs_changed = dataclasses.replace(follower_config, xtrack_gains=self.follower_config.xtrack_gains) != \
             self.follower_config
         self.params = params
+        self.battery.params = params
         self.follower_config = follower_config
         if estimator_config != self.estimator_config:
             self.estimator_config = estimator_config
@@ -409,6 +419,10 @@ class Vehicle:
             problems.append(PrearmProblem.NO_MISSION)
         if self.fence_breach is not None:  # found by the last step's fence check
             problems.append(PrearmProblem.FENCE_BREACH)
+        battery = self.battery.below(self.base.battery_v)
+        if battery is not BatteryLevel.OK:
+            problems.append(PrearmProblem.BATTERY_CRITICAL if battery is BatteryLevel.CRITICAL
+                            else PrearmProblem.BATTERY_LOW)
         return problems
 
     def arm(self, now_s: float, force: bool = False) -> Result:
@@ -421,6 +435,11 @@ class Vehicle:
         if checks and problems:
             self._events.append(PrearmFailed(tuple(problems), self.fence_breach))
             return Result(DENIED, PrearmRefused())
+        if self.mode == FlightMode.AUTO and self.fence_enabled:
+            # FENCE_ENABLE is the operator's switch for this, not ARMING_CHECK: forced or not.
+            crossing = self.mission_crossing(self.current_seq, now_s)
+            if crossing is not None:
+                return Result(DENIED, MissionCrossesFence(crossing))
         self._arm_transition(ArmTrigger.ARM)
         if self.kill_request is not None or self.base.killed:
             # The latch rule (docs/safety.md): only an accepted arm clears the base's kill.
@@ -469,13 +488,24 @@ class Vehicle:
             mode = FlightMode(custom_mode)
         except ValueError:
             return Result(UNSUPPORTED, UnsupportedMode(custom_mode))
-        decision = self._fire(request_trigger(mode))
+        legs_from = self.current_seq if mode == FlightMode.AUTO else None
+        decision = self._fire(request_trigger(mode), self._conditions(legs_from))
         if decision.ok:
             return Result(ACCEPTED)
+        if decision.failed is Guard.LEGS_IN_FENCE:
+            crossing = self.mission_crossing(self.current_seq, now_s)
+            assert crossing is not None
+            return Result(decision.code, MissionCrossesFence(crossing))
         return Result(decision.code, GuardFailed(mode, decision.failed))
 
     def mission_start(self, now_s: float, first_seq: int = 0) -> Result:
-        decision = mode_change(self.mode, ModeTrigger.MISSION_START, self._conditions())
+        restart = self.runner.finished or self.mode != FlightMode.AUTO
+        legs_from = first_seq if first_seq > 0 else (1 if restart else self.current_seq)
+        decision = mode_change(self.mode, ModeTrigger.MISSION_START, self._conditions(legs_from))
+        if decision.failed is Guard.LEGS_IN_FENCE:
+            crossing = self.mission_crossing(legs_from, now_s)
+            assert crossing is not None
+            return Result(decision.code, MissionCrossesFence(crossing))
         if not decision.ok:
             return Result(decision.code, MissionStartRefused(decision.failed))
         self.runner.start(first_seq, restart=self.runner.finished or self.mode != FlightMode.AUTO)
@@ -594,22 +624,40 @@ class Vehicle:
         if new is not None:
             self.armed = new is ArmState.ARMED
 
-    def _conditions(self) -> Conditions:
+    def _conditions(self, legs_from: int | None = None) -> Conditions:
+        """The guards' inputs; ``legs_from``: the mission is to be driven from this seq (the fence-legs guard)."""
+        legs_in_fence = True
+        if legs_from is not None and self.armed and self.fence_enabled:
+            legs_in_fence = self.mission_crossing(legs_from, self._now_s) is None
         return Conditions(has_position=self.estimator is not None,
                           has_mission=self.mission is not None and bool(self._nav_items(self.mission)),
-                          has_home=self.home is not None, armed=self.armed)
+                          has_home=self.home is not None, armed=self.armed, legs_in_fence=legs_in_fence)
 
-    def _fire(self, trigger: ModeTrigger) -> ModeDecision:
+    def mission_crossing(self, from_seq: int, now_s: float) -> LegCrossing | None:
+        """The first leg of the mission driven from item ``from_seq`` that breaks the stored fence, or None.
+
+        The first leg starts where the rover is (home before a position is known), as AUTO drives it.
+        """
+        if self.mission is None:
+            return None
+        home = self.home[:2] if self.home is not None else (self.mission.home.lat_deg, self.mission.home.lon_deg)
+        here = self.position_ll(now_s)
+        items = [item for item in self.mission.items if item.seq >= from_seq]
+        return first_leg_crossing(self.fence, here if here is not None else home, None if here is not None else 0,
+                                  items, home)
+
+    def _fire(self, trigger: ModeTrigger, conditions: Conditions | None = None) -> ModeDecision:
         """Ask the commander's table; enter the mode it gives (the only place the mode changes)."""
-        decision = mode_change(self.mode, trigger, self._conditions())
+        decision = mode_change(self.mode, trigger, conditions if conditions is not None else self._conditions())
         if decision.mode is not None:
             self._enter(decision)
         return decision
 
-    def _failsafe(self, kind: FailsafeKind, action: int, breach: FenceBreach | None = None) -> None:
+    def _failsafe(self, kind: FailsafeKind, action: int, breach: FenceBreach | None = None,
+                  battery_v: float | None = None) -> None:
         """A failsafe fired: the event that says so, then the commander's response (maybe none)."""
         decision = failsafe_mode_change(self.mode, kind, action, self._conditions())
-        self._events.append(FailsafeTriggered(kind, decision.mode, breach))
+        self._events.append(FailsafeTriggered(kind, decision.mode, breach, battery_v))
         if decision.mode is not None:
             self._enter(decision)
 
@@ -717,13 +765,39 @@ class Vehicle:
     def _check_failsafes(self, now_s: float) -> None:
         if self.mode in DRIVING_MODES and self.armed and self._gps_lost(now_s):
             self._failsafe(FailsafeKind.GPS_LOST, FailsafeAction.HOLD)
-        fs_enabled = self.params.get("FS_GCS_ENABLE", 0.0) != 0.0
+        gcs_enable = int(self.params.get("FS_GCS_ENABLE", 0.0))
         timeout = self.params.get("FS_GCS_TIMEOUT", 5.0)
-        if (fs_enabled and self.armed and not self._gcs_failsafe and self._last_gcs_s is not None
+        if (gcs_enable and self.armed and not self._gcs_failsafe and self._last_gcs_s is not None
                 and now_s - self._last_gcs_s > timeout):
             self._gcs_failsafe = True
-            self._failsafe(FailsafeKind.GCS_LOST, int(self.params.get("FS_ACTION", 2.0)))
+            # FS_GCS_ENABLE 2 (ArduPilot's "Enabled Continue with Mission in Auto"): AUTO goes on, reported.
+            continuing = gcs_enable == GCS_FS_CONTINUE_IN_AUTO and self.mode == FlightMode.AUTO
+            action = FailsafeAction.REPORT if continuing else int(self.params.get("FS_ACTION", 2.0))
+            self._failsafe(FailsafeKind.GCS_LOST, action)
+        self._check_battery(now_s)
         self._check_fence(now_s)
+
+    def _check_battery(self, now_s: float) -> None:
+        """ArduPilot's battery failsafe (companion.battery): BATT_FS_LOW_ACT, then BATT_FS_CRT_ACT."""
+        reached = self.battery.update(self.base.battery_v, now_s, self.armed)
+        if reached is BatteryLevel.LOW:
+            self._failsafe(FailsafeKind.BATTERY_LOW, int(self.params.get("BATT_FS_LOW_ACT", 0.0)),
+                           battery_v=self.base.battery_v)
+        elif reached is BatteryLevel.CRITICAL:
+            self._failsafe(FailsafeKind.BATTERY_CRITICAL, int(self.params.get("BATT_FS_CRT_ACT", 0.0)),
+                           battery_v=self.base.battery_v)
+
+    @property
+    def active_failsafes(self) -> frozenset[FailsafeKind]:
+        """The failsafes in effect now (HEARTBEAT says MAV_STATE_CRITICAL while there is one, as ArduPilot)."""
+        active = set()
+        if self._gcs_failsafe:
+            active.add(FailsafeKind.GCS_LOST)
+        if self.battery.level is BatteryLevel.LOW:
+            active.add(FailsafeKind.BATTERY_LOW)
+        elif self.battery.level is BatteryLevel.CRITICAL:
+            active.add(FailsafeKind.BATTERY_CRITICAL)
+        return frozenset(active)
 
     def _check_fence(self, now_s: float) -> None:
         """ArduPilot Rover's fence: on a breach while armed, FENCE_ACTION (report, RTL or hold).

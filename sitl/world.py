@@ -147,6 +147,9 @@ class World:
         self.compass = compass if compass is not None else Compass(seed)
         self.base: SteppedBase = base if base is not None else BaseStandin()
         self.alt_m = alt_m
+        # What the base's ADC reads of the pack: a full 3S LiPo until a test or a run lowers it
+        # (set_battery_mv; the firmware under simavr reads it on its ADC pin through the divider).
+        self.battery_mv = BATTERY_MV
         self._t_us = 0  # integer microseconds: steps of 0.01 or 0.05 s add up exactly
         self.t_s = 0.0
         self.steps = 0
@@ -179,7 +182,7 @@ class World:
             self.last_compass_deg = heading_deg
             self._compass_out.put(format_hdt(heading_deg))
         left, right = base.outputs
-        base.set_measurements(BATTERY_MV, _current_ca(left), _current_ca(right))
+        base.set_measurements(self.battery_mv, _current_ca(left), _current_ca(right))
         data = base.tick(t_s)
         if data:
             self._base_out.put(data)
@@ -241,6 +244,10 @@ class World:
     def set_estop_input(self, active: bool) -> None:
         """Press (True) or release the base's hardware e-stop input."""
         self.base.set_estop_input(active, self.t_s)
+
+    def set_battery_mv(self, battery_mv: int) -> None:
+        """The pack's voltage from the next step on (a sagging or failing battery)."""
+        self.battery_mv = int(battery_mv)
 
 
 def _current_ca(duty: float) -> int:

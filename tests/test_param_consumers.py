@@ -247,12 +247,29 @@ def arm_outside_the_fence(values: Mapping[str, float]) -> int:
 
 def fence_moved_away_in_auto(values: Mapping[str, float]) -> list[FlightMode]:
     v = _vehicle(values)
-    v.set_fence(_square(10.0, 0.0))  # around the rover
+    v.set_fence(_square(30.0, 0.0))  # around the rover and the mission (AUTO refuses legs that leave the fence)
     t = _sensors(v, 0.0, 3.0, gcs=True)
     assert v.arm(t).code == ACCEPTED and v.set_mode(int(FlightMode.AUTO), t).code == ACCEPTED
     v.set_fence(_square(10.0, 40.0))  # now the rover is outside it
     modes: list[FlightMode] = []
     _sensors(v, t, 0.5, gcs=True, modes=modes)
+    return modes
+
+
+def battery_sags_in_auto(values: Mapping[str, float]) -> list[FlightMode]:
+    """Armed in AUTO, the base reports 9.8 V for 12 s (below BATT_LOW_VOLT 10.5 and BATT_CRT_VOLT 10.0, unless 0)."""
+    v, t = _auto({"BATT_LOW_VOLT": 10.5, "BATT_CRT_VOLT": 10.0, **values})
+    modes: list[FlightMode] = []
+    for k in range(240):
+        t += 0.05
+        v.on_compass(0.0, t)
+        if k % 4 == 0:
+            v.on_gps(HOME[0], HOME[1], 0.0, 0.0, True, t)
+        v.on_gcs_heartbeat(t)
+        v.on_base(BaseState(connected=True, battery_v=9.8), t)
+        v.step(t)
+        if not modes or modes[-1] != v.mode:
+            modes.append(v.mode)
     return modes
 
 
@@ -272,6 +289,8 @@ BEHAVIOUR = {
     "FENCE_ENABLE": (arm_outside_the_fence, {}, 1),
     "FENCE_ACTION": (fence_moved_away_in_auto, {"FENCE_ENABLE": 1}, 1),
     "NAV_FOLLOWER": (follower_driving_auto, {}, 1),
+    "BATT_FS_LOW_ACT": (battery_sags_in_auto, {"BATT_CRT_VOLT": 0.0}, 2),
+    "BATT_FS_CRT_ACT": (battery_sags_in_auto, {}, 2),
 }
 
 

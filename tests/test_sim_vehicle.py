@@ -43,18 +43,17 @@ def _sim(tmp_path: Path, plan: Path, *args: str) -> dict:
     return json.loads(out.read_text())
 
 
-def test_a_fence_that_cuts_the_course_holds_the_rover_at_the_boundary(tmp_path: Path) -> None:
+def test_a_fence_that_cuts_the_course_is_refused_before_the_rover_moves(tmp_path: Path) -> None:
+    """With FENCE_ENABLE the ground station's switch to AUTO is refused: the first leg (north 40 m) leaves
+    the fence 22 m out, and the STATUSTEXT names the leg (the fence failsafe while driving is tested in
+    tests/test_vehicle.py and tests/test_param_consumers.py)."""
     plan = _square_with_fence(tmp_path)
     assert len(load_plan_zones(plan).fence) == 4
-    report = _sim(tmp_path, plan, "--seed", str(CLEAR_SEED), "--param", "FENCE_ENABLE=1")
-    assert report["reached"] is False
-    assert report["end_reason"] == "fence" and report["mode_at_end"] == "HOLD"
+    report = _sim(tmp_path, plan, "--seed", str(CLEAR_SEED), "--param", "FENCE_ENABLE=1", "--max-time", "30")
+    assert report["reached"] is False and report["end_reason"] == "not_started"
     assert report["params"]["FENCE_ENABLE"] == 1.0
-    assert any("Fence breach" in text for text in report["gcs_texts"])
-    # It stopped near the north edge (22 m out on a 40 m leg), not at the far corner.
-    first = report["waypoints"][0]
-    assert first["arrival_error_m"] is None
-    assert 15.0 < report["distance_driven_m"] < 32.0
+    assert "Leg rover->1 leaves inclusion polygon 1" in report["gcs_texts"]
+    assert report["distance_driven_m"] < 0.5
 
 
 def test_the_same_fence_not_enforced_is_only_uploaded(tmp_path: Path) -> None:
@@ -64,11 +63,11 @@ def test_the_same_fence_not_enforced_is_only_uploaded(tmp_path: Path) -> None:
 
 
 def test_the_paper_follower_runs_through_the_same_vehicle(tmp_path: Path) -> None:
-    """NAV_FOLLOWER=1 is the paper's method: the fence stops it as it stops ours."""
+    """NAV_FOLLOWER=1 is the paper's method: the fence refuses its mission as it refuses ours."""
     report = _sim(tmp_path, _square_with_fence(tmp_path), "--seed", str(CLEAR_SEED), "--follower", "paper",
-                  "--param", "FENCE_ENABLE=1")
+                  "--param", "FENCE_ENABLE=1", "--max-time", "30")
     assert report["params"]["NAV_FOLLOWER"] == 1.0
-    assert report["end_reason"] == "fence" and report["mode_at_end"] == "HOLD"
+    assert report["end_reason"] == "not_started" and "Leg rover->1 leaves inclusion polygon 1" in report["gcs_texts"]
 
 
 def test_param_reaches_the_vehicle(tmp_path: Path) -> None:

@@ -15,7 +15,7 @@ from companion.vehicle import FlightMode
 
 # A rover ready to drive: healthy compass, GPS, base and battery, pre-arm checks pass, no fence.
 READY = VehicleSnapshot(now_s=12.5, boot_s=2.5, heading_deg=90.0, gps_ok=True, prearm_ok=True, base_connected=True,
-                        base_voltage_v=12.3)
+                        base_voltage_v=12.3, battery_healthy=True)
 S = mavlink  # short for the sensor bits below
 FIX = RawFix(lat_deg=52.1, lon_deg=4.3, alt_m=1.5, fix_quality=1, num_sats=9, hdop=0.9, speed_mps=1.25,
              course_deg=359.99, valid=True, t_s=12.0)
@@ -37,7 +37,8 @@ def test_our_sensor_bits_are_mavlinks() -> None:
      (ALWAYS & ~S.MAV_SYS_STATUS_SENSOR_3D_MAG) | S.MAV_SYS_STATUS_GEOFENCE),
     ("base killed", {"base_killed": True}, ALWAYS, ALWAYS,
      (ALWAYS & ~S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS) | S.MAV_SYS_STATUS_GEOFENCE),
-    ("base link down", {"base_connected": False, "prearm_ok": False, "base_voltage_v": math.nan}, ALWAYS, ALWAYS,
+    ("base link down", {"base_connected": False, "prearm_ok": False, "base_voltage_v": math.nan,
+                        "battery_healthy": False}, ALWAYS, ALWAYS,
      S.MAV_SYS_STATUS_SENSOR_3D_MAG | S.MAV_SYS_STATUS_SENSOR_GPS | S.MAV_SYS_STATUS_GEOFENCE),
     ("fence stored, off", {"fence_present": True}, ALWAYS | S.MAV_SYS_STATUS_GEOFENCE, ALWAYS,
      ALWAYS | S.MAV_SYS_STATUS_GEOFENCE),
@@ -47,6 +48,8 @@ def test_our_sensor_bits_are_mavlinks() -> None:
      ALWAYS | S.MAV_SYS_STATUS_GEOFENCE, ALWAYS | S.MAV_SYS_STATUS_GEOFENCE, ALWAYS & ~S.MAV_SYS_STATUS_PREARM_CHECK),
     ("prearm failing", {"prearm_ok": False}, ALWAYS, ALWAYS,
      (ALWAYS & ~S.MAV_SYS_STATUS_PREARM_CHECK) | S.MAV_SYS_STATUS_GEOFENCE),
+    ("battery low", {"battery_healthy": False, "base_voltage_v": 10.1, "prearm_ok": False}, ALWAYS, ALWAYS,
+     (ALWAYS & ~S.MAV_SYS_STATUS_SENSOR_BATTERY & ~S.MAV_SYS_STATUS_PREARM_CHECK) | S.MAV_SYS_STATUS_GEOFENCE),
 ])
 def test_sys_status_sensor_bits(case: str, changes: dict, present: int, enabled: int, health: int) -> None:
     msg = telemetry.sys_status(dataclasses.replace(READY, **changes))
@@ -57,6 +60,21 @@ def test_sys_status_sensor_bits(case: str, changes: dict, present: int, enabled:
 def test_sys_status_battery_voltage_is_millivolts_or_unknown() -> None:
     assert telemetry.sys_status(READY).voltage_battery == 12300
     assert telemetry.sys_status(dataclasses.replace(READY, base_voltage_v=math.nan)).voltage_battery == 65535
+
+
+def test_sys_status_battery_current_is_both_motors_and_remaining_unknown() -> None:
+    unknown = telemetry.sys_status(READY)
+    assert (unknown.current_battery, unknown.battery_remaining) == (-1, -1)
+    msg = telemetry.sys_status(dataclasses.replace(READY, base_currents_a=(2.5, -1.25)))  # one motor reversing
+    assert (msg.current_battery, msg.battery_remaining) == (375, -1)
+
+
+def test_heartbeat_is_critical_while_a_failsafe_is_in_effect() -> None:
+    armed = dataclasses.replace(READY, armed=True, active=True)
+    assert telemetry.heartbeat(armed).system_status == mavlink.MAV_STATE_ACTIVE
+    assert telemetry.heartbeat(dataclasses.replace(armed, failsafe_active=True)).system_status == \
+        mavlink.MAV_STATE_CRITICAL
+    assert telemetry.heartbeat(READY).system_status == mavlink.MAV_STATE_STANDBY
 
 
 GUIDED_AUTO = mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
@@ -159,6 +177,8 @@ def test_battery_status_from_the_base() -> None:
     assert (unknown.voltages[0], unknown.current_battery) == (65535, -1)
     msg = telemetry.battery_status(dataclasses.replace(READY, base_currents_a=(1.5, math.nan)))
     assert (msg.voltages[0], msg.current_battery) == (12300, 150)
+    reversing = telemetry.battery_status(dataclasses.replace(READY, base_currents_a=(1.5, -1.0)))
+    assert reversing.current_battery == 250  # a motor driven backwards draws from the battery too
 
 
 def test_home_position_only_once_home_is_set() -> None:

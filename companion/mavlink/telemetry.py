@@ -106,6 +106,8 @@ class VehicleSnapshot:
     motor_duty: tuple[float, float] = (0.0, 0.0)  # (left, right), -1..1
     base_voltage_v: float = math.nan
     base_currents_a: tuple[float, float] = (math.nan, math.nan)
+    battery_healthy: bool = False  # a voltage known, above BATT_LOW_VOLT, no battery failsafe (companion.battery)
+    failsafe_active: bool = False  # a failsafe in effect (GCS lost, battery low or critical): MAV_STATE_CRITICAL
 
     @classmethod
     def take(cls, vehicle: Vehicle, store: MissionStore, now_s: float, *, boot_s: float, last_fix: RawFix | None,
@@ -124,7 +126,8 @@ class VehicleSnapshot:
             mission_finished=vehicle.mission_finished,
             mission_has_items=vehicle.mission is not None and bool(vehicle.mission.items),
             mission_current_seq=store.current_seq, mission_item_count=store.item_count, last_fix=last_fix,
-            motor_duty=motor_duty, base_voltage_v=base_voltage_v, base_currents_a=base_currents_a)
+            motor_duty=motor_duty, base_voltage_v=base_voltage_v, base_currents_a=base_currents_a,
+            battery_healthy=vehicle.battery.healthy, failsafe_active=bool(vehicle.active_failsafes))
 
 
 def boot_ms(snap: VehicleSnapshot) -> int:
@@ -151,6 +154,8 @@ def heartbeat(snap: VehicleSnapshot) -> Any:
     if snap.mode == FlightMode.MANUAL:
         base_mode |= mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
     status = mavlink.MAV_STATE_ACTIVE if snap.active else mavlink.MAV_STATE_STANDBY
+    if snap.failsafe_active:  # as ArduPilot Rover; QGC still shows its emergency stop (it was ACTIVE)
+        status = mavlink.MAV_STATE_CRITICAL
     return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                              base_mode, int(snap.mode), status, 3)
 
@@ -171,12 +176,16 @@ def sys_status(snap: VehicleSnapshot) -> Any:
         health |= SENSOR_GPS
     if snap.base_connected and not snap.base_killed:
         health |= SENSOR_MOTOR_OUTPUTS
-    if math.isfinite(snap.base_voltage_v):
+    if snap.battery_healthy:
         health |= SENSOR_BATTERY
     if snap.prearm_ok:
         health |= SENSOR_PREARM_CHECK
     mv = int(snap.base_voltage_v * 1000) if math.isfinite(snap.base_voltage_v) else 65535
-    return mavlink.MAVLink_sys_status_message(present, enabled, health, 0, mv, -1, -1, 0, 0, 0, 0, 0, 0)
+    # The base measures each motor's current, not the pack's: their sum is the battery current less the
+    # electronics'. battery_remaining is -1: the base counts no charge and a voltage is no fuel gauge.
+    currents = [c for c in snap.base_currents_a if math.isfinite(c)]
+    current_ca = int(round(sum(abs(c) for c in currents) * 100)) if currents else -1
+    return mavlink.MAVLink_sys_status_message(present, enabled, health, 0, mv, current_ca, -1, 0, 0, 0, 0, 0, 0)
 
 
 def gps_raw_int(snap: VehicleSnapshot) -> Any:
@@ -256,7 +265,7 @@ def battery_status(snap: VehicleSnapshot) -> Any:
     if math.isfinite(snap.base_voltage_v):
         volts[0] = int(snap.base_voltage_v * 1000)
     currents = [c for c in snap.base_currents_a if math.isfinite(c)]
-    current_ca = int(sum(currents) * 100) if currents else -1
+    current_ca = int(round(sum(abs(c) for c in currents) * 100)) if currents else -1  # as SYS_STATUS's
     return mavlink.MAVLink_battery_status_message(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
                                                   32767, volts, current_ca, -1, -1, -1)
 

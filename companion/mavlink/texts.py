@@ -15,12 +15,14 @@ from companion.commander import ArmTrigger, FailsafeKind, FlightMode, Guard
 from companion.io.storage import WriteFailed
 from companion.mavlink.base import BasePortEvent
 from companion.mavlink.signing import SetupOutcome, SetupResult, SigningCounts
-from companion.nav.fence import FenceBreach
+from companion.nav.fence import BreachKind, FenceBreach
+from companion.nav.fence_legs import LegCrossing
 from companion.refusals import (
     BadPosition,
     EstopEngaged,
     GuardFailed,
     MessageNotStreamed,
+    MissionCrossesFence,
     MissionStartRefused,
     NoPosition,
     NoSuchItem,
@@ -50,7 +52,7 @@ from companion.vehicle import (
     VehicleEvent,
 )
 
-__all__ = ["base_port_text", "event_text", "failsafe_text", "kill_text", "prearm_text", "refusal_text",
+__all__ = ["base_port_text", "event_text", "failsafe_text", "kill_text", "leg_text", "prearm_text", "refusal_text",
            "setup_signing_text", "signing_counts_text", "signing_not_saved_text"]
 
 _KILL_REQUEST_WORDS = {KillRequest.EMERGENCY_STOP: "Emergency stop",
@@ -59,15 +61,20 @@ _KILL_SOURCE_WORDS = {BaseKillSource.NONE: "unknown source", BaseKillSource.COMM
                       BaseKillSource.ESTOP_INPUT: "hardware e-stop input"}
 
 _FAILSAFE_WORDS = {FailsafeKind.GPS_LOST: "GPS lost", FailsafeKind.BASE_LINK_LOST: "Base link lost",
-                   FailsafeKind.GCS_LOST: "Ground station lost", FailsafeKind.FENCE_BREACH: "Fence breach"}
+                   FailsafeKind.GCS_LOST: "Ground station lost", FailsafeKind.FENCE_BREACH: "Fence breach",
+                   FailsafeKind.BATTERY_LOW: "Battery low", FailsafeKind.BATTERY_CRITICAL: "Battery critical"}
 _RESPONSE_WORDS = {FlightMode.HOLD: "holding", FlightMode.RTL: "returning home"}
 _CLEARED_WORDS = {FailsafeKind.GCS_LOST: "Ground station link regained", FailsafeKind.GPS_LOST: "GPS regained",
-                  FailsafeKind.BASE_LINK_LOST: "Base link up", FailsafeKind.FENCE_BREACH: "Back inside the fence"}
+                  FailsafeKind.BASE_LINK_LOST: "Base link up", FailsafeKind.FENCE_BREACH: "Back inside the fence",
+                  FailsafeKind.BATTERY_LOW: "Battery no longer low",
+                  FailsafeKind.BATTERY_CRITICAL: "Battery no longer critical"}
 
 _PREARM_WORDS = {PrearmProblem.NO_GPS_FIX: "no GPS fix", PrearmProblem.POSITION_NOT_SETTLED: "position estimate not "
                  "settled", PrearmProblem.NO_COMPASS: "no compass", PrearmProblem.BASE_LINK_DOWN: "base link down",
                  PrearmProblem.ESTOP_ENGAGED: "hardware e-stop engaged",
-                 PrearmProblem.NO_MISSION: "no mission with a waypoint", PrearmProblem.FENCE_BREACH: "fence"}
+                 PrearmProblem.NO_MISSION: "no mission with a waypoint", PrearmProblem.FENCE_BREACH: "fence",
+                 PrearmProblem.BATTERY_LOW: "battery below BATT_LOW_VOLT",
+                 PrearmProblem.BATTERY_CRITICAL: "battery below BATT_CRT_VOLT"}
 
 
 def prearm_text(problems: tuple[PrearmProblem, ...], breach: FenceBreach | None = None) -> str:
@@ -105,6 +112,8 @@ def failsafe_text(event: FailsafeTriggered) -> tuple[int, str]:
     words = _FAILSAFE_WORDS[event.kind]
     if event.breach is not None:
         words += f": {event.breach}"
+    if event.battery_v is not None:
+        words += f" ({event.battery_v:.2f} V)"
     if event.kind is FailsafeKind.BASE_LINK_LOST:  # the base stops by itself: that is what matters
         return mavlink.MAV_SEVERITY_CRITICAL, f"{words}: motors stopped by the base watchdog"
     if event.mode is None:
@@ -160,6 +169,18 @@ _REQUEST_WORDS = {Request.GO_TO: "Go to", Request.SET_HOME: "Set home"}
 _NO_POSITION_WORDS = {Request.GO_TO: "no GPS position yet", Request.SET_HOME: "no position yet"}
 
 
+_LEG_WORDS = {BreachKind.INSIDE_EXCLUSION_POLYGON: "crosses exclusion polygon",
+              BreachKind.INSIDE_EXCLUSION_CIRCLE: "crosses exclusion circle",
+              BreachKind.OUTSIDE_INCLUSION_POLYGON: "leaves inclusion polygon",
+              BreachKind.OUTSIDE_INCLUSION_CIRCLE: "leaves inclusion circle"}
+
+
+def leg_text(leg: LegCrossing) -> str:
+    """"Leg 3->4 crosses exclusion polygon 1"; a first leg from where the rover stands is "rover->1"."""
+    start = "rover" if leg.from_seq is None else str(leg.from_seq)
+    return f"Leg {start}->{leg.to_seq} {_LEG_WORDS[leg.breach.kind]} {leg.breach.zone}"
+
+
 def refusal_text(refusal: Refusal | None) -> str | None:
     """The WARNING a refused request is answered with, or None: no reason, or one already said (PreArm)."""
     if refusal is None or isinstance(refusal, PrearmRefused):
@@ -182,6 +203,8 @@ def refusal_text(refusal: Refusal | None) -> str | None:
         return f"Change speed: {refusal.speed_mps} m/s is not possible"
     if isinstance(refusal, MessageNotStreamed):
         return f"Message {refusal.msg_id} is not streamed by this vehicle"
+    if isinstance(refusal, MissionCrossesFence):
+        return leg_text(refusal.leg)
     return "Flight termination is cleared by arming, not by param1=0"  # TerminationNotCleared
 
 def signing_counts_text(counts: SigningCounts) -> tuple[int, str]:
