@@ -319,6 +319,7 @@ class Runtime:
         self.base_link.neutral()
         self.base_transport.write(self.base_link.send_now(self.clock.now_s()))
         self.clock.detach()  # in the SITL: the world no longer waits for us
+        self.signing.close()  # the streams' last timestamps, for the next run
         for t in self.transports:
             if sel is not None:
                 with contextlib.suppress(KeyError, ValueError):
