@@ -4,7 +4,8 @@
 ``ManualClock``, the SITL ``World`` with the base stand-in or the firmware under simavr) and drives it
 50 ms at a time. The scripted ground station (``sitl.lockstep_gcs.LockstepGcs``: heartbeats, fence and
 mission upload, arm, AUTO) starts the mission as an operator does; ``command`` sends more COMMAND_LONGs
-as pymavlink packs them, and every HEARTBEAT, SYS_STATUS and STATUSTEXT the vehicle sends is kept.
+as pymavlink packs them, and every HEARTBEAT, SYS_STATUS, BATTERY_STATUS, STATUSTEXT and COMMAND_ACK the
+vehicle sends is kept.
 Nothing waits for the wall clock: a run is as fast as the CPU, and the same every time.
 """
 
@@ -69,6 +70,7 @@ class Rig:
         self._out: list[bytes] = []
         self.heartbeats: list[tuple[float, Any]] = []
         self.sys_status: list[tuple[float, Any]] = []
+        self.battery_status: list[tuple[float, Any]] = []
         self.texts: list[tuple[float, str]] = []
         self.acks: list[Ack] = []
         self.streams_requested = False
@@ -141,6 +143,8 @@ class Rig:
                 self.heartbeats.append((t, msg))
             elif kind == "SYS_STATUS":
                 self.sys_status.append((t, msg))
+            elif kind == "BATTERY_STATUS":
+                self.battery_status.append((t, msg))
             elif kind == "STATUSTEXT":
                 self.texts.append((t, msg.text))
             elif kind == "COMMAND_ACK":

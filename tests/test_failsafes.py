@@ -79,6 +79,7 @@ def test_battery_low_returns_home_and_critical_holds_with_the_stand_in() -> None
         assert status.onboard_control_sensors_health & BATTERY_BIT and status.voltage_battery == 12600
         assert status.current_battery > 0  # the motors draw while driving
         assert rig.last_heartbeat().system_status == mavlink.MAV_STATE_ACTIVE
+        assert rig.battery_status[-1][1].charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_OK
 
         sag_s = rig.t_s
         rig.world.set_battery_mv(10300)  # below BATT_LOW_VOLT, above BATT_CRT_VOLT
@@ -92,6 +93,7 @@ def test_battery_low_returns_home_and_critical_holds_with_the_stand_in() -> None
         assert rig.said("Battery low (10.30 V): returning home")
         rig.run_for(1.0)
         assert rig.last_heartbeat().system_status == mavlink.MAV_STATE_CRITICAL
+        assert rig.battery_status[-1][1].charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_LOW
         assert rig.last_heartbeat().base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
         crit_s = rig.t_s
@@ -100,6 +102,7 @@ def test_battery_low_returns_home_and_critical_holds_with_the_stand_in() -> None
         assert 10.0 < hold_s - crit_s < 10.5
         assert rig.said("Battery critical (9.80 V): holding")
         rig.run_for(3.0)
+        assert rig.battery_status[-1][1].charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL
         assert rig.world.speed_mps < 0.05 and rig.world.outputs == (0.0, 0.0)
 
         rig.world.set_battery_mv(12600)  # a fresh pack: the failsafe stays until restart, as ArduPilot's

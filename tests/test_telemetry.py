@@ -8,6 +8,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.battery import BatteryLevel
 from companion.mavlink import telemetry
 from companion.mavlink.telemetry import NavTelemetry, RawFix, VehicleSnapshot
 from companion.nav.estimator import Pose
@@ -179,6 +180,18 @@ def test_battery_status_from_the_base() -> None:
     assert (msg.voltages[0], msg.current_battery) == (12300, 150)
     reversing = telemetry.battery_status(dataclasses.replace(READY, base_currents_a=(1.5, -1.0)))
     assert reversing.current_battery == 250  # a motor driven backwards draws from the battery too
+
+
+@pytest.mark.parametrize(("level", "voltage_v", "state"), [
+    (BatteryLevel.OK, 12.3, mavlink.MAV_BATTERY_CHARGE_STATE_OK),
+    (BatteryLevel.LOW, 10.3, mavlink.MAV_BATTERY_CHARGE_STATE_LOW),
+    (BatteryLevel.CRITICAL, 9.8, mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL),
+    (BatteryLevel.OK, math.nan, mavlink.MAV_BATTERY_CHARGE_STATE_UNDEFINED),
+])
+def test_battery_status_charge_state_is_the_battery_failsafe_reached(level: BatteryLevel, voltage_v: float,
+                                                                     state: int) -> None:
+    snap = dataclasses.replace(READY, battery_level=level, base_voltage_v=voltage_v)
+    assert telemetry.battery_status(snap).charge_state == state
 
 
 def test_home_position_only_once_home_is_set() -> None:

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.battery import BatteryLevel
 from companion.mission.protocol import UINT16_MAX
 from companion.nav.estimator import Pose
 from companion.vehicle import DRIVING_MODES, FlightMode
@@ -108,6 +109,7 @@ class VehicleSnapshot:
     base_currents_a: tuple[float, float] = (math.nan, math.nan)
     battery_healthy: bool = False  # a voltage known, above BATT_LOW_VOLT, no battery failsafe (companion.battery)
     failsafe_active: bool = False  # a failsafe in effect (GCS lost, battery low or critical): MAV_STATE_CRITICAL
+    battery_level: BatteryLevel = BatteryLevel.OK  # the battery failsafe reached (BATTERY_STATUS charge_state)
 
     @classmethod
     def take(cls, vehicle: Vehicle, store: MissionStore, now_s: float, *, boot_s: float, last_fix: RawFix | None,
@@ -127,7 +129,8 @@ class VehicleSnapshot:
             mission_has_items=vehicle.mission is not None and bool(vehicle.mission.items),
             mission_current_seq=store.current_seq, mission_item_count=store.item_count, last_fix=last_fix,
             motor_duty=motor_duty, base_voltage_v=base_voltage_v, base_currents_a=base_currents_a,
-            battery_healthy=vehicle.battery.healthy, failsafe_active=bool(vehicle.active_failsafes))
+            battery_healthy=vehicle.battery.healthy, failsafe_active=bool(vehicle.active_failsafes),
+            battery_level=vehicle.battery.level)
 
 
 def boot_ms(snap: VehicleSnapshot) -> int:
@@ -266,8 +269,16 @@ def battery_status(snap: VehicleSnapshot) -> Any:
         volts[0] = int(snap.base_voltage_v * 1000)
     currents = [c for c in snap.base_currents_a if math.isfinite(c)]
     current_ca = int(round(sum(abs(c) for c in currents) * 100)) if currents else -1  # as SYS_STATUS's
+    # charge_state as ArduPilot's: the battery failsafe reached (QGC colours its battery indicator by it).
+    charge_state = _CHARGE_STATES[snap.battery_level] if math.isfinite(snap.base_voltage_v) \
+        else mavlink.MAV_BATTERY_CHARGE_STATE_UNDEFINED
     return mavlink.MAVLink_battery_status_message(0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO,
-                                                  32767, volts, current_ca, -1, -1, -1)
+                                                  32767, volts, current_ca, -1, -1, -1, 0, charge_state)
+
+
+_CHARGE_STATES = {BatteryLevel.OK: mavlink.MAV_BATTERY_CHARGE_STATE_OK,
+                  BatteryLevel.LOW: mavlink.MAV_BATTERY_CHARGE_STATE_LOW,
+                  BatteryLevel.CRITICAL: mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL}
 
 
 def home_position(snap: VehicleSnapshot) -> Any:
