@@ -11,6 +11,7 @@ only on the secure link; the refusals are counted and said by STATUSTEXT.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -111,6 +112,21 @@ def test_signing_timestamp_never_goes_back_across_a_restart(tmp_path: Path) -> N
     for wall_s in (WALL_S, 0.0):  # the same clock, and one stuck in 1970
         restarted = _signing(tmp_path, wall_s=wall_s)
         assert restarted.timestamp > max(sent)
+
+
+def test_a_full_disk_is_said_once_and_retried_every_10_s(tmp_path: Path) -> None:
+    attempts = []
+
+    def full(path: Path, text: str) -> None:
+        attempts.append(path.name)
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    signing = Signing(KEY, tmp_path / "signing.key", StateDir(tmp_path, writer=full), WALL_S)
+    assert attempts == [STATE_FILE] and signing.take_save_failure() is not None
+    for step in range(1, 301):  # 30 s of packets at 10 Hz
+        signing.before_send(WALL_S + step / 10)
+    assert len(attempts) == 3  # at start, then a little after 10 and 20 s
+    assert signing.take_save_failure() is None  # said once
 
 
 def test_streams_survive_a_restart(tmp_path: Path) -> None:

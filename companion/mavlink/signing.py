@@ -270,7 +270,7 @@ class Signing:
                 self.save_failed = failed
                 self.pending = True
             self._saving = False
-            self._promised = self.outgoing.timestamp + REFRESH_TICKS  # try again 10 s on, not every packet
+            self._promised = self.outgoing.timestamp + 2 * REFRESH_TICKS  # try again 10 s on, not every packet
 
     def before_send(self, epoch_s: float) -> None:
         """Before packing: the timestamp is at least the wall clock, and signing.json is ahead of it."""
