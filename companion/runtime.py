@@ -327,7 +327,11 @@ class Runtime:
             t.close()
         if self.tlog is not None:
             self.tlog.close()
-        self.state_dir.write_text(LOOP_TIMING_FILE, json.dumps(self.loop_timing.stats().as_dict(), indent=1) + "\n")
+        timing = self.loop_timing.stats()
+        log.info("control loop: %d cycles, %d missed deadlines, max period %.0f ms, longest pass %.1f ms "
+                 "(%.1f ms CPU)", timing.cycles, timing.missed_deadlines, timing.max_period_s * 1000.0,
+                 timing.max_pass_busy_s * 1000.0, timing.max_pass_cpu_s * 1000.0)
+        self.state_dir.write_text(LOOP_TIMING_FILE, json.dumps(timing.as_dict(), indent=1) + "\n")
 
     # ----- IO -------------------------------------------------------------------------------
     def _read(self, t: Transport, now: float) -> None:

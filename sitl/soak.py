@@ -82,6 +82,24 @@ def rss_bytes(pid: int | str = "self") -> int | None:
         return None
 
 
+def cpu_seconds(pid: int | str = "self") -> float | None:
+    """User plus system CPU time a process has used so far (Linux ``/proc``), None when unknown."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def load_average() -> float | None:
+    """The machine's 1-minute load average: what else wanted the CPU while the soak ran."""
+    try:
+        return round(os.getloadavg()[0], 2)
+    except OSError:
+        return None
+
+
 def memory_growth(samples: list[tuple[float, int]], warmup_s: float) -> dict[str, Any]:
     """Start, end, max (bytes) and growth: last quarter's mean against the first quarter's, after warm-up."""
     after = [v for t, v in samples if t >= warmup_s]
@@ -102,6 +120,11 @@ def _radio_report(radio: RadioLink) -> dict[str, Any]:
         out[d.value] = {"frames_sent": s.frames_sent, "frames_lost": s.frames_lost, "bytes_lost": s.bytes_lost,
                         "bytes_overflowed": s.bytes_overflowed, "bytes_delivered": s.bytes_delivered}
     return out
+
+
+def _load_summary(loads: list[float | None]) -> dict[str, float] | None:
+    known = [x for x in loads if x is not None]
+    return {"start": known[0], "mean": round(sum(known) / len(known), 2), "max": max(known)} if known else None
 
 
 def _companion_traced_bytes() -> int:
@@ -133,6 +156,7 @@ def run_lockstep_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, se
     state_dir = tempfile.TemporaryDirectory(prefix="rover-soak-")
     rss: list[tuple[float, int]] = []
     traced: list[tuple[float, int]] = []
+    loads: list[float | None] = [load_average()]
     mode_changes: Counter[str] = Counter()
     completed = 0
     if trace:
@@ -188,6 +212,7 @@ def run_lockstep_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, se
                 value = rss_bytes()
                 if value is not None:
                     rss.append((t, value))
+                loads.append(load_average())
                 if trace:
                     traced.append((t, _companion_traced_bytes()))
                 if progress is not None and step % (every * 10) == 0:
@@ -223,6 +248,7 @@ def run_lockstep_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, se
         "companion_traced_bytes": memory_growth(traced, warmup_s) if trace else None,
         "warmup_s": warmup_s,
         "loop": timing,
+        "load_average_1min": _load_summary(loads),
         "gcs": {"operator": operator.report(), "observer": observer.report()},
         "radio": _radio_report(radio),
         "base": base,
@@ -280,6 +306,8 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
     if radio_spec:
         cmd += ["--radio", radio_spec]
     rss: list[tuple[float, int]] = []
+    loads: list[float | None] = [load_average()]
+    companion_cpu_s: float | None = None
     received_bytes = [0, 0]
     wall0 = time.monotonic()
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -299,6 +327,7 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
         clock = SharedSimClock(state / "sitl-clock.bin")
         next_sample_s = sample_s
         next_progress_s = 600.0
+        next_pid_look = 0.0
         while t < sim_s:
             if proc.poll() is not None:
                 raise RuntimeError(f"rover-companion sitl exited early ({proc.returncode}): {''.join(said)[-400:]}")
@@ -313,13 +342,16 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
                 if out and peers[i] is not None:
                     with contextlib.suppress(OSError):
                         s.sendto(out, peers[i])
-            if pid is None:
+            if pid is None and time.monotonic() >= next_pid_look:
+                next_pid_look = time.monotonic() + 0.5
                 pid = _companion_pid(proc.pid, state / "sitl-companion.toml")
             if t >= next_sample_s and pid is not None:
                 next_sample_s += sample_s
                 value = rss_bytes(pid)
                 if value is not None:
                     rss.append((t, value))
+                companion_cpu_s = cpu_seconds(pid)
+                loads.append(load_average())
             if progress is not None and t >= next_progress_s:
                 next_progress_s += 600.0
                 progress(f"sitl soak: {t / 60.0:.0f} of {sim_s / 60.0:.0f} simulated minutes, "
@@ -354,6 +386,9 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
         "rss_bytes": memory_growth(rss, warmup_s),
         "warmup_s": warmup_s,
         "loop": timing,
+        "companion_cpu_s": companion_cpu_s,
+        "companion_cpu_pct_of_a_core_at_1x": round(100.0 * companion_cpu_s / t, 2) if companion_cpu_s and t else None,
+        "load_average_1min": _load_summary(loads),
         "gcs": {"operator": operator.report(), "observer": observer.report()},
         "gcs_bytes_received": {"operator": received_bytes[0], "observer": received_bytes[1]},
     }

@@ -113,6 +113,7 @@ def test_realtime_soak_reads_the_companion_process_timing_and_memory(tmp_path: P
     assert loop["cycles"] > 20 * 20  # it ran its control cycles on the world's time (it starts some 30 s in)
     assert {"missed_deadlines", "max_period_ms", "max_late_ms", "max_pass_busy_ms"} <= set(loop)
     assert run["rss_bytes"]["samples"] >= 5 and run["rss_bytes"]["start"] > 10_000_000  # the companion's, not ours
+    assert run["companion_cpu_s"] > 0.5 and run["load_average_1min"]["max"] >= 0.0
     for gcs in run["gcs"].values():
         assert gcs["by_type"].get("HEARTBEAT", 0) > 30
     assert run["missions_completed"] >= 1
