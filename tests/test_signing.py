@@ -243,14 +243,24 @@ class Rig:
         config = RuntimeConfig(gcs_urls=[radio_url, secure_url], secure_gcs=[secure_url], gps_url=f"{gps_path}:9600",
                                base_url=f"{base_path}:115200", state_dir=tmp / "state",
                                signing_key=self.key_path, param_defaults={"ARMING_CHECK": 0}, tlog=False)
-        self.runtime = Runtime(config)
+        self.config = config
+        self._start()
+        # What a stranger's radio sends from the owner's link: raw frames, signed or not.
+        self.t0 = timestamp_of(time.time())
+
+    def _start(self) -> None:
+        self.runtime = Runtime(self.config)
         self.sysid = self.runtime.system_id
         self._thread = threading.Thread(target=self.runtime.run, daemon=True)
         self._thread.start()
         for gcs in (self.owner, self.secure):
             gcs.wait(lambda m: m.get_type() == "HEARTBEAT", "the first HEARTBEAT")
-        # What a stranger's radio sends from the owner's link: raw frames, signed or not.
-        self.t0 = timestamp_of(time.time())
+
+    def restart(self) -> None:
+        """Stop the companion (SIGTERM's way) and start it again on the same state directory."""
+        self.runtime.stop()
+        self._thread.join(5.0)
+        self._start()
 
     def close(self) -> None:
         self.runtime.stop()
@@ -378,6 +388,23 @@ def _upload(rig: Rig, points: list[tuple[float, float]]) -> None:
         mav.mission_item_int_send(rig.sysid, 1, msg.seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                                   mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, int(lat * 1e7), int(lon * 1e7), 0,
                                   mavlink.MAV_MISSION_TYPE_MISSION)
+
+
+def test_after_a_restart_both_sides_still_verify_and_old_packets_stay_refused(rig: Rig) -> None:
+    """The owner's pymavlink keeps its stream table across the companion's restart: the companion's
+    first packets after it must carry newer timestamps, or the owner would drop them; the owner's own
+    stream is remembered by the companion, and the arm recorded before the restart stays refused."""
+    assert rig.command(rig.owner, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_ACCEPTED  # new stream
+    arm_frame = _arm_frame_sent(rig)  # later in the stream: kept by the stop, not by the new stream's save
+    assert rig.command(rig.owner, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_ACCEPTED
+    rig.owner.recv(0.2)
+    before = max(int.from_bytes(f[-12:-6], "little") for f in rig.owner.frames)
+    rig.restart()  # waits for the first HEARTBEAT, which the owner's pymavlink verified
+    assert int.from_bytes(rig.owner.frames[-1][-12:-6], "little") > before
+    rig.owner.write(arm_frame)
+    _until(lambda: rig.runtime.signing.counts.replay == 1, "the recorded arm refused")
+    assert not rig.vehicle.armed
+    assert rig.command(rig.owner, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
 
 
 def test_telemetry_is_signed_and_verifies_with_the_key(rig: Rig) -> None:
