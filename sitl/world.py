@@ -36,6 +36,7 @@ from companion.io.simclock import LINES, SharedSimClock
 from companion.nav.geo import LocalFrame
 from sitl.base_models import SteppedBase
 from sitl.base_standin import BaseStandin
+from sitl.battery import PackModel
 from sitl.compass import Compass
 from sitl.gps import GpsModelSpec, GpsReceiver, nmea_sentence
 from sitl.physics import RoverParams, RoverPhysics, RoverState
@@ -110,6 +111,8 @@ class World:
     :param base: the base (default: the Python stand-in booted at time 0; or a
         :class:`sitl.base_models.SimavrBase`, the firmware in simavr stepped with this world).
     :param max_buffer_bytes: bytes kept per stream when nobody drains it.
+    :param battery: a pack the motors drain (``sitl.battery.PackModel``); None: a full pack that only
+        ``set_battery_mv`` changes.
     """
 
     def __init__(
@@ -130,6 +133,7 @@ class World:
         compass: Compass | None = None,
         base: SteppedBase | None = None,
         max_buffer_bytes: int = MAX_BUFFER_BYTES,
+        battery: PackModel | None = None,
     ) -> None:
         self.frame = LocalFrame(origin_lat_deg, origin_lon_deg)
         self.physics = RoverPhysics(
@@ -147,9 +151,10 @@ class World:
         self.compass = compass if compass is not None else Compass(seed)
         self.base: SteppedBase = base if base is not None else BaseStandin()
         self.alt_m = alt_m
-        # What the base's ADC reads of the pack: a full 3S LiPo until a test or a run lowers it
-        # (set_battery_mv; the firmware under simavr reads it on its ADC pin through the divider).
+        # What the base's ADC reads of the pack (the firmware under simavr on its ADC pin, through the
+        # divider): a full 3S LiPo, unless a test lowers it (set_battery_mv) or a pack model drains it.
         self.battery_mv = BATTERY_MV
+        self.battery = battery
         self._t_us = 0  # integer microseconds: steps of 0.01 or 0.05 s add up exactly
         self.t_s = 0.0
         self.steps = 0
@@ -182,7 +187,10 @@ class World:
             self.last_compass_deg = heading_deg
             self._compass_out.put(format_hdt(heading_deg))
         left, right = base.outputs
-        base.set_measurements(self.battery_mv, _current_ca(left), _current_ca(right))
+        left_ca, right_ca = _current_ca(left), _current_ca(right)
+        if self.battery is not None:
+            self.battery_mv = self.battery.step((abs(left_ca) + abs(right_ca)) / 100.0, dt_us / 1e6)
+        base.set_measurements(self.battery_mv, left_ca, right_ca)
         data = base.tick(t_s)
         if data:
             self._base_out.put(data)
@@ -246,7 +254,8 @@ class World:
         self.base.set_estop_input(active, self.t_s)
 
     def set_battery_mv(self, battery_mv: int) -> None:
-        """The pack's voltage from the next step on (a sagging or failing battery)."""
+        """The pack's voltage from the next step on (a sagging or failing battery; a pack model, if any, sets
+        it again at every step)."""
         self.battery_mv = int(battery_mv)
 
 

@@ -25,6 +25,7 @@ from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
 from companion.vehicle import FlightMode
 from sitl.base_models import SimavrBase
 from sitl.base_standin import BaseStandin
+from sitl.battery import PackModel
 from sitl.compass import Compass
 from sitl.lockstep_gcs import LockstepGcs, Phase
 from sitl.memline import MemoryLine
@@ -46,10 +47,11 @@ class Rig:
     """One run; ``step``/``run_until`` advance it, the lists record what the ground station heard."""
 
     def __init__(self, mission: Mission, params: Mapping[str, float], *, fence: tuple[MissionItem, ...] = (),
-                 base: str = "sim", seed: int = 3, gps_model: str = "rtk", start: bool = True) -> None:
+                 base: str = "sim", seed: int = 3, gps_model: str = "rtk", start: bool = True,
+                 battery: PackModel | None = None) -> None:
         home = mission.home
         self.world = World(home.lat_deg, home.lon_deg, seed=seed, gps_model=gps_model, compass=Compass(seed),
-                           base=SimavrBase() if base == "simavr" else BaseStandin())
+                           base=SimavrBase() if base == "simavr" else BaseStandin(), battery=battery)
         self.lines = {n: MemoryLine(n) for n in ("gps", "compass", "base", "gcs")}
         self.gcs = LockstepGcs(mission, fence=fence)
         self._script_arms = start

@@ -16,6 +16,8 @@ The geometry of legs against zones is tested on its own at the end.
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -24,6 +26,7 @@ from companion.nav.fence import BreachKind, Fence, FenceBreach
 from companion.nav.fence_legs import LegCrossing, first_leg_crossing, leg_crossing
 from companion.nav.geo import LocalFrame
 from companion.vehicle import FlightMode
+from sitl.battery import PackModel
 from tests.failsafe_rig import Rig
 
 HOME = (38.40645, -110.79192)
@@ -127,6 +130,39 @@ def test_a_low_battery_refuses_arming_with_a_prearm_text() -> None:
         rig.arm()
         rig.run_for(0.5)
         assert rig.acks_of(ARM, since)[-1] == ACCEPTED
+
+
+def test_a_small_pack_drained_by_the_motors_sends_the_rover_home() -> None:
+    """No voltage set by hand: a 0.25 Ah pack model (sitl.battery) drains as the motors draw about 15 A."""
+    with Rig(NORTH, {"BATT_LOW_VOLT": 10.5, "BATT_FS_LOW_ACT": 1}, battery=PackModel(capacity_ah=0.25)) as rig:
+        _start_driving(rig)
+        rig.run_until(lambda: rig.vehicle.mode == FlightMode.RTL, 120.0, "RTL when the pack runs low")
+        assert rig.said("Battery low (") and rig.world.distance_m > 10.0
+        driving_mv: list[int] = []
+
+        def home() -> bool:
+            if rig.world.speed_mps > 0.3:
+                driving_mv.append(rig.world.battery_mv)
+            return bool(rig.said("Home reached"))
+
+        rig.run_until(home, 150.0, "home")
+        rig.run_for(3.0)
+        assert math.hypot(*rig.world.position_en()) < 3.0 and rig.world.speed_mps < 0.05
+        assert rig.world.battery_mv > min(driving_mv) + 500, "standing, the sag under the motors' load is gone"
+        assert rig.last_sys_status().voltage_battery == rig.world.battery_mv
+
+
+def test_the_pack_model_drains_and_sags() -> None:
+    pack = PackModel(capacity_ah=1.0)
+    assert pack.step(0.0, 1.0) == 12585  # 0.3 A of electronics: 15 mV of sag
+    loaded = pack.step(20.0, 0.001)
+    assert loaded == pytest.approx(12600 - 0.05 * 20.3 * 1000, abs=2)
+    pack.step(0.7, 1800.0)  # 1 A for half an hour: about half the charge
+    assert 11500 < pack.step(0.0, 0.001) < 11560  # 11.55 V less the electronics' sag
+    pack.step(0.7, 3600.0)
+    assert pack.step(0.0, 0.001) == 9000 - 15  # drawn out: at the floor
+    with pytest.raises(ValueError):
+        PackModel(capacity_ah=0.0)
 
 
 @pytest.mark.firmware
