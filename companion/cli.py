@@ -247,7 +247,8 @@ def cmd_sitl(args: argparse.Namespace) -> int:
                         state_dir=args.state_dir, radio_spec=args.radio, gps_model=args.gps,
                         gps_protocol=args.gps_protocol, ready_file=args.ready_file, base=args.base,
                         truth_path=args.truth, restart_companion_s=args.restart_companion,
-                        signing_key=args.signing_key, secure_gcs=args.secure_gcs)
+                        signing_key=args.signing_key, secure_gcs=args.secure_gcs,
+                        battery_ah=args.battery_ah)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -341,6 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="what the simulated receiver sends: NMEA GGA+RMC, or UBX as a NEO-6M configured for it")
     sitl.add_argument("--base", choices=("sim", "simavr"), default="sim",
                       help="the base on its pty: the Python stand-in, or the real firmware in simavr (speed-up <= 5)")
+    sitl.add_argument("--battery-ah", type=float, metavar="AH",
+                      help="the base measures a 3S LiPo of this capacity that the motors drain and sag (default: "
+                           "a full pack all along); try 0.25 to see BATT_LOW_VOLT act within a minute")
     sitl.add_argument("--signing-key", metavar="FILE",
                       help="MAVLink 2 signing: a key file of 64 hex characters; the companion signs its telemetry and "
                            "drops unsigned, forged and replayed packets on the --gcs links (docs/safety.md)")

@@ -36,6 +36,7 @@ from companion.io.transports import open_transport
 from companion.mission.plan_files import load_mission
 from companion.mission.store import MissionStore
 from sitl.base_models import BASE_CHOICES, SimavrBase
+from sitl.battery import PackModel
 from sitl.radio import RadioLink, parse_radio_spec
 from sitl.truth import TruthWriter
 from sitl.world import PtyLine, World, make_pty, run_world_realtime
@@ -137,6 +138,7 @@ def run_sitl(
     restart_companion_s: float | None = None,
     signing_key: str | os.PathLike[str] | None = None,
     secure_gcs: list[str] | None = None,
+    battery_ah: float | None = None,
 ) -> int:
     """Run the world and the companion until Ctrl-C or SIGTERM (or the companion exits).
 
@@ -148,6 +150,8 @@ def run_sitl(
     ``secure_gcs``: more ground-station URLs, straight to the companion (not through the radio
     model), marked secure: unsigned packets and SETUP_SIGNING are taken there. SIGUSR1 unplugs
     the base's serial device and SIGUSR2 plugs it back in (``sitl.world.PtyLine``).
+    ``battery_ah``: the base measures a pack of this capacity that the motors drain (``sitl.battery``;
+    None: a full pack all along).
     """
     if not gcs_urls or not state_dir:
         # Only for the defaults: companion.runtime brings the estimator's filterpy and scipy, seconds of
@@ -165,6 +169,8 @@ def run_sitl(
     max_speedup = MAX_SIMAVR_SPEEDUP if base == "simavr" else MAX_SPEEDUP
     if not (0.0 < speedup <= max_speedup):
         raise ValueError(f"--speedup must be in (0, {max_speedup:g}] with --base {base}: {speedup}")
+    if battery_ah is not None and not battery_ah > 0.0:
+        raise ValueError(f"--battery-ah must be a positive capacity in ampere-hours: {battery_ah}")
     if restart_companion_s is not None and not restart_companion_s >= 0.0:
         raise ValueError(f"--restart-companion must be a number of seconds, 0 or more: {restart_companion_s}")
     if signing_key is not None:
@@ -180,7 +186,7 @@ def run_sitl(
     firmware = SimavrBase() if base == "simavr" else None
     world = World(home[0], home[1], seed=seed, gps_model=gps_model, gps_protocol=gps_protocol,
                   start_heading_deg=rng.uniform(0.0, 360.0),
-                  base=firmware)
+                  base=firmware, battery=PackModel(battery_ah) if battery_ah is not None else None)
     gps_fd, gps_path = make_pty()
     compass_fd, compass_path = make_pty()
     # The base under a stable name, so that it can be unplugged and come back as /dev/ttyACM0 does.

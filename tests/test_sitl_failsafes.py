@@ -7,6 +7,9 @@ so by STATUSTEXT, and its HEARTBEAT shows the mode and MAV_STATE_CRITICAL. When 
 back the failsafe clears ("Ground station link regained", MAV_STATE_ACTIVE) and the mode stays RTL, as
 ArduPilot Rover does: the operator selects AUTO again to go on with the mission.
 tests/test_failsafes.py has the same failsafe (HOLD, and FS_GCS_ENABLE 2) in lockstep.
+
+The battery failsafe runs here too, on a pack the motors drain (``sitl --battery-ah``, sitl.battery):
+nobody sets a voltage; the base reports what its ADC reads of the sagging pack.
 """
 
 from __future__ import annotations
@@ -90,5 +93,36 @@ def test_gcs_heartbeats_stop_mid_mission_the_rover_returns_home_and_the_failsafe
             assert hb.custom_mode in (RTL, HOLD), "as ArduPilot: the mode the failsafe chose stays"
             assert gcs.set_mode(AUTO) == mavlink.MAV_RESULT_ACCEPTED  # the operator resumes the mission
             _vehicle_heartbeat(gcs, 5, "AUTO again", lambda m: m.custom_mode == AUTO)
+        finally:
+            gcs.close()
+
+
+def test_a_pack_drained_by_the_motors_holds_the_rover_on_battery_low(tmp_path: Path) -> None:
+    port = free_udp_port()
+    with sitl_process(tmp_path / "state", port, plan=str(_plan(tmp_path / "north.plan")), speedup=SPEEDUP,
+                      extra=["--battery-ah", "0.15"]):
+        gcs = Gcs(port)
+        try:
+            gcs.wait_type("HEARTBEAT", 30)
+            gcs.wait_ready()
+            full = gcs.wait_type("SYS_STATUS", 5)
+            battery_bit = mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+            assert full.voltage_battery > 12000 and full.onboard_control_sensors_health & battery_bit
+            _set_param(gcs, "BATT_LOW_VOLT", 10.5, mavlink.MAV_PARAM_TYPE_REAL32)
+            _set_param(gcs, "BATT_FS_LOW_ACT", 2, mavlink.MAV_PARAM_TYPE_INT8)  # HOLD
+            gcs.arm_when_ready()
+            assert gcs.set_mode(AUTO) == mavlink.MAV_RESULT_ACCEPTED
+            gcs.wait_type("VFR_HUD", 30, lambda m: m.groundspeed > 0.4)
+            low = gcs.wait_type("SYS_STATUS", 30, lambda m: m.voltage_battery < 10500)
+            assert not low.onboard_control_sensors_health & battery_bit
+            hb = _vehicle_heartbeat(gcs, 20, "HOLD on battery low", lambda m: m.custom_mode == HOLD)
+            assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            _vehicle_heartbeat(gcs, 5, "MAV_STATE_CRITICAL", lambda m: m.system_status == mavlink.MAV_STATE_CRITICAL)
+            gcs.wait(lambda m: any(t.startswith("Battery low (") and t.endswith(": holding") for t in gcs.texts), 5,
+                     "the failsafe's STATUSTEXT")
+            gcs.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_EXTENDED_STATUS, 2, 1)
+            status = gcs.wait_type("BATTERY_STATUS", 5)
+            assert status.charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_LOW
+            gcs.wait_type("VFR_HUD", 10, lambda m: m.groundspeed < 0.05)
         finally:
             gcs.close()
