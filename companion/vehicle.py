@@ -435,11 +435,9 @@ class Vehicle:
         if checks and problems:
             self._events.append(PrearmFailed(tuple(problems), self.fence_breach))
             return Result(DENIED, PrearmRefused())
-        if self.mode == FlightMode.AUTO and self.fence_enabled:
-            # FENCE_ENABLE is the operator's switch for this, not ARMING_CHECK: forced or not.
-            crossing = self.mission_crossing(self.current_seq, now_s)
-            if crossing is not None:
-                return Result(DENIED, MissionCrossesFence(crossing))
+        crossing = self.arming_crossing(now_s)  # FENCE_ENABLE is the switch for this, not ARMING_CHECK
+        if crossing is not None:
+            return Result(DENIED, MissionCrossesFence(crossing))
         self._arm_transition(ArmTrigger.ARM)
         if self.kill_request is not None or self.base.killed:
             # The latch rule (docs/safety.md): only an accepted arm clears the base's kill.
@@ -632,6 +630,13 @@ class Vehicle:
         return Conditions(has_position=self.estimator is not None,
                           has_mission=self.mission is not None and bool(self._nav_items(self.mission)),
                           has_home=self.home is not None, armed=self.armed, legs_in_fence=legs_in_fence)
+
+    def arming_crossing(self, now_s: float) -> LegCrossing | None:
+        """Disarmed in AUTO with FENCE_ENABLE: the leg for which an arm now would be refused, or None.
+        SYS_STATUS's pre-arm bit is clear while there is one (QGC does not say "Ready to arm")."""
+        if self.armed or self.mode != FlightMode.AUTO or not self.fence_enabled:
+            return None
+        return self.mission_crossing(self.current_seq, now_s)
 
     def mission_crossing(self, from_seq: int, now_s: float) -> LegCrossing | None:
         """The first leg of the mission driven from item ``from_seq`` that breaks the stored fence, or None.

@@ -225,6 +225,7 @@ def test_a_mission_crossing_an_exclusion_circle_is_refused_at_arming_auto_and_mi
         rig.set_mode(FlightMode.AUTO)  # disarmed: selecting AUTO is allowed, arming in it is checked
         rig.run_for(0.5)
         assert rig.vehicle.mode == FlightMode.AUTO
+        assert not _health(rig) & PREARM_BIT, "SYS_STATUS does not call it ready to arm"
         since = rig.t_s
         rig.arm()
         rig.run_for(0.5)
@@ -236,6 +237,7 @@ def test_a_mission_crossing_an_exclusion_circle_is_refused_at_arming_auto_and_mi
 
         rig.set_mode(FlightMode.HOLD)
         rig.run_for(0.5)
+        assert _health(rig) & PREARM_BIT
         rig.arm()  # in HOLD nothing is driven: accepted
         rig.run_for(0.5)
         assert rig.vehicle.armed

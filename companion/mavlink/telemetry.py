@@ -120,7 +120,8 @@ class VehicleSnapshot:
         return cls(
             now_s=now_s, boot_s=boot_s, armed=vehicle.armed, active=vehicle.active, mode=vehicle.mode,
             heading_deg=vehicle.heading_deg, pose=vehicle.pose(now_s), position_ll=vehicle.position_ll(now_s),
-            home=vehicle.home, gps_ok=vehicle.gps_ok(now_s), prearm_ok=not vehicle.prearm_failures(now_s),
+            home=vehicle.home, gps_ok=vehicle.gps_ok(now_s),
+            prearm_ok=not vehicle.prearm_failures(now_s) and vehicle.arming_crossing(now_s) is None,
             fence_present=vehicle.fence.present, fence_enabled=vehicle.fence_enabled,
             fence_breached=vehicle.fence_breach is not None, base_connected=vehicle.base.connected,
             base_killed=vehicle.base.killed,
