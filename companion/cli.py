@@ -99,6 +99,18 @@ def parse_param_assignment(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(f"{text!r}: {value!r} is not a number") from None
 
 
+def parse_dropout(text: str) -> tuple[float, float]:
+    """``START:END`` of ``sitl --gps-dropout``, in simulated seconds."""
+    start, sep, end = text.partition(":")
+    try:
+        interval = float(start), float(end)
+    except ValueError:
+        interval = (-1.0, -1.0)
+    if not sep or not 0.0 <= interval[0] < interval[1]:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected START:END in seconds, 0 <= START < END, e.g. 60:70")
+    return interval
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     from companion.mission.plan_zones import load_plan_zones
     from sitl.lockstep import run_sim
@@ -210,9 +222,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     for follower in ("companion", "paper", "oracle"):
         ends = ", ".join(f"{n} {reason}" for reason, n in pooled["end_reasons"][follower].items())
         print(f"{follower:>10}: runs ended {ends}")
-    print("Stop errors are pooled over the runs that completed. A run that ended 'gps_lost' met one of the\n"
-          "simulated NEO-6M's 2-10 s dropouts (about one in ten minutes, as under trees): the rover's GPS failsafe\n"
-          "holds it there until the operator acts, as it would in the field.")
+    print("Stop errors are pooled over the runs that completed. The simulated NEO-6M drops out for 2-10 s about\n"
+          "once in ten minutes, as under trees: the rover rides each dropout through on its estimate (the motors'\n"
+          "speed along the compass, for up to FS_DR_TIMEOUT, 12 s) and drives on; a longer outage holds it until\n"
+          "the GPS is back, and then the mission resumes by itself (FS_GPS_RESUME 1).")
     print("The true stop error of a NEO-6M rover is mostly the receiver's slowly drifting bias when it stops;\n"
           "'own estimate' is how close each stopped to where it believed the waypoint was (what the controller\n"
           "controls), and the oracle (perfect GPS and compass) is what the controller does on the physics alone.\n"
@@ -248,7 +261,8 @@ def cmd_sitl(args: argparse.Namespace) -> int:
                         gps_protocol=args.gps_protocol, ready_file=args.ready_file, base=args.base,
                         truth_path=args.truth, restart_companion_s=args.restart_companion,
                         signing_key=args.signing_key, secure_gcs=args.secure_gcs,
-                        battery_ah=args.battery_ah)
+                        battery_ah=args.battery_ah,
+                        gps_dropouts_s=tuple(args.gps_dropout or ()))
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -338,6 +352,9 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--state-dir", help="mission, parameters, home and logs (default: a per-user state folder)")
     sitl.add_argument("--radio", help="915 MHz radio model between GCS and companion: baud=57600,latency_ms=L,loss=P")
     sitl.add_argument("--gps", choices=GPS_CHOICES, default="neo6m")
+    sitl.add_argument("--gps-dropout", action="append", type=parse_dropout, metavar="START:END",
+                      help="the simulated receiver loses its fix from START to END simulated seconds (repeatable), "
+                           "besides its own random dropouts")
     sitl.add_argument("--gps-protocol", choices=("nmea", "ubx"), default="nmea",
                       help="what the simulated receiver sends: NMEA GGA+RMC, or UBX as a NEO-6M configured for it")
     sitl.add_argument("--base", choices=("sim", "simavr"), default="sim",
@@ -345,18 +362,18 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--battery-ah", type=float, metavar="AH",
                       help="the base measures a 3S LiPo of this capacity that the motors drain and sag (default: "
                            "a full pack all along); try 0.25 to see BATT_LOW_VOLT act within a minute")
-    sitl.add_argument("--signing-key", metavar="FILE",
-                      help="MAVLink 2 signing: a key file of 64 hex characters; the companion signs its telemetry and "
-                           "drops unsigned, forged and replayed packets on the --gcs links (docs/safety.md)")
-    sitl.add_argument("--secure-gcs", action="append", metavar="URL",
-                      help="a ground-station URL marked secure (repeatable): unsigned packets and SETUP_SIGNING are "
-                           "taken there; straight to the companion, not through --radio")
     sitl.add_argument("--truth", metavar="FILE.csv",
                       help="write the simulated world's ground truth at 10 Hz of simulated time (t_s, lat_deg, "
                            "lon_deg, speed_mps, heading_deg, left_duty, right_duty), line by line")
     sitl.add_argument("--restart-companion", type=float, metavar="SECONDS",
                       help="when the companion dies, start it again this many simulated seconds later (as "
                            "systemd's Restart=always); the world runs on meanwhile. Default: the run ends")
+    sitl.add_argument("--signing-key", metavar="FILE",
+                      help="MAVLink 2 signing: a key file of 64 hex characters; the companion signs its telemetry and "
+                           "drops unsigned, forged and replayed packets on the --gcs links (docs/safety.md)")
+    sitl.add_argument("--secure-gcs", action="append", metavar="URL",
+                      help="a ground-station URL marked secure (repeatable): unsigned packets and SETUP_SIGNING are "
+                           "taken there; straight to the companion, not through --radio")
     sitl.add_argument("--ready-file", help=argparse.SUPPRESS)  # written once the ptys exist (tests)
     sitl.set_defaults(func=cmd_sitl)
 

@@ -60,6 +60,7 @@ class ModeReason(enum.Enum):
     MISSION_CLEARED = "mission_cleared"  # the mission being driven was replaced by one with no waypoint
     HOME_REACHED = "home_reached"  # RTL arrived (at home or the nearer rally point)
     GPS_LOST = "gps_lost"
+    GPS_RECOVERED = "gps_recovered"  # the GPS failsafe's HOLD ended by itself (FS_GPS_RESUME 1)
     BASE_LINK_LOST = "base_link_lost"
     GCS_LOST = "gcs_lost"
     FENCE_BREACH = "fence_breach"
@@ -80,6 +81,9 @@ class ModeTrigger(enum.Enum):
     MISSION_CLEARED = "mission_cleared"
     HOME_REACHED = "home_reached"
     GPS_LOST = "gps_lost"
+    GPS_RESUME_AUTO = "gps_resume_auto"  # the GPS is back after its failsafe held AUTO (FS_GPS_RESUME 1)
+    GPS_RESUME_RTL = "gps_resume_rtl"
+    GPS_RESUME_GUIDED = "gps_resume_guided"
     BASE_LINK_LOST = "base_link_lost"
     GCS_LOST_HOLD = "gcs_lost_hold"
     GCS_LOST_RTL = "gcs_lost_rtl"
@@ -101,6 +105,9 @@ TRIGGER_REASONS: Mapping[ModeTrigger, ModeReason] = {
     ModeTrigger.MISSION_CLEARED: ModeReason.MISSION_CLEARED,
     ModeTrigger.HOME_REACHED: ModeReason.HOME_REACHED,
     ModeTrigger.GPS_LOST: ModeReason.GPS_LOST,
+    ModeTrigger.GPS_RESUME_AUTO: ModeReason.GPS_RECOVERED,
+    ModeTrigger.GPS_RESUME_RTL: ModeReason.GPS_RECOVERED,
+    ModeTrigger.GPS_RESUME_GUIDED: ModeReason.GPS_RECOVERED,
     ModeTrigger.BASE_LINK_LOST: ModeReason.BASE_LINK_LOST,
     ModeTrigger.GCS_LOST_HOLD: ModeReason.GCS_LOST,
     ModeTrigger.GCS_LOST_RTL: ModeReason.GCS_LOST,
@@ -143,6 +150,10 @@ def _rows() -> dict[FlightMode, dict[ModeTrigger, FlightMode]]:
     for mode in DRIVING_MODES:  # MANUAL is left to the driver, HOLD already stands still
         table[mode][ModeTrigger.GPS_LOST] = _H
         table[mode][ModeTrigger.BASE_LINK_LOST] = _H
+    # Only from HOLD: the vehicle fires these only while the GPS failsafe's HOLD is still in effect.
+    table[_H][ModeTrigger.GPS_RESUME_AUTO] = _A
+    table[_H][ModeTrigger.GPS_RESUME_RTL] = _R
+    table[_H][ModeTrigger.GPS_RESUME_GUIDED] = _G
     for mode in (_A, _G):  # ArduPilot Rover: a fence breach in MANUAL (or an RTL already going home) is reported
         table[mode][ModeTrigger.FENCE_BREACH_HOLD] = _H
         table[mode][ModeTrigger.FENCE_BREACH_RTL] = _R
@@ -170,6 +181,9 @@ MODE_GUARDS: Mapping[ModeTrigger, tuple[Guard, ...]] = {
     ModeTrigger.MISSION_START: (Guard.MISSION, Guard.ARMED, Guard.LEGS_IN_FENCE),
     ModeTrigger.GO_TO: (Guard.POSITION,),
     ModeTrigger.GCS_LOST_RTL: (Guard.POSITION, Guard.HOME),
+    ModeTrigger.GPS_RESUME_AUTO: (Guard.POSITION, Guard.MISSION),
+    ModeTrigger.GPS_RESUME_RTL: (Guard.POSITION, Guard.HOME),
+    ModeTrigger.GPS_RESUME_GUIDED: (Guard.POSITION,),
     ModeTrigger.FENCE_BREACH_RTL: (Guard.HOME,),
     ModeTrigger.BATTERY_RTL: (Guard.POSITION, Guard.HOME),
 }
@@ -229,7 +243,7 @@ def mode_change(mode: FlightMode, trigger: ModeTrigger, conditions: Conditions) 
 class FailsafeKind(enum.Enum):
     """What a failsafe watches (``FailsafeTriggered.kind``)."""
 
-    GPS_LOST = "gps_lost"  # no valid fix for FS_TIMEOUT while driving
+    GPS_LOST = "gps_lost"  # lost or degraded past FS_DR_TIMEOUT, or the estimate too uncertain (gps_health)
     BASE_LINK_LOST = "base_link_lost"  # BASE_STATUS stopped arriving
     GCS_LOST = "gcs_lost"  # no ground-station HEARTBEAT for FS_GCS_TIMEOUT (FS_GCS_ENABLE)
     FENCE_BREACH = "fence_breach"  # outside the fence (FENCE_ENABLE)

@@ -140,9 +140,29 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
             "Radians, as in ArduPilot."),
     _direct("FS_ACTION", INT8, 2, 0, 2, "", "failsafe", "companion.vehicle",
             "What the vehicle does on a failsafe event.", values="0:Nothing,1:RTL,2:Hold"),
-    _direct("FS_TIMEOUT", REAL32, 1.5, 1.0, 100.0, "s", "failsafe", "companion.vehicle",
-            "GPS lost: with no valid fix for this long while driving, the rover holds (whatever FS_ACTION: RTL "
-            "needs a position). A lost base link holds at once (the base's own watchdog stops it in 0.5 s)."),
+    _direct("FS_TIMEOUT", REAL32, 1.5, 1.0, 100.0, "s", "failsafe", "companion.gps_health",
+            "GPS lost or degraded: with no good fix (valid, HDOP within FS_GPS_HDOP, accepted by the estimator) "
+            "for this long the GPS counts as lost and the rover drives on its estimate (FS_DR_TIMEOUT); after a "
+            "hold, good fixes must come this long before it drives again. A lost base link holds at once (the "
+            "base's own watchdog stops it in 0.5 s)."),
+    _direct("FS_DR_TIMEOUT", REAL32, 12.0, 0.0, 120.0, "s", "failsafe", "companion.gps_health",
+            "Dead reckoning: how long after the last good fix the rover may drive on its estimate before the GPS "
+            "failsafe holds it (whatever FS_ACTION: RTL needs a position). 12 s rides through the NEO-6M's "
+            "2-10 s dropouts; 0 holds as soon as the GPS counts as lost (docs/safety.md)."),
+    _direct("FS_GPS_RESUME", INT8, 1, 0, 1, "", "failsafe", "companion.vehicle",
+            "When the GPS is back after its failsafe held the rover: 1 resumes the mode it held (AUTO goes on "
+            "with the mission), 0 holds until the operator selects a mode. Only if nobody changed the mode "
+            "meanwhile.", values="0:Wait for the operator,1:Resume"),
+    _direct("FS_GPS_HDOP", INT16, 500, 100, 9999, "", "failsafe", "companion.gps_health",
+            "HDOP x 100 over which a fix is not used: it counts as no fix for the GPS failsafe."),
+    _direct("FS_GPS_GLITCH", INT8, 5, 1, 100, "", "failsafe", "companion.gps_health",
+            "This many fixes in a row rejected by the estimator's gate (EST_GATE_CHI2) and the GPS counts as "
+            "degraded: the rover drives on its estimate (FS_DR_TIMEOUT)."),
+    _direct("FS_EST_SIGMA", REAL32, 2.0, 0.1, 100.0, "m", "failsafe", "companion.gps_health",
+            "The estimate's position sigma over which the GPS failsafe holds at once, whatever the time since "
+            "the last good fix."),
+    _direct("GPS_HDOP_GOOD", INT16, 140, 100, 900, "", "arming", "companion.gps_health",
+            "HDOP x 100 a fix must be within to arm (the pre-arm check), as ArduPilot's."),
     _direct("FS_GCS_ENABLE", INT8, 0, 0, 2, "", "failsafe", "companion.vehicle",
             "Take FS_ACTION (armed, not in HOLD or RTL) when no ground station heartbeat arrives for "
             "FS_GCS_TIMEOUT; 2 lets a mission in AUTO go on and only reports it. When heartbeats return the "
@@ -196,9 +216,10 @@ _INDEX_ORDER = (
     "PIVOT_P", "PIVOT_DUTY_MIN", "PIVOT_DUTY_MAX", "PIVOT_DONE_ANG", "PIVOT_LEAD",
     "GPS_POS_SIGMA", "GPS_VEL_SIGMA", "GPS_LATENCY", "EST_DRIFT_PSD", "EST_ACCEL_PSD", "EST_GATE_CHI2",
     "EST_REACQ_TIME", "EST_REACQ_DIST", "EST_NHC_ENABLE", "EST_NHC_HDG_SIG", "EST_NHC_SLIP", "EST_HDG_BIAS_TAU",
-    "EST_HDG_MIN_SPD", "EST_HDG_MAX_YAW",
+    "EST_HDG_MIN_SPD", "EST_HDG_MAX_YAW", "EST_DR_SPD_SIG",
     "COMPASS_DEC",
     "FS_ACTION", "FS_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FENCE_ENABLE", "FENCE_ACTION",
+    "FS_DR_TIMEOUT", "FS_GPS_RESUME", "FS_GPS_HDOP", "FS_GPS_GLITCH", "FS_EST_SIGMA", "GPS_HDOP_GOOD",
     "BATT_LOW_VOLT", "BATT_CRT_VOLT", "BATT_LOW_TIMER", "BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT", "ARMING_CHECK",
 )
 

@@ -338,7 +338,8 @@ class Runtime:
         if t is self.gps_transport:
             data = t.read()
             for fix in self.gnss.feed(data):
-                self.vehicle.on_gps(fix.lat_deg, fix.lon_deg, fix.speed_mps, fix.course_deg, fix.valid, now)
+                self.vehicle.on_gps(fix.lat_deg, fix.lon_deg, fix.speed_mps, fix.course_deg, fix.valid, now,
+                                    hdop=fix.hdop)
                 self.gcs.on_gps_fix(RawFix(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.fix_quality, fix.num_sats,
                                            fix.hdop, fix.speed_mps, fix.course_deg, fix.valid, now))
         elif t is self.compass_transport:

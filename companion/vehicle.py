@@ -44,6 +44,7 @@ from companion.commander import (
     mode_change,
     request_trigger,
 )
+from companion.gps_health import GpsChange, GpsHealth, GpsState, hdop_good_limit
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.mission.runner import CurrentChanged, Cursor, ItemReached, MemoryCursor, MissionRunner
 from companion.nav.estimator import EstimatorConfig, Pose, PoseEstimator
@@ -73,7 +74,6 @@ __all__ = ["ACCEPTED", "DENIED", "DRIVING_MODES", "FAILED", "TEMPORARILY_REJECTE
            "ModeReason", "Result", "Vehicle"]  # the MAV_RESULT codes and modes are the commander's, re-exported
 
 GPS_TIMEOUT_S = 2.0  # GPS healthy (pre-arm, SYS_STATUS): the latest fix valid and this fresh
-DEFAULT_FS_TIMEOUT_S = 1.5  # FS_TIMEOUT: no valid fix this long while driving is the GPS-lost failsafe
 BASE_TIMEOUT_S = 1.0
 MANUAL_TIMEOUT_S = 0.5  # teleoperation goes neutral when MANUAL_CONTROL stops arriving
 GCS_FS_CONTINUE_IN_AUTO = 2  # FS_GCS_ENABLE: the GCS failsafe is only reported while AUTO drives
@@ -83,6 +83,8 @@ class PrearmProblem(enum.Enum):
     """Why arming is refused (ARMING_CHECK), in the order they are told."""
 
     NO_GPS_FIX = "no_gps_fix"
+    GPS_DEGRADED = "gps_degraded"  # fixes arrive but the GPS health is not OK (companion.gps_health)
+    GPS_HDOP_HIGH = "gps_hdop_high"  # the last fix's HDOP over GPS_HDOP_GOOD
     POSITION_NOT_SETTLED = "position_not_settled"
     NO_COMPASS = "no_compass"
     BASE_LINK_DOWN = "base_link_down"
@@ -163,6 +165,25 @@ class FailsafeTriggered:
     mode: FlightMode | None
     breach: FenceBreach | None = None  # for FENCE_BREACH: which zone
     battery_v: float | None = None  # for BATTERY_LOW and BATTERY_CRITICAL: the voltage then
+    gps: GpsChange | None = None  # for GPS_LOST: what was wrong, and for how long
+
+
+@dataclass(frozen=True, slots=True)
+class GpsDegraded:
+    """The GPS is lost or degraded (``gps.problem``) while driving: the rover drives on its estimate, for at most
+    ``gps.ride_s`` since the last good fix."""
+
+    gps: GpsChange
+
+
+@dataclass(frozen=True, slots=True)
+class GpsRecovered:
+    """Good fixes again after ``outage_s``. ``held``: the GPS failsafe had held the rover; ``resumed``: the mode
+    it went back to by itself (FS_GPS_RESUME), None when it holds for the operator (or was not held)."""
+
+    outage_s: float
+    held: bool
+    resumed: FlightMode | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,6 +222,7 @@ class BaseKillCleared:
 
 VehicleEvent = (Armed | Disarmed | PrearmFailed | BaseLinkUp | EstopPressed | MissionComplete | RtlTarget | RtlArrived
                 | GotoReached | ItemReached | CurrentChanged | ModeChanged | FailsafeTriggered | FailsafeCleared
+                | GpsDegraded | GpsRecovered
                 | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared)
 
 
@@ -249,6 +271,11 @@ class Vehicle:
         self._base_action = BaseAction.NONE  # decided, not yet taken by the runtime
         self._last_fix_s: float | None = None
         self._last_fix_valid = False
+        self._last_hdop: float | None = None
+        self.gps_health = GpsHealth(params)  # lost or degraded, ride-through, recovery
+        self._gps_held_from: FlightMode | None = None  # the mode the GPS failsafe held the rover in
+        self._commanded_speed_mps = 0.0  # the motor command as a speed, lagged as the motors follow it
+        self._speed_t_s: float | None = None
         self._manual: tuple[float, float] = (0.0, 0.0)
         self._manual_s: float | None = None
         self._last_gcs_s: float | None = None
@@ -282,8 +309,12 @@ class Vehicle:
 
     # ----- sensor and link inputs -----------------------------------------------------------
     def on_gps(self, lat_deg: float | None, lon_deg: float | None, speed_mps: float | None,
-               course_deg: float | None, valid: bool, now_s: float) -> None:
+               course_deg: float | None, valid: bool, now_s: float, hdop: float | None = None) -> None:
+        """One fix. A valid fix whose HDOP is over FS_GPS_HDOP is not used (as no fix)."""
         self._now_s = max(self._now_s, now_s)
+        reported_valid = valid
+        self._last_hdop = hdop if valid else None
+        valid = valid and self.gps_health.hdop_usable(hdop)
         if valid and lat_deg is not None and lon_deg is not None:
             if self.frame is None:
                 # The local frame's origin is the first fix (as ArduPilot's EKF origin).
@@ -294,7 +325,8 @@ class Vehicle:
         if self.estimator is not None:
             if self._heading_deg is not None and self.estimator.heading_deg is None:
                 self.estimator.on_compass(self._heading_deg, now_s)
-            self.estimator.on_gps(lat_deg, lon_deg, speed_mps, course_deg, valid, now_s)
+            accepted = self.estimator.on_gps(lat_deg, lon_deg, speed_mps, course_deg, valid, now_s)
+            self.gps_health.on_fix(reported_valid, hdop, accepted, now_s)
         if self.follower is not None:
             self.follower.on_fix(lat_deg, lon_deg, valid, now_s)
 
@@ -350,6 +382,7 @@ class Vehicle:
             self.follower_config
         self.params = params
         self.battery.params = params
+        self.gps_health.params = params
         self.follower_config = follower_config
         if estimator_config != self.estimator_config:
             self.estimator_config = estimator_config
@@ -407,6 +440,10 @@ class Vehicle:
         problems = []
         if not self._gps_ok(now_s):
             problems.append(PrearmProblem.NO_GPS_FIX)
+        elif not self.gps_health.healthy:
+            problems.append(PrearmProblem.GPS_DEGRADED)
+        elif self._last_hdop is not None and self._last_hdop > hdop_good_limit(self.params):
+            problems.append(PrearmProblem.GPS_HDOP_HIGH)
         elif not self._position_settled(now_s):
             problems.append(PrearmProblem.POSITION_NOT_SETTLED)
         if self._heading_deg is None:
@@ -573,10 +610,13 @@ class Vehicle:
             if self.mode == FlightMode.MANUAL:
                 command = self._manual_command(now_s)
             elif self.mode in DRIVING_MODES and self.follower is not None and self.estimator is not None:
+                if not self.gps_health.healthy:  # riding a dropout through: the motors' speed, the compass
+                    self.estimator.on_dead_reckoning(self._commanded_speed_mps, now_s)
                 nav = self.follower.update(self.estimator.pose(now_s), now_s)
                 command = nav.command
                 self._on_nav(nav, now_s)
         self._last_nav = nav
+        self._lag_commanded_speed(command, now_s)
         return StepOutput(command, self.armed, self.take_events(), nav, self.take_base_action())
 
     def take_events(self) -> tuple[VehicleEvent, ...]:
@@ -613,7 +653,8 @@ class Vehicle:
         return self._last_nav
 
     def gps_ok(self, now_s: float) -> bool:
-        return self._gps_ok(now_s)
+        """A fresh valid fix and the GPS health OK (SYS_STATUS's GPS bit)."""
+        return self._gps_ok(now_s) and self.gps_health.healthy
 
     # ----- internals ------------------------------------------------------------------------
     def _arm_transition(self, trigger: ArmTrigger) -> None:
@@ -627,7 +668,7 @@ class Vehicle:
         legs_in_fence = True
         if legs_from is not None and self.armed and self.fence_enabled:
             legs_in_fence = self.mission_crossing(legs_from, self._now_s) is None
-        return Conditions(has_position=self.estimator is not None,
+        return Conditions(has_position=self.estimator is not None and self.gps_health.state is not GpsState.LOST,
                           has_mission=self.mission is not None and bool(self._nav_items(self.mission)),
                           has_home=self.home is not None, armed=self.armed, legs_in_fence=legs_in_fence)
 
@@ -659,10 +700,10 @@ class Vehicle:
         return decision
 
     def _failsafe(self, kind: FailsafeKind, action: int, breach: FenceBreach | None = None,
-                  battery_v: float | None = None) -> None:
+                  battery_v: float | None = None, gps: GpsChange | None = None) -> None:
         """A failsafe fired: the event that says so, then the commander's response (maybe none)."""
         decision = failsafe_mode_change(self.mode, kind, action, self._conditions())
-        self._events.append(FailsafeTriggered(kind, decision.mode, breach, battery_v))
+        self._events.append(FailsafeTriggered(kind, decision.mode, breach, battery_v, gps))
         if decision.mode is not None:
             self._enter(decision)
 
@@ -679,11 +720,6 @@ class Vehicle:
     def _position_settled(self, now_s: float) -> bool:
         return self.estimator is not None and self.estimator.has_position and \
             self.estimator.pose(now_s).pos_sigma_m <= 1.5
-
-    def _gps_lost(self, now_s: float) -> bool:
-        """The GPS-lost failsafe: no valid fix for FS_TIMEOUT (invalid fixes count as none)."""
-        timeout_s = self.params.get("FS_TIMEOUT", DEFAULT_FS_TIMEOUT_S)
-        return self._last_fix_s is None or now_s - self._last_fix_s >= timeout_s
 
     def _gps_ok(self, now_s: float) -> bool:
         return self._last_fix_s is not None and now_s - self._last_fix_s < GPS_TIMEOUT_S and self._last_fix_valid
@@ -768,8 +804,7 @@ class Vehicle:
         return drive(*self._manual)  # the one mixer (companion.nav.mixer), as the followers' setpoints
 
     def _check_failsafes(self, now_s: float) -> None:
-        if self.mode in DRIVING_MODES and self.armed and self._gps_lost(now_s):
-            self._failsafe(FailsafeKind.GPS_LOST, FailsafeAction.HOLD)
+        self._check_gps(now_s)
         gcs_enable = int(self.params.get("FS_GCS_ENABLE", 0.0))
         timeout = self.params.get("FS_GCS_TIMEOUT", 5.0)
         if (gcs_enable and self.armed and not self._gcs_failsafe and self._last_gcs_s is not None
@@ -798,11 +833,52 @@ class Vehicle:
         active = set()
         if self._gcs_failsafe:
             active.add(FailsafeKind.GCS_LOST)
+        if self.armed and self.gps_health.state is GpsState.LOST:
+            active.add(FailsafeKind.GPS_LOST)
         if self.battery.level is BatteryLevel.LOW:
             active.add(FailsafeKind.BATTERY_LOW)
         elif self.battery.level is BatteryLevel.CRITICAL:
             active.add(FailsafeKind.BATTERY_CRITICAL)
         return frozenset(active)
+
+    def _check_gps(self, now_s: float) -> None:
+        """The GPS failsafe (companion.gps_health): ride a dropout through on the estimate, hold past
+        FS_DR_TIMEOUT (or with the estimate too uncertain), and when the GPS is back resume the mode it
+        held (FS_GPS_RESUME 1) or wait for the operator (0)."""
+        sigma_m = self.estimator.pose(now_s).pos_sigma_m if self.estimator is not None else math.inf
+        change = self.gps_health.update(now_s, sigma_m)
+        driving = self.armed and self.mode in DRIVING_MODES
+        if change is not None and change.state is GpsState.DEGRADED and driving:
+            self._events.append(GpsDegraded(change))
+        elif change is not None and change.state is GpsState.OK and change.was is not GpsState.OK:
+            self._gps_recovered(change, driving)
+        if driving and self.gps_health.state is GpsState.LOST:
+            # Also when the operator selects a driving mode again while it is lost (RTL needs a position too).
+            held_from = self.mode
+            gps = change if change is not None else self.gps_health.lost_change(now_s)
+            self._failsafe(FailsafeKind.GPS_LOST, FailsafeAction.HOLD, gps=gps)
+            if self.mode == FlightMode.HOLD:
+                self._gps_held_from = held_from
+
+    def _lag_commanded_speed(self, command: MotorCommand, now_s: float) -> None:
+        """The speed the motors are commanded (mean duty x MOT_FULL_SPEED), through about their 0.3 s lag."""
+        target_mps = 0.5 * (command.left + command.right) * self.follower_config.full_speed_mps
+        dt_s = max(0.0, now_s - self._speed_t_s) if self._speed_t_s is not None else 0.0
+        self._speed_t_s = now_s
+        self._commanded_speed_mps += (target_mps - self._commanded_speed_mps) * (1.0 - math.exp(-dt_s / 0.3))
+
+    def _gps_recovered(self, change: GpsChange, driving: bool) -> None:
+        held_from, self._gps_held_from = self._gps_held_from, None
+        held = (held_from is not None and self.armed and self.mode == FlightMode.HOLD
+                and self.mode_reason == ModeReason.GPS_LOST)  # nobody changed the mode since
+        if not held and not driving:
+            return
+        resumed = None
+        if held and self.params.get("FS_GPS_RESUME", 1.0) != 0.0:
+            assert held_from is not None
+            if self._fire(_GPS_RESUME[held_from]).mode is not None:
+                resumed = held_from
+        self._events.append(GpsRecovered(change.outage_s, held, resumed))
 
     def _check_fence(self, now_s: float) -> None:
         """ArduPilot Rover's fence: on a breach while armed, FENCE_ACTION (report, RTL or hold).
@@ -819,6 +895,10 @@ class Vehicle:
         if breach is None or was is not None or not self.armed:
             return
         self._failsafe(FailsafeKind.FENCE_BREACH, int(self.params.get("FENCE_ACTION", 2.0)), breach)
+
+
+_GPS_RESUME = {FlightMode.AUTO: ModeTrigger.GPS_RESUME_AUTO, FlightMode.RTL: ModeTrigger.GPS_RESUME_RTL,
+               FlightMode.GUIDED: ModeTrigger.GPS_RESUME_GUIDED}
 
 
 def distance_home_m(vehicle: Vehicle, now_s: float) -> float | None:

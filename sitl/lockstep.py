@@ -21,6 +21,7 @@ sim --report``) and records the track for plots.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import tempfile
@@ -41,7 +42,7 @@ from companion.vehicle import FlightMode, Vehicle
 from sitl.base_models import BASE_CHOICES, SimavrBase
 from sitl.base_standin import BaseStandin
 from sitl.compass import Compass
-from sitl.gps import gps_error_stats
+from sitl.gps import GPS_MODELS, gps_error_stats
 from sitl.lockstep_gcs import LockstepGcs, Phase
 from sitl.memline import MemoryLine
 from sitl.physics import RoverParams
@@ -160,6 +161,13 @@ def _end_reason(vehicle: Vehicle) -> str:
     return _END_REASONS.get(vehicle.mode_reason, "mode_change")
 
 
+def _gps_hold_resumes(vehicle: Vehicle) -> bool:
+    """Held by the GPS failsafe, armed, with FS_GPS_RESUME 1: the mission goes on when the GPS is back
+    (the run is not over; if it never comes back, the time limit ends it)."""
+    return (vehicle.armed and vehicle.mode == FlightMode.HOLD and vehicle.mode_reason == ModeReason.GPS_LOST
+            and vehicle.params.get("FS_GPS_RESUME", 1.0) != 0.0)
+
+
 def run_sim(
     mission: Mission,
     *,
@@ -176,6 +184,7 @@ def run_sim(
     base: str = "sim",
     base_kill_at_s: float | None = None,
     base_outage_s: tuple[float, float] | None = None,
+    gps_dropouts_s: tuple[tuple[float, float], ...] = (),
 ) -> SimResult:
     """Run one mission on the rover's program until it ends (or a time limit) and score it.
 
@@ -188,6 +197,8 @@ def run_sim(
     :param base_kill_at_s: the ground station sends QGC's Emergency Stop at this time.
     :param base_outage_s: (start, end) of an interval in which every byte the companion writes to
         the base is lost (a pulled cable).
+    :param gps_dropouts_s: (start, end) sim times at which the receiver loses its fix, besides its
+        model's random dropouts (``GpsModelSpec.scheduled_dropouts_s``).
     """
     if base not in BASES:
         raise ValueError(f"unknown base {base!r}: choose one of {', '.join(BASES)}")
@@ -204,7 +215,8 @@ def run_sim(
     rng = random.Random(f"start-{seed}")
     start_heading = (plan_legs[0].geometry.bearing_deg + rng.uniform(-25.0, 25.0)) % 360.0
     compass = Compass(seed, noise_deg=0.0, bias_deg=0.0) if follower == "oracle" else Compass(seed)
-    world = World(home.lat_deg, home.lon_deg, seed=seed, gps_model=gps_model, gps_rate_hz=gps_rate_hz,
+    gps_spec = dataclasses.replace(GPS_MODELS[gps_model], scheduled_dropouts_s=tuple(gps_dropouts_s))
+    world = World(home.lat_deg, home.lon_deg, seed=seed, gps_model=gps_spec, gps_rate_hz=gps_rate_hz,
                   start_heading_deg=start_heading, params=params, compass=compass,
                   base=SimavrBase() if base == "simavr" else BaseStandin())
     gps_line, compass_line, base_line, gcs_line = (MemoryLine(n) for n in ("gps", "compass", "base", "gcs"))
@@ -264,7 +276,7 @@ def run_sim(
             if nav is not None and nav.reached_seq is not None and nav.reached_seq in leg_by_seq:
                 leg = leg_by_seq[nav.reached_seq]
                 arrivals[leg.seq] = haversine_m(*world.position_ll(), leg.lat_deg, leg.lon_deg)
-            if driving and ended_at is None and not in_auto:
+            if driving and ended_at is None and not in_auto and not _gps_hold_resumes(vehicle):
                 end_reason = _end_reason(vehicle)
                 ended_at = t
             if ended_at is not None and ((world.physics.at_rest and t - ended_at >= SETTLE_REPORT_S)
@@ -305,6 +317,7 @@ def run_sim(
         final_stop_m = math.hypot(rest_e - last.geometry.end_e_m, rest_n - last.geometry.end_n_m)
         control_stop_m = _control_stop_m(vehicle, active, t)
         glitches = vehicle.estimator.glitches_rejected if vehicle.estimator is not None else 0
+        gps_outages, gps_holds = vehicle.gps_health.outages, vehicle.gps_health.losses
     finally:
         if runtime is not None:
             runtime.close()
@@ -350,6 +363,8 @@ def run_sim(
         "gps_cep_m": round(gps_cep, 4),
         "gps_fixes": len(world.gps.fixes),
         "glitches_rejected": glitches,
+        "gps_outages": gps_outages,
+        "gps_holds": gps_holds,
         "distance_driven_m": round(world.distance_m, 2),
         "params": {k: v for k, v in sorted(values.items())},
         "base": base,

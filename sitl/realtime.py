@@ -16,6 +16,12 @@ the AVR to the same simulated time), so it keeps time with the world at any spee
 allows: simavr runs the idling ATmega2560 at about 7-10x real time, hence at most ``MAX_SIMAVR_SPEEDUP``.
 
 Ctrl-C or SIGTERM stops the companion (it leaves the base neutral), the world and the relay.
+
+Faults, for the process-level failsafes: ``--truth FILE.csv`` writes the world's ground truth at
+10 Hz of simulated time (``sitl.truth``); a companion that exits by itself ends the run, or with
+``--restart-companion S`` is started again S simulated seconds later while the world runs on; the
+base's pty is reached through a stable name (``STATE_DIR/sitl-base.tty``) that SIGUSR1 unplugs and
+SIGUSR2 plugs back in (``sitl.world.PtyLine``).
 """
 
 from __future__ import annotations

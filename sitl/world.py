@@ -10,7 +10,9 @@ no IO, so the lockstep runner can step it as fast as the CPU allows.
 ``run_world_realtime`` is the real-time runner: it steps a world at the wall clock times a
 speed-up and pumps its bytes to and from given file descriptors (pty masters from ``make_pty``;
 it creates nothing itself). The companion opens the pty slaves as it opens /dev/ttyACM0 on the
-rover. It sleeps in ``select`` between steps, so bytes from the companion are taken as they come.
+rover; ``PtyLine`` is such a device under a stable name that can be unplugged and plugged back. It
+reads the base's line before every step and sleeps in ``select`` between steps, so bytes from the
+companion are taken as they come.
 
 Clock note: the base's 500 ms watchdog runs in simulated time. In ``rover-companion sitl`` the
 companion runs on the world's time through a shared clock (``companion.io.simclock``), and the

@@ -315,9 +315,9 @@ def test_command_int_reposition_reads_degrees_from_x_and_y() -> None:
     (PrearmFailed((PrearmProblem.NO_GPS_FIX, PrearmProblem.BASE_LINK_DOWN)),
      (mavlink.MAV_SEVERITY_CRITICAL, "PreArm: no GPS fix, base link down")),
     (PrearmFailed(tuple(PrearmProblem), FenceBreach(BreachKind.INSIDE_EXCLUSION_CIRCLE, 2)),
-     (mavlink.MAV_SEVERITY_CRITICAL, "PreArm: no GPS fix, position estimate not settled, no compass, base link down, "
-      "hardware e-stop engaged, no mission with a waypoint, fence: inside exclusion circle 2, battery below "
-      "BATT_LOW_VOLT, battery below BATT_CRT_VOLT")),
+     (mavlink.MAV_SEVERITY_CRITICAL, "PreArm: no GPS fix, GPS degraded, GPS HDOP over GPS_HDOP_GOOD, position "
+      "estimate not settled, no compass, base link down, hardware e-stop engaged, no mission with a waypoint, "
+      "fence: inside exclusion circle 2, battery below BATT_LOW_VOLT, battery below BATT_CRT_VOLT")),
     (BaseLinkUp(), (mavlink.MAV_SEVERITY_INFO, "Base link up")),
     (EstopPressed(), (mavlink.MAV_SEVERITY_EMERGENCY, "Hardware e-stop pressed: motors killed")),
     (MissionComplete(), (mavlink.MAV_SEVERITY_INFO, "Mission complete: stopped on the last waypoint")),

@@ -15,7 +15,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import importlib.util
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -221,10 +221,75 @@ def _auto(values: Mapping[str, float]) -> tuple[Vehicle, float]:
     return v, t
 
 
-def gps_lost_for_2_5_s(values: Mapping[str, float]) -> FlightMode:
+def gps_lost_for_2_5_s(values: Mapping[str, float]) -> tuple[FlightMode, str]:
+    """The mode and the GPS state after 2.5 s without a fix while driving AUTO."""
     v, t = _auto(values)
     _sensors(v, t, 2.5, gps=False, gcs=True)
+    return v.mode, v.gps_health.state.value
+
+
+def gps_lost_for_8_s(values: Mapping[str, float]) -> FlightMode:
+    v, t = _auto(values)
+    _sensors(v, t, 8.0, gps=False, gcs=True)
     return v.mode
+
+
+def gps_back_after_a_hold(values: Mapping[str, float]) -> FlightMode:
+    """Held by the GPS failsafe (no dead reckoning allowed), then 3 s of fixes again."""
+    v, t = _auto({"FS_DR_TIMEOUT": 0.0, **values})
+    t = _sensors(v, t, 2.0, gps=False, gcs=True)
+    assert v.mode == FlightMode.HOLD
+    _sensors(v, t, 3.0, gcs=True)
+    return v.mode
+
+
+def gps_fixes_with_hdop(hdop: float) -> Callable[[Mapping[str, float]], FlightMode]:
+    def scenario(values: Mapping[str, float]) -> FlightMode:
+        v, t = _auto({"FS_DR_TIMEOUT": 0.0, **values})
+        for k in range(60):  # 3 s of fixes at HOME with this HDOP
+            t += 0.05
+            v.on_compass(0.0, t)
+            if k % 4 == 0:
+                v.on_gps(HOME[0], HOME[1], 0.0, 0.0, True, t, hdop=hdop)
+            v.on_gcs_heartbeat(t)
+            v.on_base(BaseState(connected=True), t)
+            v.step(t)
+        return v.mode
+    return scenario
+
+
+def gps_glitching(values: Mapping[str, float]) -> tuple[FlightMode, bool]:
+    """Fixes 60 m away (through no gate) at 5 Hz for 1.2 s: degraded (riding through) after 5 of them."""
+    v, t = _auto(values)
+    far = FRAME.to_ll(60.0, 0.0)
+    for k in range(24):
+        t += 0.05
+        v.on_compass(0.0, t)
+        if k % 4 == 0:
+            v.on_gps(far[0], far[1], 0.0, 0.0, True, t)
+        v.on_gcs_heartbeat(t)
+        v.on_base(BaseState(connected=True), t)
+        v.step(t)
+    return v.mode, v.gps_ok(t)
+
+
+def estimate_sigma_after_3_s(values: Mapping[str, float]) -> FlightMode:
+    v, t = _auto(values)
+    _sensors(v, t, 3.0, gps=False, gcs=True)
+    return v.mode
+
+
+def arm_with_hdop_1_8(values: Mapping[str, float]) -> int:
+    v = _vehicle(values)
+    t = 0.0
+    for k in range(60):
+        t = k * 0.05
+        v.on_compass(0.0, t)
+        if k % 4 == 0:
+            v.on_gps(HOME[0], HOME[1], 0.0, 0.0, True, t, hdop=1.8)
+        v.on_base(BaseState(connected=True), t)
+        v.step(t)
+    return v.arm(t).code
 
 
 def gcs_silent_for_8_s(values: Mapping[str, float]) -> list[FlightMode]:
@@ -282,6 +347,12 @@ def follower_driving_auto(values: Mapping[str, float]) -> str:
 # name -> (scenario, settings beside the default, the other value); the scenario's outcome must differ.
 BEHAVIOUR = {
     "FS_TIMEOUT": (gps_lost_for_2_5_s, {}, 5.0),
+    "FS_DR_TIMEOUT": (gps_lost_for_8_s, {}, 5.0),
+    "FS_GPS_RESUME": (gps_back_after_a_hold, {}, 0),
+    "FS_GPS_HDOP": (gps_fixes_with_hdop(6.0), {}, 900),
+    "FS_GPS_GLITCH": (gps_glitching, {}, 20),
+    "FS_EST_SIGMA": (estimate_sigma_after_3_s, {}, 0.3),
+    "GPS_HDOP_GOOD": (arm_with_hdop_1_8, {}, 200),
     "FS_GCS_ENABLE": (gcs_silent_for_8_s, {}, 1),
     "FS_GCS_TIMEOUT": (gcs_silent_for_8_s, {"FS_GCS_ENABLE": 1}, 20.0),
     "FS_ACTION": (gcs_silent_for_8_s, {"FS_GCS_ENABLE": 1}, 1),
@@ -295,7 +366,8 @@ BEHAVIOUR = {
 
 
 def test_every_parameter_the_vehicle_reads_has_a_behaviour_test() -> None:
-    assert {d.name for d in DIRECT_PARAMS if d.consumer == "companion.vehicle"} == set(BEHAVIOUR)
+    assert {d.name for d in DIRECT_PARAMS if d.consumer in ("companion.vehicle", "companion.gps_health")} \
+        == set(BEHAVIOUR)
 
 
 @pytest.mark.parametrize("name", sorted(BEHAVIOUR))

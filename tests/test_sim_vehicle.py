@@ -94,13 +94,19 @@ def test_bad_param_is_refused_clearly(tmp_path: Path, capsys: pytest.CaptureFixt
     assert not out.exists()
 
 
-def test_a_gps_dropout_ends_the_run_in_hold_with_its_reason() -> None:
-    """The simulated NEO-6M drops out for 2-10 s about every ten minutes; today the vehicle holds at
-    the first one and waits for the operator (riding through belongs to the safety work)."""
-    report = run_sim(load_mission(bundled_course(SQUARE)), seed=DROPOUT_SEED, record_track=False).report
+def test_a_gps_dropout_is_ridden_through_or_ends_the_run_in_hold_by_parameter() -> None:
+    """The simulated NEO-6M drops out for 2-10 s about every ten minutes: the vehicle rides it through on
+    its estimate (FS_DR_TIMEOUT 12 s) and completes; with no dead reckoning allowed and no resume
+    (FS_DR_TIMEOUT 0, FS_GPS_RESUME 0) it holds at the dropout and waits for the operator."""
+    mission = load_mission(bundled_course(SQUARE))
+    report = run_sim(mission, seed=DROPOUT_SEED, record_track=False).report
+    assert report["end_reason"] == "completed" and report["gps_outages"] >= 1 and report["gps_holds"] == 0
+    assert "GPS lost: driving on estimate up to 12 s" in report["gcs_texts"]
+    report = run_sim(mission, seed=DROPOUT_SEED, record_track=False,
+                     param_values={"FS_DR_TIMEOUT": 0.0, "FS_GPS_RESUME": 0}).report
     assert report["reached"] is False
     assert report["end_reason"] == "gps_lost" and report["mode_at_end"] == "HOLD"
-    assert any("GPS lost" in text for text in report["gcs_texts"])
+    assert any(text.startswith("GPS lost") and text.endswith(": holding") for text in report["gcs_texts"])
 
 
 def test_the_mission_is_started_as_a_ground_station_starts_it() -> None:

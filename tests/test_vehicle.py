@@ -171,8 +171,9 @@ def _mode_after_gps_silence(v: Vehicle, last_fix_s: float, silence_s: float) -> 
 
 @pytest.mark.parametrize("fs_timeout_s", [1.5, 5.0])
 def test_gps_lost_failsafe_waits_fs_timeout(fs_timeout_s: float) -> None:
-    """FS_TIMEOUT is how long the GPS must be gone before the rover holds (it was a fixed 2 s)."""
-    v, t = _driving_auto(Params(values={"FS_TIMEOUT": fs_timeout_s}))
+    """FS_TIMEOUT is how long the GPS must be gone before it counts as lost (it was a fixed 2 s); with no
+    dead reckoning allowed (FS_DR_TIMEOUT 0) the rover holds then (tests/test_gps_failsafe.py: the ride-through)."""
+    v, t = _driving_auto(Params(values={"FS_TIMEOUT": fs_timeout_s, "FS_DR_TIMEOUT": 0.0}))
     last_fix_s = t - t % 0.2  # feed_sensors gives a fix every 0.2 s
     assert _mode_after_gps_silence(v, last_fix_s, fs_timeout_s - 0.2) == FlightMode.AUTO
     assert _mode_after_gps_silence(v, last_fix_s + fs_timeout_s - 0.2, 0.3) == FlightMode.HOLD

@@ -12,6 +12,7 @@ from __future__ import annotations
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.commander import ArmTrigger, FailsafeKind, FlightMode, Guard
+from companion.gps_health import GpsChange, GpsProblem
 from companion.io.storage import WriteFailed
 from companion.mavlink.base import BasePortEvent
 from companion.mavlink.signing import SetupOutcome, SetupResult, SigningCounts
@@ -43,6 +44,8 @@ from companion.vehicle import (
     FailsafeCleared,
     FailsafeTriggered,
     GotoReached,
+    GpsDegraded,
+    GpsRecovered,
     KillRequested,
     MissionComplete,
     PrearmFailed,
@@ -52,8 +55,8 @@ from companion.vehicle import (
     VehicleEvent,
 )
 
-__all__ = ["base_port_text", "event_text", "failsafe_text", "kill_text", "leg_text", "prearm_text", "refusal_text",
-           "setup_signing_text", "signing_counts_text", "signing_not_saved_text"]
+__all__ = ["base_port_text", "event_text", "failsafe_text", "gps_text", "kill_text", "leg_text", "prearm_text",
+           "refusal_text", "setup_signing_text", "signing_counts_text", "signing_not_saved_text"]
 
 _KILL_REQUEST_WORDS = {KillRequest.EMERGENCY_STOP: "Emergency stop",
                        KillRequest.FLIGHT_TERMINATION: "Flight termination"}
@@ -73,6 +76,8 @@ _PREARM_WORDS = {PrearmProblem.NO_GPS_FIX: "no GPS fix", PrearmProblem.POSITION_
                  "settled", PrearmProblem.NO_COMPASS: "no compass", PrearmProblem.BASE_LINK_DOWN: "base link down",
                  PrearmProblem.ESTOP_ENGAGED: "hardware e-stop engaged",
                  PrearmProblem.NO_MISSION: "no mission with a waypoint", PrearmProblem.FENCE_BREACH: "fence",
+                 PrearmProblem.GPS_DEGRADED: "GPS degraded", PrearmProblem.GPS_HDOP_HIGH: "GPS HDOP over "
+                 "GPS_HDOP_GOOD",
                  PrearmProblem.BATTERY_LOW: "battery below BATT_LOW_VOLT",
                  PrearmProblem.BATTERY_CRITICAL: "battery below BATT_CRT_VOLT"}
 
@@ -107,9 +112,33 @@ def kill_text(event: KillRequested | BaseKillLatched | BaseKillCleared) -> tuple
     return mavlink.MAV_SEVERITY_INFO, "Base kill cleared"
 
 
+_GPS_PROBLEM_WORDS = {GpsProblem.NO_FIX: "GPS lost", GpsProblem.GLITCHES: "GPS fixes rejected",
+                      GpsProblem.HDOP: "GPS HDOP {hdop:.1f}", GpsProblem.COVARIANCE: "Position uncertain"}
+
+
+def gps_text(event: GpsDegraded | GpsRecovered) -> tuple[int, str]:
+    """The GPS failsafe's states: riding through on the estimate, and back (resuming, or waiting)."""
+    if isinstance(event, GpsDegraded):
+        return (mavlink.MAV_SEVERITY_WARNING,
+                f"{_gps_problem(event.gps)}: driving on estimate up to {event.gps.ride_s:.0f} s")
+    outage = f"GPS regained after {event.outage_s:.1f} s"
+    if event.resumed is not None:
+        return mavlink.MAV_SEVERITY_NOTICE, f"{outage}: resuming {event.resumed.name}"
+    if event.held:
+        return mavlink.MAV_SEVERITY_NOTICE, f"{outage}: holding, select a mode"
+    return mavlink.MAV_SEVERITY_INFO, outage
+
+
+def _gps_problem(gps: GpsChange) -> str:
+    return _GPS_PROBLEM_WORDS[gps.problem or GpsProblem.NO_FIX].format(hdop=gps.hdop or 0.0)
+
+
 def failsafe_text(event: FailsafeTriggered) -> tuple[int, str]:
     """What a failsafe did: "<what>: <holding | returning home>", or only what, when it was reported."""
     words = _FAILSAFE_WORDS[event.kind]
+    if event.gps is not None:  # "GPS lost 12.0 s: holding", "Position uncertain (2.3 m): holding"
+        words = _gps_problem(event.gps)
+        words += f" ({event.gps.sigma_m:.1f} m)" if event.gps.sigma_m is not None else f" {event.gps.outage_s:.1f} s"
     if event.breach is not None:
         words += f": {event.breach}"
     if event.battery_v is not None:
@@ -159,6 +188,8 @@ def event_text(event: VehicleEvent) -> tuple[int, str] | None:
         return failsafe_text(event)
     if isinstance(event, FailsafeCleared):
         return mavlink.MAV_SEVERITY_INFO, _CLEARED_WORDS[event.kind]
+    if isinstance(event, GpsDegraded | GpsRecovered):
+        return gps_text(event)
     return None
 
 

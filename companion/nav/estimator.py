@@ -87,6 +87,11 @@ class EstimatorConfig:
     compass_bias_max_yaw_rate_dps: float = field(default=4.0, metadata=param(
         "EST_HDG_MAX_YAW", REAL32, 0.0, 90.0, "deg/s", "estimator",
         "Compass bias is learnt only while turning slower than this."))
+    # dead reckoning while the GPS is out: the speed the motors are commanded, along the compass heading
+    dr_speed_sigma_mps: float = field(default=0.15, metadata=param(
+        "EST_DR_SPD_SIG", REAL32, 0.0, 5.0, "m/s", "estimator",
+        "While the GPS is lost or degraded, the velocity is measured as the commanded speed along the compass "
+        "heading, with this error (0: no such measurement, the velocity stays the last one the GPS gave)."))
 
 
 @dataclass(frozen=True, slots=True)
@@ -203,6 +208,20 @@ class PoseEstimator:
         speed = math.hypot(float(kf.x[2, 0]), float(kf.x[3, 0]))
         sigma = math.hypot(speed * math.radians(c.nhc_heading_sigma_deg), c.nhc_slip_sigma_mps)
         return [0.0, 0.0, -math.cos(psi), math.sin(psi)], sigma * sigma
+
+    def on_dead_reckoning(self, speed_mps: float, now_s: float) -> bool:
+        """While the GPS is out: the rover moves at ``speed_mps`` (what its motors are commanded) along its
+        compass heading. Without it the filter goes on at the velocity of the last fix, straight through a
+        turn or a stop it does not see. Returns whether it was used (a filter, a heading, a sigma)."""
+        c = self.config
+        heading = self.heading_deg
+        if self._kf is None or heading is None or c.dr_speed_sigma_mps <= 0.0:
+            return False
+        self._predict_to(now_s)
+        rad = math.radians(heading)
+        z = np.array([[speed_mps * math.sin(rad)], [speed_mps * math.cos(rad)]])
+        _update(self._kf, z, np.diag([c.dr_speed_sigma_mps**2] * 2), np.array([_H_VE, _H_VN]))
+        return True
 
     def on_compass(self, heading_deg: float, now_s: float) -> None:
         if self._compass_heading_deg is not None:
