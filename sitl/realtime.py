@@ -27,6 +27,7 @@ SIGUSR2 plugs back in (``sitl.world.PtyLine``).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import random
 import signal
@@ -43,6 +44,7 @@ from companion.mission.plan_files import load_mission
 from companion.mission.store import MissionStore
 from sitl.base_models import BASE_CHOICES, SimavrBase
 from sitl.battery import PackModel
+from sitl.gps import GPS_MODELS
 from sitl.radio import RadioLink, parse_radio_spec
 from sitl.truth import TruthWriter
 from sitl.world import PtyLine, World, make_pty, run_world_realtime
@@ -145,6 +147,7 @@ def run_sitl(
     signing_key: str | os.PathLike[str] | None = None,
     secure_gcs: list[str] | None = None,
     battery_ah: float | None = None,
+    gps_dropouts_s: tuple[tuple[float, float], ...] = (),
 ) -> int:
     """Run the world and the companion until Ctrl-C or SIGTERM (or the companion exits).
 
@@ -154,7 +157,8 @@ def run_sitl(
     runs on meanwhile (None: the run ends with it). ``signing_key``: the companion signs its
     telemetry and takes only signed packets on the ``gcs_urls`` links (companion.mavlink.signing);
     ``secure_gcs``: more ground-station URLs, straight to the companion (not through the radio
-    model), marked secure: unsigned packets and SETUP_SIGNING are taken there. SIGUSR1 unplugs
+    model), marked secure: unsigned packets and SETUP_SIGNING are taken there. ``gps_dropouts_s``:
+    (start, end) simulated times at which the receiver loses its fix, besides its model's own. SIGUSR1 unplugs
     the base's serial device and SIGUSR2 plugs it back in (``sitl.world.PtyLine``).
     ``battery_ah``: the base measures a pack of this capacity that the motors drain (``sitl.battery``;
     None: a full pack all along).
@@ -190,7 +194,8 @@ def run_sitl(
     rng = random.Random(f"sitl-start-{seed}")
     # Started from this thread, which outlives the world's: the harness ends with its thread.
     firmware = SimavrBase() if base == "simavr" else None
-    world = World(home[0], home[1], seed=seed, gps_model=gps_model, gps_protocol=gps_protocol,
+    gps_spec = dataclasses.replace(GPS_MODELS[gps_model], scheduled_dropouts_s=tuple(gps_dropouts_s))
+    world = World(home[0], home[1], seed=seed, gps_model=gps_spec, gps_protocol=gps_protocol,
                   start_heading_deg=rng.uniform(0.0, 360.0),
                   base=firmware, battery=PackModel(battery_ah) if battery_ah is not None else None)
     gps_fd, gps_path = make_pty()
