@@ -12,10 +12,10 @@ from dataclasses import dataclass
 from companion.commander import ACCEPTED, FlightMode, Guard
 from companion.nav.fence_legs import LegCrossing
 
-__all__ = ["BadPosition", "EstopEngaged", "GuardFailed", "MessageNotStreamed", "MissionCrossesFence",
+__all__ = ["BadPosition", "EstopEngaged", "GuardFailed", "InvalidParam", "MessageNotStreamed", "MissionCrossesFence",
            "MissionStartRefused", "NoPosition",
-           "NoSuchItem", "PrearmRefused", "Refusal", "Request", "Result", "SpeedImpossible", "TerminationNotCleared",
-           "UnsupportedMode"]
+           "NoSuchItem", "ParamExpected", "PrearmRefused", "Refusal", "Request", "Result", "SpeedImpossible",
+           "TerminationNotCleared", "UnsupportedMode"]
 
 
 class Request(enum.Enum):
@@ -95,9 +95,29 @@ class TerminationNotCleared:
     """DO_FLIGHTTERMINATION with param1=0: the kill is cleared by arming."""
 
 
+class ParamExpected(enum.Enum):
+    """What a command parameter must be (the rule an InvalidParam broke)."""
+
+    ZERO_OR_ONE = "zero_or_one"  # a flag: 0 or 1
+    WHOLE_NUMBER = "whole_number"  # an id, a mode number, an item: a finite whole number in range
+    FINITE = "finite"  # a finite number
+    CUSTOM_MODE_FLAG = "custom_mode_flag"  # a base mode with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1) set
+
+
+@dataclass(frozen=True, slots=True)
+class InvalidParam:
+    """A command refused before it acts: parameter ``index`` (1-7; for the SET_MODE message, 1 is
+    base_mode and 2 custom_mode) holds ``value``, which is not ``expected`` (MAV_RESULT_DENIED)."""
+
+    command: int  # MAV_CMD, or MAVLINK_MSG_ID_SET_MODE for the SET_MODE message
+    index: int
+    value: float
+    expected: ParamExpected
+
+
 Refusal = (EstopEngaged | PrearmRefused | UnsupportedMode | GuardFailed | MissionStartRefused | NoSuchItem
            | BadPosition | NoPosition | SpeedImpossible | MessageNotStreamed | TerminationNotCleared
-           | MissionCrossesFence)
+           | MissionCrossesFence | InvalidParam)
 
 
 @dataclass(frozen=True, slots=True)

@@ -365,8 +365,10 @@ class Runtime:
                     # went out before it was there.
                     self._send_all([Outbound(o.message, id(t)) for o in self._startup_outbound()])
                 for msg in parser.parse_buffer(data) or []:
+                    if msg.get_type() == "BAD_DATA":  # garbage, a bad CRC: not a packet, not logged
+                        continue
                     if self.tlog is not None:
-                        self.tlog.write_packet(msg.get_msgbuf(), self.clock.epoch_s())
+                        self.tlog.write_received(msg.get_msgbuf(), self.clock.epoch_s())
                     if not self._admitted(msg, link):  # signing: unsigned, forged or replayed (counted)
                         continue
                     self._send_all(self.gcs.receive(msg, id(t), now))

@@ -6,25 +6,38 @@ endpoint services a command reaches: requested messages, stream intervals, the m
 the decoded ``Command`` and the time, and returns a ``CommandReply``: the result to ack with and
 what to send after the ack. Acks, STATUSTEXT for refusals and the vehicle's events stay with the
 endpoint (companion.mavlink.gcs), which routes them.
+
+Arguments are checked before a handler acts: a parameter that carries a flag, an id, a mode or an
+item number must be a finite whole number in range (a float of a COMMAND_LONG can be NaN, inf or
+3.4e38, which Python's ``int`` refuses with an exception or turns into nonsense), and a position or
+a rate must be finite. A bad one is answered MAV_RESULT_DENIED ("supported but has invalid
+parameters", MAVLink's MAV_RESULT) with an ``InvalidParam`` refusal naming it, and changes
+nothing. ARM_DISARM's param1 must be 0 or 1, as ArduPilot's (which answers UNSUPPORTED
+otherwise; MAVLink's DENIED says more precisely what is wrong); its emergency-stop magic in
+param2 (21196) kills whatever param1 says, since a kill is never refused. DO_SET_MODE and
+SET_MODE need the custom-mode flag in the base mode, as ArduPilot's ``_set_mode_common``.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.refusals import TerminationNotCleared
+from companion.refusals import InvalidParam, NoSuchItem, ParamExpected, TerminationNotCleared
 from companion.safety import KillRequest
-from companion.vehicle import ACCEPTED, DENIED, UNSUPPORTED, Result, Vehicle
+from companion.vehicle import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Result, Vehicle
 
 if TYPE_CHECKING:
     from companion.mavlink.gcs import Outbound
 
 EMERGENCY_DISARM_MAGIC = 21196  # ARM_DISARM param2: QGC's Emergency Stop
 FORCE_ARM_MAGIC = 2989  # ARM_DISARM param2: arm without the pre-arm checks
+MSG_ID_MAX = (1 << 24) - 1  # MAVLink 2 message ids are 24 bits
+UINT32_MAX = (1 << 32) - 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,11 +83,26 @@ class CommandHost(Protocol):
 Handler = Callable[[CommandHost, Command, float], CommandReply]
 
 
+def whole_number(value: float, low: int, high: int) -> int | None:
+    """``value`` as an int when it is a finite whole number within ``low..high``, else None."""
+    if not math.isfinite(value) or value != math.floor(value) or not low <= value <= high:
+        return None
+    return int(value)
+
+
+def _denied(command: int, index: int, value: float, expected: ParamExpected) -> CommandReply:
+    return CommandReply(Result(DENIED, InvalidParam(command, index, value, expected)))
+
+
 def _arm_disarm(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
     p = cmd.params
-    if p[0] >= 0.5:
-        return CommandReply(host.vehicle.arm(now_s, force=int(p[1]) == FORCE_ARM_MAGIC))
-    return CommandReply(host.vehicle.disarm(now_s, force=True, emergency=int(p[1]) == EMERGENCY_DISARM_MAGIC))
+    if p[1] == EMERGENCY_DISARM_MAGIC and p[0] != 1.0:
+        return CommandReply(host.vehicle.disarm(now_s, force=True, emergency=True))
+    if p[0] == 1.0:
+        return CommandReply(host.vehicle.arm(now_s, force=p[1] == FORCE_ARM_MAGIC))
+    if p[0] == 0.0:
+        return CommandReply(host.vehicle.disarm(now_s, force=True))
+    return _denied(cmd.command, 1, p[0], ParamExpected.ZERO_OR_ONE)
 
 
 def _flight_termination(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
@@ -84,11 +112,27 @@ def _flight_termination(host: CommandHost, cmd: Command, now_s: float) -> Comman
 
 
 def _set_mode(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
-    return CommandReply(host.vehicle.set_mode(int(cmd.params[1]), now_s))
+    return _mode_request(host, cmd.command, cmd.params[0], cmd.params[1], now_s)
+
+
+def _mode_request(host: CommandHost, command: int, base_mode: float, custom_mode: float, now_s: float) -> CommandReply:
+    """DO_SET_MODE's param1/param2 or SET_MODE's base_mode/custom_mode: ArduPilot's custom modes only."""
+    base = whole_number(base_mode, 0, 255)
+    if base is None:
+        return _denied(command, 1, base_mode, ParamExpected.WHOLE_NUMBER)
+    if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return _denied(command, 1, base_mode, ParamExpected.CUSTOM_MODE_FLAG)
+    mode = whole_number(custom_mode, 0, UINT32_MAX)
+    if mode is None:
+        return _denied(command, 2, custom_mode, ParamExpected.WHOLE_NUMBER)
+    return CommandReply(host.vehicle.set_mode(mode, now_s))
 
 
 def _mission_start(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
-    return CommandReply(host.vehicle.mission_start(now_s, int(cmd.params[0])))
+    first = whole_number(cmd.params[0], 0, 0xFFFF)
+    if first is None:
+        return _denied(cmd.command, 1, cmd.params[0], ParamExpected.WHOLE_NUMBER)
+    return CommandReply(host.vehicle.mission_start(now_s, first))
 
 
 # The message each request command asks for; REQUEST_MESSAGE names it in param1.
@@ -97,7 +141,11 @@ _REQUESTED_IDS = {mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: mavlink.MAVLIN
 
 
 def _request_message(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
-    wanted = _REQUESTED_IDS.get(cmd.command, int(cmd.params[0]))
+    wanted = _REQUESTED_IDS.get(cmd.command)
+    if wanted is None:
+        wanted = whole_number(cmd.params[0], 0, MSG_ID_MAX)
+        if wanted is None:
+            return _denied(cmd.command, 1, cmd.params[0], ParamExpected.WHOLE_NUMBER)
     reply = host.requested_message(wanted, now_s)
     if reply is None:
         # No text: HOME_POSITION is polled (MAVSDK asks three times a second until home is
@@ -107,11 +155,21 @@ def _request_message(host: CommandHost, cmd: Command, now_s: float) -> CommandRe
 
 
 def _set_message_interval(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
-    return CommandReply(host.set_message_interval(int(cmd.params[0]), cmd.params[1]))
+    msg_id = whole_number(cmd.params[0], 0, MSG_ID_MAX)
+    if msg_id is None:
+        return _denied(cmd.command, 1, cmd.params[0], ParamExpected.WHOLE_NUMBER)
+    if not math.isfinite(cmd.params[1]):
+        return _denied(cmd.command, 2, cmd.params[1], ParamExpected.FINITE)
+    return CommandReply(host.set_message_interval(msg_id, cmd.params[1]))
 
 
 def _set_home(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
-    return CommandReply(host.vehicle.set_home(cmd.x_deg, cmd.y_deg, cmd.z_m, now_s, use_current=cmd.params[0] >= 0.5))
+    use_current = cmd.params[0]
+    if use_current not in (0.0, 1.0):
+        return _denied(cmd.command, 1, use_current, ParamExpected.ZERO_OR_ONE)
+    if use_current == 0.0 and not math.isfinite(cmd.z_m):
+        return _denied(cmd.command, 7, cmd.z_m, ParamExpected.FINITE)
+    return CommandReply(host.vehicle.set_home(cmd.x_deg, cmd.y_deg, cmd.z_m, now_s, use_current=use_current == 1.0))
 
 
 def _change_speed(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
@@ -119,7 +177,12 @@ def _change_speed(host: CommandHost, cmd: Command, now_s: float) -> CommandReply
 
 
 def _set_mission_current(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
-    result, outputs = host.set_mission_current(int(cmd.params[0]), now_s)
+    seq = whole_number(cmd.params[0], -1, 0xFFFF)
+    if seq is None:
+        return _denied(cmd.command, 1, cmd.params[0], ParamExpected.WHOLE_NUMBER)
+    result, outputs = host.set_mission_current(seq, now_s)
+    if isinstance(result.refusal, NoSuchItem):  # common.xml: "ACK with MAV_RESULT_FAILED if ... out of range"
+        result = Result(FAILED, result.refusal)
     return CommandReply(result, outputs=tuple(outputs))
 
 
@@ -151,6 +214,6 @@ def handle_command(host: CommandHost, cmd: Command, now_s: float) -> CommandRepl
     return handler(host, cmd, now_s)
 
 
-def handle_set_mode(host: CommandHost, custom_mode: int, now_s: float) -> CommandReply:
-    """SET_MODE (the message, not the command): the ArduPilot custom mode."""
-    return CommandReply(host.vehicle.set_mode(custom_mode, now_s))
+def handle_set_mode(host: CommandHost, base_mode: int, custom_mode: int, now_s: float) -> CommandReply:
+    """SET_MODE (the message, not the command): the ArduPilot custom mode, with the custom-mode flag."""
+    return _mode_request(host, mavlink.MAVLINK_MSG_ID_SET_MODE, base_mode, custom_mode, now_s)

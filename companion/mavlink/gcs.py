@@ -103,6 +103,7 @@ TRANSFER_TELEMETRY_HZ = {"GLOBAL_POSITION_INT": 1.0}
 TRANSFER_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_REQUEST_LIST",
                                "MISSION_REQUEST_INT", "MISSION_REQUEST"})
 TRANSFER_HOLD_S = 2.0  # a link counts as transferring this long after its last transfer message
+MANUAL_AXIS_UNUSED = 32767  # MANUAL_CONTROL: INT16_MAX, "this axis is invalid"
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,7 +187,7 @@ class GcsEndpoint:
         if mtype in ("COMMAND_LONG", "COMMAND_INT"):
             return self._on_command(msg, link, now_s)
         if mtype == "SET_MODE":
-            result = handle_set_mode(self, msg.custom_mode, now_s).result
+            result = handle_set_mode(self, msg.base_mode, msg.custom_mode, now_s).result
             ack = mavlink.MAVLink_command_ack_message(mavlink.MAVLINK_MSG_ID_SET_MODE, result.code, 0, 0,
                                                       msg.get_srcSystem(), msg.get_srcComponent())
             out = [Outbound(ack, link)]
@@ -195,8 +196,14 @@ class GcsEndpoint:
             self.request_data_stream(msg.req_stream_id, msg.req_message_rate, bool(msg.start_stop))
             return []
         if mtype == "MANUAL_CONTROL":
-            steering = msg.y if msg.y != 0 else msg.r
-            self.vehicle.on_manual_control(msg.z / 1000.0, steering / 1000.0, now_s)
+            # INT16_MAX marks an axis the sender does not use (common.xml): it drives nothing, as
+            # ArduPilot's manual_override releases such a channel. Its address is ``target`` (a
+            # system id, no component), which the check above does not see: ArduPilot's test.
+            if msg.target != self.system_id:
+                return []
+            y, r, z = (0 if v == MANUAL_AXIS_UNUSED else v for v in (msg.y, msg.r, msg.z))
+            steering = y if y != 0 else r
+            self.vehicle.on_manual_control(z / 1000.0, steering / 1000.0, now_s)
             return []
         if mtype == "FILE_TRANSFER_PROTOCOL":
             return [Outbound(self._ftp_nak(msg), link)]

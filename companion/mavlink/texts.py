@@ -22,11 +22,13 @@ from companion.refusals import (
     BadPosition,
     EstopEngaged,
     GuardFailed,
+    InvalidParam,
     MessageNotStreamed,
     MissionCrossesFence,
     MissionStartRefused,
     NoPosition,
     NoSuchItem,
+    ParamExpected,
     PrearmRefused,
     Refusal,
     Request,
@@ -212,6 +214,25 @@ def leg_text(leg: LegCrossing) -> str:
     return f"Leg {start}->{leg.to_seq} {_LEG_WORDS[leg.breach.kind]} {leg.breach.zone}"
 
 
+_EXPECTED_WORDS = {ParamExpected.ZERO_OR_ONE: "use 0 or 1", ParamExpected.WHOLE_NUMBER: "use a whole number",
+                   ParamExpected.FINITE: "use a finite number",
+                   ParamExpected.CUSTOM_MODE_FLAG: "set the custom mode flag (1)"}
+
+
+def _command_name(command: int) -> str:
+    if command == mavlink.MAVLINK_MSG_ID_SET_MODE:
+        return "SET_MODE"
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name.removeprefix("MAV_CMD_") if entry is not None else f"Command {command}"
+
+
+def invalid_param_text(refusal: InvalidParam) -> str:
+    """'DO_SET_MODE param2 nan refused: use a whole number' (a bad argument, nothing done)."""
+    value = f"{refusal.value:g}" if isinstance(refusal.value, float) else str(refusal.value)
+    return f"{_command_name(refusal.command)} param{refusal.index} {value} refused: " \
+           f"{_EXPECTED_WORDS[refusal.expected]}"
+
+
 def refusal_text(refusal: Refusal | None) -> str | None:
     """The WARNING a refused request is answered with, or None: no reason, or one already said (PreArm)."""
     if refusal is None or isinstance(refusal, PrearmRefused):
@@ -236,6 +257,8 @@ def refusal_text(refusal: Refusal | None) -> str | None:
         return f"Message {refusal.msg_id} is not streamed by this vehicle"
     if isinstance(refusal, MissionCrossesFence):
         return leg_text(refusal.leg)
+    if isinstance(refusal, InvalidParam):
+        return invalid_param_text(refusal)
     return "Flight termination is cleared by arming, not by param1=0"  # TerminationNotCleared
 
 def signing_counts_text(counts: SigningCounts) -> tuple[int, str]:

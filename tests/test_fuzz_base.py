@@ -1,0 +1,42 @@
+"""The base-link port survives 100,000 random and mutated frames (fixed seed).
+
+``sitl.fuzz_run.fuzz_base``: the same rig as tests/test_fuzz_gcs.py, with the bad frames in the
+base's serial line between the base stand-in's own HEARTBEAT and BASE_STATUS frames, for every
+message of the base dialect; the extreme ones come from the base's own address (so they pass the
+link's source check and reach its decoding of BASE_STATUS).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from sitl.fuzz import KINDS
+from sitl.fuzz_run import STEP_S, FuzzReport, fuzz_base
+
+FRAMES = 100_000
+
+
+@pytest.fixture(scope="module")
+def report() -> FuzzReport:
+    return fuzz_base(FRAMES, seed=1)
+
+
+def test_every_kind_and_every_base_message_was_sent(report: FuzzReport) -> None:
+    assert report.frames == FRAMES
+    assert set(report.kinds) == set(KINDS) and min(report.kinds.values()) > FRAMES // 20
+    assert min(report.ids_fuzzed.get(i, 0) for i in report.ids_handled) > 1000
+    assert report.base_bad_frames > FRAMES // 4  # the link saw them, and counted them
+
+
+def test_the_link_stays_up_and_every_command_reaches_the_base(report: FuzzReport) -> None:
+    assert report.base_connected and report.base_watchdog_trips == 0
+    assert report.base_last_seq == report.commands_sent > 20 * report.sim_time_s
+
+
+def test_mission_mode_arming_and_parameters_are_unchanged(report: FuzzReport) -> None:
+    assert report.after == report.before
+
+
+def test_heartbeats_kept_flowing(report: FuzzReport) -> None:
+    assert report.max_heartbeat_gap_s <= 1.0 + 2 * STEP_S
+    assert report.heartbeats_out >= int(report.sim_time_s / (1.0 + STEP_S)) - 1  # 1 Hz on the 20 ms grid
