@@ -350,17 +350,17 @@ def _item_to_json(item: MissionItem) -> dict[str, Any]:
 
 
 def format_store_file(mission_type: int, items: tuple[MissionItem, ...], home: SavedHome | None = None) -> str:
-    """The JSON text of one type's file (the mission's holds the vehicle's ``home`` too)."""
-    doc: dict[str, Any] = {
-        "format": STORE_FORMAT,
-        "version": STORE_VERSION,
-        "mission_type": mission_type,
-        "items": [_item_to_json(item) for item in items],
-    }
+    """The JSON text of one type's file (the mission's holds the vehicle's ``home`` too), one item a
+    line. One call of json's C encoder: ``indent`` takes its pure-Python one, 4 times slower (22 ms
+    for 1000 items on an idle 2-core VM), in the loop that must answer a kill at once."""
+    doc: dict[str, Any] = {"format": STORE_FORMAT, "version": STORE_VERSION, "mission_type": mission_type}
     if mission_type == MAV_MISSION_TYPE_MISSION:
         doc["home"] = None if home is None else {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg,
                                                  "alt_m": home.alt_m, "locked": home.locked}
-    return json.dumps(doc, indent=1, allow_nan=False) + "\n"
+    doc["items"] = [_item_to_json(item) for item in items]
+    # Items hold numbers, booleans and nulls only (no strings, no nested objects): "}, {" is
+    # always the boundary between two of them.
+    return json.dumps(doc, allow_nan=False).replace("}, {", "},\n {").replace('"items": [{', '"items": [\n {') + "\n"
 
 
 def parse_saved_home(text: str, source: str) -> SavedHome | None:
