@@ -110,6 +110,19 @@ class WriteFailed:
         return f"{self.what}: {self.reason.value}"
 
 
+def _fsync_directory(directory: Path) -> None:
+    """Make a directory's entries durable (POSIX); where a directory cannot be opened or synced, skip."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        with contextlib.suppress(OSError):
+            os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
 def corrupt_name(name: str, epoch_s: float) -> str:
     """``mission.json.corrupt-20261216T212300Z``: where a file that did not load is kept (UTC)."""
     return f"{name}{CORRUPT_MARK}{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime(epoch_s))}"
@@ -207,10 +220,13 @@ class StateDir:
     def check(self) -> WriteFailed | None:
         """Create the directory, remove what interrupted writes left, and write (then remove) a probe
         file: None if the directory takes writes now, else why not (``what`` is the directory's name)."""
+        created = not self.path.is_dir()
         try:
             self.path.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             return WriteFailed.from_os_error(self.path.name or str(self.path), exc)
+        if created:  # the new directory's own entry, durable before any file in it counts as saved
+            _fsync_directory(self.path.parent)
         self.remove_leftovers()
         failed = self.write_text(PROBE_NAME, _PROBE_TEXT)
         with contextlib.suppress(OSError):
