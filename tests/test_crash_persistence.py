@@ -14,7 +14,8 @@ Two levels:
 
 Also here: a corrupt state file at start (truncated, garbage, another schema or version) is kept
 aside, said by STATUSTEXT to a ground station that connects later, and only that file's state
-starts at its defaults.
+starts at its defaults; and the vehicle's home, with its DO_SET_HOME lock, comes back after a
+restart whatever seq 0 an upload brought.
 """
 
 from __future__ import annotations
