@@ -10,9 +10,12 @@ Rules (MAVLink common.xml semantics; ArduPilot Rover behaviour where MAVLink lea
 * Commands: only ``items.SUPPORTED_COMMANDS`` (NAV_WAYPOINT 16, NAV_RETURN_TO_LAUNCH 20,
   DO_CHANGE_SPEED 178); anything else is MAV_MISSION_UNSUPPORTED.
 * NAV_WAYPOINT: a global frame (0, 3, 5, 6, 10, 11); finite latitude within -90..90, longitude
-  within -180..180 and a finite altitude; hold time (param1) and acceptance radius (param2)
-  finite and not negative; pass radius (param3) finite; yaw (param4) finite or NaN (MAVLink:
-  NaN keeps the current yaw mode; a rover ignores it).
+  within -180..180 and a finite altitude within +/-``MAX_ALTITUDE_M``; hold time (param1) and
+  acceptance radius (param2) finite and not negative; pass radius (param3) finite; yaw (param4)
+  finite or NaN (MAVLink: NaN keeps the current yaw mode; a rover ignores it). Upper bounds from
+  what ArduPilot can store: a hold time of at most ``MAX_HOLD_S`` (AP_Mission keeps it in 16 bits
+  of seconds), an acceptance and a pass radius of at most ``MAX_RADIUS_M`` (8 bits of metres): a
+  3.4e38 m radius (a float's largest) would "reach" every waypoint at once.
 * NAV_RETURN_TO_LAUNCH and DO_CHANGE_SPEED carry no location: frame MISSION (2), or any of the
   global frames, because Mission Planner writes every row of a .waypoints file with frame 3 and
   ArduPilot ignores the frame of a command without a location. Their x/y/z are not checked.
@@ -47,6 +50,9 @@ MAV_MISSION_INVALID_SEQUENCE = 13
 # A speed above this is almost surely a unit mistake (km/h typed as m/s): the paper's rover
 # drives below 1 m/s, and a 10 m/s ground rover is already fast.
 MAX_SPEED_MPS = 10.0
+MAX_HOLD_S = 65535.0
+MAX_RADIUS_M = 255.0
+MAX_ALTITUDE_M = 21_474_836.47  # ArduPilot's Location: int32 centimetres
 SPEED_NO_CHANGE = -1.0
 SPEED_DEFAULT = -2.0
 
@@ -207,6 +213,9 @@ def _validate_waypoint(item: mi.MissionItem, source: str, where: str | None) -> 
         )
     if not math.isfinite(item.alt_m):
         raise _bad(item, source, where, f"altitude {item.alt_m} is not a finite number", MAV_MISSION_INVALID_PARAM7)
+    if abs(item.alt_m) > MAX_ALTITUDE_M:
+        raise _bad(item, source, where, f"altitude {item.alt_m:g} m is outside +/-{MAX_ALTITUDE_M:g} m",
+                   MAV_MISSION_INVALID_PARAM7)
     if not math.isfinite(item.param1):
         raise _bad(
             item,
@@ -217,6 +226,9 @@ def _validate_waypoint(item: mi.MissionItem, source: str, where: str | None) -> 
         )
     if item.param1 < 0.0:
         raise _bad(item, source, where, f"hold time (param1) {item.param1} s is negative", MAV_MISSION_INVALID_PARAM1)
+    if item.param1 > MAX_HOLD_S:
+        raise _bad(item, source, where, f"hold time (param1) {item.param1:g} s is above {MAX_HOLD_S:g} s",
+                   MAV_MISSION_INVALID_PARAM1)
     if not math.isfinite(item.param2):
         raise _bad(
             item,
@@ -233,6 +245,9 @@ def _validate_waypoint(item: mi.MissionItem, source: str, where: str | None) -> 
             f"acceptance radius (param2) {item.param2} m is negative",
             MAV_MISSION_INVALID_PARAM2,
         )
+    if item.param2 > MAX_RADIUS_M:
+        raise _bad(item, source, where, f"acceptance radius (param2) {item.param2:g} m is above {MAX_RADIUS_M:g} m",
+                   MAV_MISSION_INVALID_PARAM2)
     if not math.isfinite(item.param3):
         raise _bad(
             item,
@@ -241,6 +256,9 @@ def _validate_waypoint(item: mi.MissionItem, source: str, where: str | None) -> 
             f"pass radius (param3) {item.param3} is not a finite number",
             MAV_MISSION_INVALID_PARAM3,
         )
+    if abs(item.param3) > MAX_RADIUS_M:
+        raise _bad(item, source, where, f"pass radius (param3) {item.param3:g} m is beyond +/-{MAX_RADIUS_M:g} m",
+                   MAV_MISSION_INVALID_PARAM3)
     if math.isinf(item.param4):
         raise _bad(
             item,
