@@ -58,6 +58,7 @@ class ModeReason(enum.Enum):
     GO_TO = "go_to"  # DO_REPOSITION or a guided MISSION_ITEM (current=2)
     MISSION_COMPLETE = "mission_complete"  # AUTO finished its last item
     MISSION_CLEARED = "mission_cleared"  # the mission being driven was replaced by one with no waypoint
+    LEGS_CROSS_FENCE = "legs_cross_fence"  # it was replaced by one whose legs cross the fence (FENCE_ENABLE)
     HOME_REACHED = "home_reached"  # RTL arrived (at home or the nearer rally point)
     GPS_LOST = "gps_lost"
     GPS_RECOVERED = "gps_recovered"  # the GPS failsafe's HOLD ended by itself (FS_GPS_RESUME 1)
@@ -79,6 +80,7 @@ class ModeTrigger(enum.Enum):
     GO_TO = "go_to"
     MISSION_COMPLETE = "mission_complete"
     MISSION_CLEARED = "mission_cleared"
+    LEGS_CROSS_FENCE = "legs_cross_fence"
     HOME_REACHED = "home_reached"
     GPS_LOST = "gps_lost"
     GPS_RESUME_AUTO = "gps_resume_auto"  # the GPS is back after its failsafe held AUTO (FS_GPS_RESUME 1)
@@ -103,6 +105,7 @@ TRIGGER_REASONS: Mapping[ModeTrigger, ModeReason] = {
     ModeTrigger.GO_TO: ModeReason.GO_TO,
     ModeTrigger.MISSION_COMPLETE: ModeReason.MISSION_COMPLETE,
     ModeTrigger.MISSION_CLEARED: ModeReason.MISSION_CLEARED,
+    ModeTrigger.LEGS_CROSS_FENCE: ModeReason.LEGS_CROSS_FENCE,
     ModeTrigger.HOME_REACHED: ModeReason.HOME_REACHED,
     ModeTrigger.GPS_LOST: ModeReason.GPS_LOST,
     ModeTrigger.GPS_RESUME_AUTO: ModeReason.GPS_RECOVERED,
@@ -146,6 +149,7 @@ def _rows() -> dict[FlightMode, dict[ModeTrigger, FlightMode]]:
             row[ModeTrigger.BATTERY_HOLD] = _H  # BATT_FS_*_ACT 2, an RTL included
     table[_A][ModeTrigger.MISSION_COMPLETE] = _H
     table[_A][ModeTrigger.MISSION_CLEARED] = _H
+    table[_A][ModeTrigger.LEGS_CROSS_FENCE] = _H
     table[_R][ModeTrigger.HOME_REACHED] = _H
     for mode in DRIVING_MODES:  # MANUAL is left to the driver, HOLD already stands still
         table[mode][ModeTrigger.GPS_LOST] = _H

@@ -133,6 +133,13 @@ class MissionComplete:
 
 
 @dataclass(frozen=True, slots=True)
+class LegsCrossFence:
+    """The mission AUTO drove was replaced by one whose ``leg`` crosses the fence (FENCE_ENABLE): the rover holds."""
+
+    leg: LegCrossing
+
+
+@dataclass(frozen=True, slots=True)
 class RtlTarget:
     """RTL drives to this rally point (from 1), nearer than home."""
 
@@ -223,7 +230,7 @@ class BaseKillCleared:
 VehicleEvent = (Armed | Disarmed | PrearmFailed | BaseLinkUp | EstopPressed | MissionComplete | RtlTarget | RtlArrived
                 | GotoReached | ItemReached | CurrentChanged | ModeChanged | FailsafeTriggered | FailsafeCleared
                 | GpsDegraded | GpsRecovered
-                | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared)
+                | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared | LegsCrossFence)
 
 
 @dataclass(frozen=True, slots=True)
@@ -430,8 +437,12 @@ class Vehicle:
         """
         self.runner.replace(mission, driving=self.mode == FlightMode.AUTO and self.armed)
         if self.mode == FlightMode.AUTO and self.armed:
+            crossing = self.mission_crossing(self.current_seq, self._now_s) if self.fence_enabled else None
             if mission is None or not self._nav_items(mission):
                 self._fire(ModeTrigger.MISSION_CLEARED)
+            elif crossing is not None:  # checked as a switch to AUTO is (the legs_in_fence guard)
+                self._events.append(LegsCrossFence(crossing))
+                self._fire(ModeTrigger.LEGS_CROSS_FENCE)
             else:
                 self._start_follower(FlightMode.AUTO)
 
@@ -551,6 +562,10 @@ class Vehicle:
         return Result(ACCEPTED)
 
     def set_current(self, seq: int) -> Result:
+        if self.mode == FlightMode.AUTO and self.armed and self.fence_enabled and 1 <= seq <= self.runner.count:
+            crossing = self.mission_crossing(seq, self._now_s)  # driving on from there must not cross the fence
+            if crossing is not None:
+                return Result(DENIED, MissionCrossesFence(crossing))
         if not self.runner.set_current(seq):
             return Result(DENIED, NoSuchItem(seq, self.runner.count))
         if self.mode == FlightMode.AUTO and self.armed:

@@ -150,6 +150,7 @@ _END_REASONS = {
     ModeReason.BASE_LINK_LOST: "base_link_lost",
     ModeReason.GCS_LOST: "gcs_lost",
     ModeReason.MISSION_CLEARED: "mission_cleared",
+    ModeReason.LEGS_CROSS_FENCE: "legs_cross_fence",
 }
 
 

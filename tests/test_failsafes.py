@@ -21,6 +21,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.commander import ModeReason
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.nav.fence import BreachKind, Fence, FenceBreach
 from companion.nav.fence_legs import LegCrossing, first_leg_crossing, leg_crossing
@@ -264,6 +265,43 @@ def test_a_first_leg_leaving_the_inclusion_polygon_is_named_from_the_rover() -> 
         rig.run_for(0.5)
         assert rig.acks_of(ARM) == [DENIED]
         assert rig.said("Leg rover->1 leaves inclusion polygon 1")
+
+
+def test_a_mission_uploaded_while_auto_drives_whose_leg_crosses_the_fence_holds_the_rover() -> None:
+    from sitl.lockstep_gcs import Phase, _Upload
+
+    fence = (_circle(5004, 30.0, 60.0, 8.0),)  # beside NORTH's legs
+    with Rig(NORTH, {"FENCE_ENABLE": 1}, fence=fence) as rig:
+        _start_driving(rig)
+        rig.run_for(3.0)
+        east = _mission((0.0, 60.0), (60.0, 60.0))  # its leg 1->2 runs through the circle
+        rig.gcs._uploads.append(_Upload(mavlink.MAV_MISSION_TYPE_MISSION, [east.home, *east.items]))
+        rig.gcs.phase = Phase.UPLOAD  # the script uploads it, then asks for AUTO again
+        since = rig.t_s
+        rig.run_until(lambda: rig.vehicle.mode == FlightMode.HOLD, 10.0, "HOLD after the upload")
+        assert rig.said("Leg 1->2 crosses exclusion circle 1: holding", since)
+        assert rig.vehicle.mode_reason is ModeReason.LEGS_CROSS_FENCE and rig.vehicle.armed
+        rig.run_for(3.0)
+        assert rig.world.speed_mps < 0.05
+        assert DENIED in rig.acks_of(SET_MODE, since)  # the script's AUTO again: refused, the leg named
+        assert rig.vehicle.mode == FlightMode.HOLD
+
+
+def test_set_mission_current_to_an_item_whose_first_leg_crosses_the_fence_is_refused() -> None:
+    mission = _mission((0.0, 60.0), (60.0, 60.0), (60.0, 0.0))  # around a circle at (30, 12)
+    with Rig(mission, {"FENCE_ENABLE": 1}, fence=(_circle(5004, 30.0, 12.0, 8.0),)) as rig:
+        _start_driving(rig)
+        rig.run_until(lambda: rig.world.position_en()[1] > 12.0, 60.0, "12 m up the first leg")
+        since = rig.t_s
+        rig.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 3.0)  # straight from here to (60, 0): through it
+        rig.run_for(0.5)
+        assert rig.acks_of(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, since) == [DENIED]
+        assert rig.said("Leg rover->3 crosses exclusion circle 1", since)
+        assert rig.vehicle.current_seq == 1 and rig.driving()
+        rig.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 2.0)  # from here to (60, 60): clear of it
+        rig.run_for(0.5)
+        assert rig.acks_of(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, since)[-1] == ACCEPTED
+        assert rig.vehicle.current_seq == 2
 
 
 def test_the_same_fence_not_enforced_lets_the_mission_drive() -> None:

@@ -49,6 +49,7 @@ from companion.vehicle import (
     GpsDegraded,
     GpsRecovered,
     KillRequested,
+    LegsCrossFence,
     MissionComplete,
     PrearmFailed,
     PrearmProblem,
@@ -188,6 +189,8 @@ def event_text(event: VehicleEvent) -> tuple[int, str] | None:
         return kill_text(event)
     if isinstance(event, FailsafeTriggered):
         return failsafe_text(event)
+    if isinstance(event, LegsCrossFence):
+        return mavlink.MAV_SEVERITY_CRITICAL, f"{leg_text(event.leg)}: holding"
     if isinstance(event, FailsafeCleared):
         return mavlink.MAV_SEVERITY_INFO, _CLEARED_WORDS[event.kind]
     if isinstance(event, GpsDegraded | GpsRecovered):
@@ -260,6 +263,7 @@ def refusal_text(refusal: Refusal | None) -> str | None:
     if isinstance(refusal, InvalidParam):
         return invalid_param_text(refusal)
     return "Flight termination is cleared by arming, not by param1=0"  # TerminationNotCleared
+
 
 def signing_counts_text(counts: SigningCounts) -> tuple[int, str]:
     """What signing refused since the start (said at most every 10 s): "Signing dropped 3 unsigned, ..."."""
