@@ -1,4 +1,4 @@
-"""The ``rover-companion`` command line: sim, bench nav, bench link, bench kill, bench soak, demo, run, sitl, plot.
+"""The ``rover-companion`` command line: sim, bench (nav, link, kill, soak, fuzz), demo, run, sitl, plot.
 
 Each command is a thin shell over a library function; errors a user can cause (a bad mission
 file, an unknown option) end with a one-line message and exit status 2, never a traceback.
@@ -181,6 +181,12 @@ def cmd_bench_kill(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_fuzz(args: argparse.Namespace) -> int:
+    from sitl.fuzz_run import main as fuzz_main
+
+    return fuzz_main(["--port", args.port, "--frames", str(args.frames), "--seed", str(args.seed)])
+
+
 def cmd_bench_soak(args: argparse.Namespace) -> int:
     from sitl.soak import run_soak
 
@@ -337,6 +343,12 @@ def build_parser() -> argparse.ArgumentParser:
     soak.add_argument("--json", help="also write the report here")
     soak.add_argument("--quiet", action="store_true", help="no progress lines")
     soak.set_defaults(func=cmd_bench_soak)
+    fuzz = bench_sub.add_parser("fuzz", help="random and mutated frames into the GCS and base ports of the rover's "
+                                             "program (prints JSON per port; exit 1 if anything changed)")
+    fuzz.add_argument("--port", choices=("gcs", "base", "both"), default="both")
+    fuzz.add_argument("--frames", type=int, default=1_000_000, help="frames per port (default 1,000,000)")
+    fuzz.add_argument("--seed", type=int, default=1)
+    fuzz.set_defaults(func=cmd_bench_fuzz)
 
     run = sub.add_parser("run", help="run the companion (on the rover's Pi) with a TOML config")
     run.add_argument("--config", required=True, help="config file (see docs/raspberry-pi.md)")

@@ -354,7 +354,8 @@ def _run(port: str, fuzzer: FrameFuzzer, frames: int, seed: int) -> FuzzReport:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sitl.fuzz_run``: a longer run, its figures as JSON (docs/safety.md, Bad input)."""
+    """``rover-companion bench fuzz`` (or ``python -m sitl.fuzz_run``): a longer run, its figures as JSON
+    (docs/safety.md, Bad input)."""
     import argparse
     import json
     import logging

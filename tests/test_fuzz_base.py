@@ -8,6 +8,10 @@ link's source check and reach its decoding of BASE_STATUS).
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import pytest
 
 from sitl.fuzz import KINDS
@@ -40,3 +44,13 @@ def test_mission_mode_arming_and_parameters_are_unchanged(report: FuzzReport) ->
 def test_heartbeats_kept_flowing(report: FuzzReport) -> None:
     assert report.max_heartbeat_gap_s <= 1.0 + 2 * STEP_S
     assert report.heartbeats_out >= int(report.sim_time_s / (1.0 + STEP_S)) - 1  # 1 Hz on the 20 ms grid
+
+
+def test_bench_fuzz_prints_a_report_per_port() -> None:
+    """``rover-companion bench fuzz``: the longer run of docs/safety.md, as a user runs it."""
+    done = subprocess.run([sys.executable, "-m", "companion.cli", "bench", "fuzz", "--frames", "300"],
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr
+    reports = [json.loads(line) for line in done.stdout.splitlines()]
+    assert [r["port"] for r in reports] == ["gcs", "base"]
+    assert all(r["frames"] == 300 and r["state_unchanged"] and r["base_connected"] for r in reports)
