@@ -10,6 +10,7 @@ clock file holds the simulated time it last processed, read while it is stopped.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import signal
 import time
@@ -132,6 +133,10 @@ def _assert_stopped_by_watchdog(rows: list[TruthRow], last_s: float, until_s: fl
     assert after, (last_s, until_s)
     first_neutral = next((r.t_s for r in _between(rows, last_s) if r.left_duty == 0.0 and r.right_duty == 0.0), None)
     assert all(r.left_duty == 0.0 and r.right_duty == 0.0 for r in after), (last_s, first_neutral)
+    first_still = next((r.t_s for r in _between(rows, last_s) if r.speed_mps < STOPPED_MPS), math.nan)
+    # The figures in docs/safety.md (pytest -s shows them); the rows are 0.1 s apart.
+    print(f"base watchdog: neutral duty {first_neutral - last_s:.2f} s, at rest {first_still - last_s:.2f} s "
+          f"after the companion's last time {last_s:.2f} s")
     still = _between(rows, neutral_s + STOP_WITHIN_S, until_s)
     assert still and all(r.speed_mps < STOPPED_MPS for r in still), [r for r in still if r.speed_mps >= STOPPED_MPS]
 
