@@ -13,7 +13,11 @@ after it. This module owns the bookkeeping of that schedule, fed by the runtime:
   the links, the cycle, telemetry, the base's commands), and the passes longer than a period;
   ``cpu``: the CPU time of the same passes (the loop's thread), which leaves out the time the
   operating system gave to other processes in the middle of a pass. Wall and CPU time, not the
-  clock's: in the simulators the clock is simulated time, and the work is what the CPU did.
+  clock's: in the simulators the clock is simulated time, and the work is what the CPU did;
+* ``gap``: the wall time from the end of one pass to the start of the next: the loop's wait in
+  ``select`` (at most a period, divided by the clock's speed-up) plus any time the process was
+  ready but not running. A long gap says the process was starved; a miss without one says the
+  clock jumped (in the SITL: the world ran on while this process was not reading it).
 
 Times of the clock are in its seconds (simulated seconds in the SITL and the lockstep runner).
 """
@@ -43,6 +47,7 @@ class LoopTimingStats:
     max_pass_busy_s: float
     max_pass_at_s: float
     max_pass_cpu_s: float
+    max_pass_gap_s: float
     max_cycle_busy_s: float
     busy_total_s: float
     overlong_passes: int
@@ -78,6 +83,8 @@ class LoopTiming:
         self.cpu_s = cpu_s
         self._pass_wall_s = self._pass_cpu_s = self._cycle_wall_s = 0.0
         self.max_pass_cpu_s = 0.0
+        self.max_pass_gap_s = 0.0
+        self._pass_end_wall_s: float | None = None
         self.cycles = 0
         self.missed_deadlines = 0
         self.max_period_s = 0.0
@@ -94,11 +101,14 @@ class LoopTiming:
     def pass_begins(self) -> None:
         self._pass_wall_s = self.wall_s()
         self._pass_cpu_s = self.cpu_s()
+        if self._pass_end_wall_s is not None:
+            self.max_pass_gap_s = max(self.max_pass_gap_s, self._pass_wall_s - self._pass_end_wall_s)
 
     def pass_ends(self, now_s: float) -> None:
         """The pass that began last ends; ``now_s`` is its clock time."""
         self.max_pass_cpu_s = max(self.max_pass_cpu_s, self.cpu_s() - self._pass_cpu_s)
-        self.pass_done(now_s, self.wall_s() - self._pass_wall_s)
+        self._pass_end_wall_s = self.wall_s()
+        self.pass_done(now_s, self._pass_end_wall_s - self._pass_wall_s)
 
     def cycle_begins(self, now_s: float, due_s: float) -> bool:
         """A control cycle begins at ``now_s`` for the slot ``due_s``; True if it missed its deadline."""
@@ -139,5 +149,5 @@ class LoopTiming:
     def stats(self) -> LoopTimingStats:
         return LoopTimingStats(self.period_s, self.cycles, self.missed_deadlines, self.max_period_s, self.max_late_s,
                                self.passes, self.max_pass_busy_s, self.max_pass_at_s, self.max_pass_cpu_s,
-                               self.max_cycle_busy_s,
+                               self.max_pass_gap_s, self.max_cycle_busy_s,
                                self.busy_total_s, self.overlong_passes, tuple(self._misses))

@@ -14,7 +14,7 @@ import pytest
 
 from companion.cli import main
 from companion.loop_timing import LoopTiming
-from sitl.soak import memory_growth, run_realtime_soak, run_soak
+from sitl.soak import GROWTH_LIMIT_PCT, memory_growth, run_realtime_soak, run_soak
 
 HOME = (38.40645, -110.79192)
 
@@ -48,6 +48,7 @@ def test_loop_timing_counts_a_cycle_a_period_late_as_a_missed_deadline() -> None
 
     for k in range(5):  # on time
         one_pass(k * 0.05, k * 0.05, 0.002, 0.002)
+    wall[0] += 0.2  # the process did not run for 0.2 s between two passes
     one_pass(0.25 + 0.049, 0.25, 0.002, 0.002)  # late, but before the next slot
     one_pass(0.30 + 0.05, 0.30, 0.06, 0.01)  # the next slot had come: missed; a long pass, mostly waiting
     stats = timing.stats()
@@ -56,6 +57,7 @@ def test_loop_timing_counts_a_cycle_a_period_late_as_a_missed_deadline() -> None
     assert stats.max_late_s == pytest.approx(0.05)
     assert stats.overlong_passes == 1 and stats.max_pass_at_s == pytest.approx(0.35)
     assert stats.max_pass_busy_s == pytest.approx(0.06) and stats.max_pass_cpu_s == pytest.approx(0.01)
+    assert stats.max_pass_gap_s == pytest.approx(0.2)
     assert stats.as_dict()["latest_misses_at_s_late_ms"] == [[0.35, 50.0]]
 
 
@@ -89,7 +91,7 @@ def test_lockstep_soak_loops_the_mission_and_serves_both_ground_stations(tmp_pat
     loop = run["loop"]
     assert loop["cycles"] == pytest.approx(240.0 * 20, abs=2) and loop["missed_deadlines"] == 0
     assert loop["max_period_ms"] == pytest.approx(50.0) and loop["max_pass_busy_ms"] > 0.0
-    assert run["rss_bytes"]["samples"] >= 20 and run["rss_bytes"]["growth_pct"] is not None
+    assert run["rss_bytes"]["samples"] >= 20 and run["rss_bytes"]["growth_pct"] < GROWTH_LIMIT_PCT  # a gross leak
     assert report["verdict"]["missed_deadlines"] == {"lockstep": 0} and report["verdict"]["no_missed_deadline"]
     assert 0.0 < report["verdict"]["max_pass_cpu_ms"]["lockstep"] < 50.0
 
