@@ -189,11 +189,12 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
             "How long the voltage must stay below BATT_LOW_VOLT or BATT_CRT_VOLT before the failsafe triggers "
             "(a motor start's sag does not). 0 disables the voltage failsafes."),
     _direct("BATT_FS_LOW_ACT", INT8, 0, 0, 2, "", "battery", "companion.vehicle",
-            "What the rover does when the battery failsafe reaches low. Battery failsafes stay until restart.",
-            values="0:Nothing,1:RTL,2:Hold"),
+            "What the rover does when the battery failsafe reaches low. Battery failsafes stay until restart. "
+            "ArduPilot's 3-5 (SmartRTL, Terminate) are not offered.",
+            values="0:None,1:RTL,2:Hold"),
     _direct("BATT_FS_CRT_ACT", INT8, 0, 0, 2, "", "battery", "companion.vehicle",
             "What the rover does when the battery failsafe reaches critical.",
-            values="0:Nothing,1:RTL,2:Hold"),
+            values="0:None,1:RTL,2:Hold"),
     _direct("ARMING_CHECK", INT32, 1, 0, 1, "", "arming", "companion.vehicle",
             "Pre-arm checks (GPS fix, base link, valid mission): 1 runs them all, 0 skips them. Arming is "
             "refused while the base's hardware e-stop input is active, even with 0 or a force-arm; an accepted "
