@@ -288,6 +288,7 @@ class Vehicle:
         self._last_gcs_s: float | None = None
         self._gcs_failsafe = False
         self.battery = BatteryMonitor(params)  # low and critical voltage from BASE_STATUS
+        self._battery_level_at_arm = BatteryLevel.OK  # the level reached before the last accepted arm
         self.fence = Fence()
         self.rally_points: tuple[tuple[float, float], ...] = ()  # RTL goes to the nearest of these and home
         self._rtl_rally: int | None = None  # the rally point (from 1) the current RTL drives to; None: home
@@ -493,6 +494,7 @@ class Vehicle:
             self._base_action = BaseAction.CLEAR_KILL
         if not self.home_locked and self.estimator is not None and self.estimator.has_position:
             self._set_home_here(now_s)  # home is where the rover is armed (ArduPilot's, as it follows it)
+        self._battery_level_at_arm = self.battery.level
         self._events.append(Armed(forced=force))
         if self.mode in DRIVING_MODES:
             self._start_follower(self.mode)
@@ -844,16 +846,20 @@ class Vehicle:
 
     @property
     def active_failsafes(self) -> frozenset[FailsafeKind]:
-        """The failsafes in effect now (HEARTBEAT says MAV_STATE_CRITICAL while there is one, as ArduPilot)."""
+        """The failsafes in effect now (HEARTBEAT says MAV_STATE_CRITICAL while there is one, as ArduPilot).
+
+        A battery level reached before the last arm is not counted (SYS_STATUS and BATTERY_STATUS still
+        say it): QGroundControl shows its emergency stop only to a vehicle it saw ACTIVE after arming,
+        and a latched level would keep a re-armed rover CRITICAL from its first heartbeat on.
+        """
         active = set()
         if self._gcs_failsafe:
             active.add(FailsafeKind.GCS_LOST)
         if self.armed and self.gps_health.state is GpsState.LOST:
             active.add(FailsafeKind.GPS_LOST)
-        if self.battery.level is BatteryLevel.LOW:
-            active.add(FailsafeKind.BATTERY_LOW)
-        elif self.battery.level is BatteryLevel.CRITICAL:
-            active.add(FailsafeKind.BATTERY_CRITICAL)
+        if self.battery.level > self._battery_level_at_arm:
+            active.add(FailsafeKind.BATTERY_CRITICAL if self.battery.level is BatteryLevel.CRITICAL
+                       else FailsafeKind.BATTERY_LOW)
         return frozenset(active)
 
     def _check_gps(self, now_s: float) -> None:

@@ -114,6 +114,18 @@ def test_battery_low_returns_home_and_critical_holds_with_the_stand_in() -> None
         assert rig.last_heartbeat().system_status == mavlink.MAV_STATE_CRITICAL
         assert not _health(rig) & BATTERY_BIT
 
+        # Armed again, the rover is ACTIVE (QGC shows its emergency stop only after it saw ACTIVE);
+        # the level reached is still said by SYS_STATUS and BATTERY_STATUS.
+        since = rig.t_s
+        rig.command(ARM, 0.0)
+        rig.run_for(0.5)
+        rig.arm()
+        rig.run_for(2.0)
+        assert rig.acks_of(ARM, since) == [ACCEPTED, ACCEPTED] and rig.vehicle.armed
+        assert rig.last_heartbeat().system_status == mavlink.MAV_STATE_ACTIVE
+        assert not _health(rig) & BATTERY_BIT
+        assert rig.battery_status[-1][1].charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL
+
 
 def test_a_low_battery_refuses_arming_with_a_prearm_text() -> None:
     with Rig(NORTH, BATTERY_PARAMS, start=False) as rig:
