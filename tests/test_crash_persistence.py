@@ -157,31 +157,39 @@ def test_saves_killed_at_random_moments_leave_whole_files_of_one_generation(tmp_
 # ----- level 2: the real program ------------------------------------------------------------------------
 @dataclass
 class Model:
-    """What the ground station knows: per kind (mission, fence, rally, params, home), the last state
-    the companion acknowledged and, while a request is in flight, the states it would make (a new
-    home changes two kinds, home and the mission's seq 0, in one file)."""
+    """What the ground station knows: the last state the companion acknowledged (mission, fence,
+    rally, params, and the home a DO_SET_HOME gave, None before one) and, while a request is in
+    flight, what it changes (a new home changes the home and the mission's seq 0, in one file)."""
 
     confirmed: dict[str, Any] = field(default_factory=lambda: {"mission": (), "fence": (), "rally": (),
-                                                               "params": dict(PARAM_DEFAULTS), "home": None})
+                                                               "params": dict(PARAM_DEFAULTS), "set_home": None})
     pending: dict[str, Any] | None = None
 
+    @staticmethod
+    def served(state: dict[str, Any]) -> dict[str, Any]:
+        """What a companion restarted on ``state`` serves: its home is the one set, else the stored seq 0."""
+        mission = state["mission"]
+        home = state["set_home"] or (mission[0][2:] if mission else None)
+        return {**{k: v for k, v in state.items() if k != "set_home"}, "home": home}
+
+    def candidates(self) -> list[dict[str, Any]]:
+        """The old state, and the new one when a request is in flight."""
+        return [self.confirmed] + ([{**self.confirmed, **self.pending}] if self.pending else [])
+
     def check(self, seen: dict[str, Any], when: str) -> None:
-        """Every kind is the acknowledged state, or the in-flight request's; never some kinds of
-        one and some of the other."""
-        pending = self.pending or {}
-        for kind, value in seen.items():
-            assert value == self.confirmed[kind] or value == pending.get(kind, self.confirmed[kind]), \
-                f"{when}: {kind} is neither the acknowledged state nor the one in flight: {value}"
-        if pending:
-            done = {kind: seen[kind] == new for kind, new in pending.items() if new != self.confirmed[kind]}
-            assert len(set(done.values())) <= 1, f"{when}: half of a request is on the disk: {done}"
+        """What the restarted companion serves is wholly the old state or wholly the new one."""
+        assert any(seen == self.served(c) for c in self.candidates()), \
+            f"{when}: neither the acknowledged state nor the one in flight: {seen}"
 
     def settle(self, seen: dict[str, Any], outcomes: dict[str, int]) -> None:
-        """Take what the restarted companion serves as the new truth; count what the in-flight request became."""
-        if self.pending:
-            done = any(seen[kind] == new != self.confirmed[kind] for kind, new in self.pending.items())
-            outcomes["new" if done else "old"] += 1
-        self.confirmed.update(seen)
+        """Take the candidate the restarted companion serves as the new truth; count what the
+        request in flight became."""
+        old, *new = self.candidates()
+        if new and seen == self.served(new[0]) and self.served(new[0]) != self.served(old):
+            self.confirmed = new[0]
+            outcomes["new"] += 1
+        elif new:
+            outcomes["old"] += 1
         self.pending = None
 
 
@@ -309,7 +317,7 @@ def operate(gcs: Gcs, model: Model, rng: random.Random, killed: threading.Event,
         mission = model.confirmed["mission"]
         if choice < 0.35:
             # Seq 0 as QGroundControl sends it: the vehicle's home, or a planned one (not the home)
-            home = model.confirmed["home"] or HOME_E7
+            home = Model.served(model.confirmed)["home"] or HOME_E7
             seq0 = home if rng.random() < 0.5 else (HOME_E7[0] - 20 * g, HOME_E7[1] + 30 * g)
             new = {"mission": mission_wire(g, seq0, rng.randint(5, 80))}
             model.pending = new
@@ -332,7 +340,7 @@ def operate(gcs: Gcs, model: Model, rng: random.Random, killed: threading.Event,
                             and m.param_value == v, killed)
         else:  # DO_SET_HOME: the home, and seq 0 of the stored mission (a mission of home only when there was none)
             lat, lon = HOME_E7[0] + 50 * g, HOME_E7[1] - 40 * g
-            new = {"home": (lat, lon), "mission": ((0, MAV_CMD_NAV_WAYPOINT, lat, lon), *mission[1:])}
+            new = {"set_home": (lat, lon), "mission": ((0, MAV_CMD_NAV_WAYPOINT, lat, lon), *mission[1:])}
             model.pending = new
             # COMMAND_INT: its x, y are e7 integers (COMMAND_LONG's float32 would round the position)
             gcs.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, 0, 0,
@@ -544,16 +552,19 @@ def test_the_vehicles_home_and_its_lock_survive_a_restart_whatever_seq_0_an_uplo
     assert cleared.saved_home == again.saved_home
 
 
-def test_home_of_a_file_without_the_key_is_its_seq_0_and_null_is_no_home(tmp_path: Path) -> None:
+def test_when_no_home_was_set_the_stored_seq_0_is_home_after_a_restart(tmp_path: Path) -> None:
+    """As before the store kept a home: a plan stored by ``sitl``, an upload before the first fix."""
     items = as_items(mission_wire(1, HOME_E7, 3))
     doc = json.loads(format_store_file(MISSION, items))
     assert doc["home"] is None
-    (tmp_path / "mission.json").write_text(json.dumps(doc))
+    for variant in (doc, {k: v for k, v in doc.items() if k != "home"}):  # null, and a file from before the key
+        (tmp_path / "mission.json").write_text(json.dumps(variant))
+        store = MissionStore(tmp_path)
+        assert store.load() == () and store.saved_home == SavedHome(HOME_E7[0] / 1e7, HOME_E7[1] / 1e7, 0.0)
+    unset = ((0, MAV_CMD_NAV_WAYPOINT, 0, 0),)  # QGroundControl's seq 0 when it knows no home
+    assert MissionStore(tmp_path).replace(MISSION, as_items(unset)) is None
     store = MissionStore(tmp_path)
     assert store.load() == () and store.saved_home is None
-    del doc["home"]  # as written before the key
-    (tmp_path / "mission.json").write_text(json.dumps(doc))
-    assert store.load() == () and store.saved_home == SavedHome(HOME_E7[0] / 1e7, HOME_E7[1] / 1e7, 0.0)
 
 
 @pytest.mark.parametrize("home", [{"lat_deg": 38.4}, {"lat_deg": 91.0, "lon_deg": 0.0, "alt_m": 0.0, "locked": False},

@@ -47,9 +47,9 @@ also holds ``"home": {"lat_deg", "lon_deg", "alt_m", "locked"}`` (or null): the 
 seq 0 (the vehicle keeps its own home then, and says so); a restart must come back with the home
 the vehicle had, and with its lock (a DO_SET_HOME home is not moved by the next arming), not with
 the seq 0 of the last upload. Home and mission are in one file, written by one atomic write, so a
-crash never leaves a home of one state beside the items of another. ``"home": null``: the vehicle
-had none (a plan stored by ``sitl`` before the first fix); a file from before the key gives home
-from seq 0 when it is not 0, 0.
+crash never leaves a home of one state beside the items of another. When no home was set
+(``"home": null``, e.g. a plan stored by ``sitl`` before the first fix, or a file from before the
+key) the stored seq 0 is the home after a restart, unless it is 0, 0, as before the key.
 
 ``current_seq`` (the mission item being flown, 1..N; 0 when there are no items) is kept in
 memory only: after a restart the mission begins again at item 1, as ArduPilot does with its
@@ -365,17 +365,15 @@ def format_store_file(mission_type: int, items: tuple[MissionItem, ...], home: S
 
 def parse_saved_home(text: str, source: str) -> SavedHome | None:
     """The vehicle's home of a mission file's text (valid by ``parse_store_file`` first): its
-    ``home`` (null: none); in a file without the key, seq 0 when that is not 0, 0. MissionError if
+    ``home``; when that is null or missing, seq 0 unless it is 0, 0; else None. MissionError if
     malformed."""
     doc = json.loads(text)
-    if "home" not in doc:  # a file from before the key: its seq 0 was the home
+    raw = doc.get("home")
+    if raw is None:  # never set (or a file from before the key): the stored seq 0, as it always was
         items = doc["items"]
         if not items or not (items[0]["lat_deg"] or items[0]["lon_deg"]):
             return None
         return SavedHome(float(items[0]["lat_deg"]), float(items[0]["lon_deg"]), float(items[0]["alt_m"]))
-    raw = doc["home"]
-    if raw is None:  # the vehicle had no home
-        return None
     try:
         if not isinstance(raw, dict) or not isinstance(raw.get("locked"), bool):
             raise ValueError("'home' must be an object with 'locked' true or false")
