@@ -195,7 +195,7 @@ def test_an_unknown_mission_type_is_unsupported(rig: MemoryRig, gcs: Client, mis
                 mavlink.MAVLink_mission_clear_all_message(1, 1, mission_type)):
         got = gcs.exchange(msg, until="MISSION_ACK")
         assert _mission_ack(got) == mavlink.MAV_MISSION_UNSUPPORTED
-        assert f"mission type {mission_type} is not supported" in " ".join(texts(got))
+        assert f"Mission type {mission_type}: not supported (0 mission, 1 fence, 2 rally)" in texts(got)
     assert VehicleState.of(rig.runtime) == before
 
 

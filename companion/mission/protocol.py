@@ -713,7 +713,7 @@ class MissionProtocol:
 
     def _unknown_type(self, peer: Peer, mission_type: int) -> list[Output]:
         return self._refuse(
-            peer, mission_type, mavlink.MAV_MISSION_UNSUPPORTED, f"mission type {mission_type} is not supported"
+            peer, mission_type, mavlink.MAV_MISSION_UNSUPPORTED, "not supported (0 mission, 1 fence, 2 rally)"
         )
 
     # -- upload ---------------------------------------------------------------------------
