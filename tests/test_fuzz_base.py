@@ -18,6 +18,8 @@ from sitl.fuzz import KINDS
 from sitl.fuzz_run import STEP_S, FuzzReport, fuzz_base
 
 FRAMES = 100_000
+# One worker runs the module (--dist loadgroup): its report is made once, not once per worker.
+pytestmark = pytest.mark.xdist_group("fuzz_base")
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,8 @@ from sitl.fuzz import KINDS
 from sitl.fuzz_run import GCS_MESSAGES, STEP_S, FuzzReport, fuzz_gcs
 
 FRAMES = 100_000
+# One worker runs the module (--dist loadgroup): its report is made once, not once per worker.
+pytestmark = pytest.mark.xdist_group("fuzz_gcs")
 
 
 @pytest.fixture(scope="module")
