@@ -68,6 +68,11 @@ CONTROL_HZ = 20.0
 LINK_MISSION_TIMING = MissionTiming(item_retry_s=0.25, item_retries=30, final_ack_repeats=3, download_copies=3,
                                     adaptive_retry=True)
 DEFAULT_GCS_URL = "udpout:127.0.0.1:14550"
+# Parsers kept per ground-station link, one per UDP peer, the least recently heard dropped first:
+# a flood from forged source addresses would otherwise grow memory by about 3 kB a peer. Twice the
+# peers a UDP link sends to (companion.io.transports.UDP_MAX_PEERS); a dropped peer loses at most
+# a frame split across datagrams.
+GCS_PARSERS_PER_LINK = 16
 LOOP_TIMING_FILE = "loop-timing.json"  # in STATE_DIR: the last run's control-loop timing (companion.loop_timing)
 
 
@@ -355,15 +360,17 @@ class Runtime:
         else:
             link = next(lk for lk in self.gcs_links if lk.transport is t)
             for peer, data in t.read_chunks():
-                parser = link.parsers.get(peer)
+                parser = link.parsers.pop(peer, None)
                 if parser is None:
                     parser = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=COMPONENT_ID)
                     parser.robust_parsing = True
-                    link.parsers[peer] = parser
                     # A ground station heard for the first time hears what went wrong at start
                     # (a state directory that refuses writes, a corrupt file): the first sending
                     # went out before it was there.
                     self._send_all([Outbound(o.message, id(t)) for o in self._startup_outbound()])
+                link.parsers[peer] = parser  # the most recently heard last
+                while len(link.parsers) > GCS_PARSERS_PER_LINK:  # forged source addresses cost no memory
+                    del link.parsers[next(iter(link.parsers))]
                 for msg in parser.parse_buffer(data) or []:
                     if msg.get_type() == "BAD_DATA":  # garbage, a bad CRC: not a packet, not logged
                         continue

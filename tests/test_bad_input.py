@@ -10,8 +10,10 @@ ValueError ended the program), kept as a test.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import random
+import socket
 from collections.abc import Iterator
 from typing import Any
 
@@ -19,10 +21,14 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.clock import ManualClock
 from companion.io.tlog import iter_records
+from companion.io.transports import open_transport
 from companion.mission.items import MissionItem
 from companion.mission.protocol import Peer, item_to_message
+from companion.runtime import GCS_PARSERS_PER_LINK, Runtime, RuntimeConfig, RuntimeLinks
 from sitl.fuzz_run import MemoryRig, VehicleState
+from sitl.memline import MemoryLine
 
 VEHICLE = Peer(1, 1)
 NAN = math.nan
@@ -324,3 +330,57 @@ def test_manual_control_for_another_system_or_unused_axes_drives_nothing(rig: Me
     assert vehicle._manual == (0.0, 0.0)
     gcs.exchange(mavlink.MAVLink_manual_control_message(1, 0, 200, 600, 0, 0), steps=2)
     assert vehicle._manual == (0.6, 0.2)
+
+
+# ----- many peers --------------------------------------------------------------------------------
+
+def test_a_flood_of_udp_source_addresses_keeps_memory_bounded_and_the_link_answering(tmp_path: Any) -> None:
+    """One pymavlink parser is kept per UDP peer (a frame may span datagrams): 300 source ports,
+    as a sender forging addresses would use, leave at most GCS_PARSERS_PER_LINK of them, and the
+    port still answers the next ground station at once."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    clock = ManualClock()
+    udp = open_transport(f"udpin:127.0.0.1:{port}", name="gcs0", clock=clock)
+    runtime = Runtime(RuntimeConfig(gcs_urls=[], state_dir=tmp_path, tlog=False), clock=clock,
+                      links=RuntimeLinks(gcs=[udp], gps=MemoryLine("gps"), base=MemoryLine("base")))
+    senders: list[socket.socket] = []
+    try:
+        runtime.start()
+        hb = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, 8, 0, 0, 4, 3).pack(
+            mavlink.MAVLink(None, srcSystem=255, srcComponent=190))
+        for i in range(300):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.sendto(hb, ("127.0.0.1", port))
+            senders.append(s)
+            if i % 20 == 19:
+                clock.set(clock.now_s() + 0.02)
+                runtime.service(clock.now_s())
+                for old in senders[:-1]:
+                    old.close()
+                senders = senders[-1:]
+        clock.set(clock.now_s() + 0.02)
+        runtime.service(clock.now_s())
+        assert len(runtime.gcs_links[0].parsers) <= GCS_PARSERS_PER_LINK
+        gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        asker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        senders.append(asker)
+        asker.settimeout(0.05)
+        asker.sendto(mavlink.MAVLink_param_request_read_message(1, 1, b"CRUISE_SPEED", -1).pack(gcs),
+                     ("127.0.0.1", port))
+        reader = mavlink.MAVLink(None)
+        got: list[Any] = []
+        for _ in range(50):
+            clock.set(clock.now_s() + 0.02)
+            runtime.service(clock.now_s())
+            with contextlib.suppress(TimeoutError):
+                got += reader.parse_buffer(asker.recv(65536)) or []
+            if any(m.get_type() == "PARAM_VALUE" for m in got):
+                break
+        assert [m.param_id for m in got if m.get_type() == "PARAM_VALUE"] == ["CRUISE_SPEED"]
+    finally:
+        for s in senders:
+            s.close()
+        runtime.close()
