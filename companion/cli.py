@@ -195,7 +195,8 @@ def cmd_bench_soak(args: argparse.Namespace) -> int:
     try:
         report = run_soak(plan, which=args.run, sim_s=args.hours * 3600.0, speedup=args.speedup, seed=args.seed,
                           radio_spec=args.radio, sample_s=args.sample_s,
-                          warmup_s=args.warmup_s, trace=not args.no_trace, progress=progress)
+                          warmup_s=args.warmup_s, trace=not args.no_trace, companion_nice=args.companion_nice,
+                          progress=progress)
     except RuntimeError as exc:  # the SITL did not start, or stopped during the soak
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 1
@@ -340,6 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
     soak.add_argument("--sample-s", type=float, default=60.0, help="simulated seconds between memory samples")
     soak.add_argument("--warmup-s", type=float, default=300.0, help="simulated seconds left out of the growth figure")
     soak.add_argument("--no-trace", action="store_true", help="lockstep: RSS only, no tracemalloc (4x faster)")
+    soak.add_argument("--companion-nice", type=int, metavar="N",
+                      help="sitl: run the companion process at nice N (as Nice= in its systemd unit; < 0 needs root)")
     soak.add_argument("--json", help="also write the report here")
     soak.add_argument("--quiet", action="store_true", help="no progress lines")
     soak.set_defaults(func=cmd_bench_soak)

@@ -100,6 +100,17 @@ def load_average() -> float | None:
         return None
 
 
+def cpu_pressure_pct() -> float | None:
+    """Linux's CPU pressure (``/proc/pressure/cpu``, some avg10): the share of the last 10 s in which
+    some runnable task waited for a CPU. None where the kernel does not say."""
+    try:
+        with open("/proc/pressure/cpu", encoding="ascii") as fh:
+            first = fh.readline().split()
+        return float(dict(part.split("=", 1) for part in first[1:])["avg10"])
+    except (OSError, ValueError, KeyError, IndexError):
+        return None
+
+
 def memory_growth(samples: list[tuple[float, int]], warmup_s: float) -> dict[str, Any]:
     """Start, end, max (bytes) and growth: last quarter's mean against the first quarter's, after warm-up."""
     after = [v for t, v in samples if t >= warmup_s]
@@ -122,8 +133,8 @@ def _radio_report(radio: RadioLink) -> dict[str, Any]:
     return out
 
 
-def _load_summary(loads: list[float | None]) -> dict[str, float] | None:
-    known = [x for x in loads if x is not None]
+def _summary(values: list[float | None]) -> dict[str, float] | None:
+    known = [x for x in values if x is not None]
     return {"start": known[0], "mean": round(sum(known) / len(known), 2), "max": max(known)} if known else None
 
 
@@ -157,6 +168,7 @@ def run_lockstep_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, se
     rss: list[tuple[float, int]] = []
     traced: list[tuple[float, int]] = []
     loads: list[float | None] = [load_average()]
+    pressures: list[float | None] = [cpu_pressure_pct()]
     mode_changes: Counter[str] = Counter()
     completed = 0
     if trace:
@@ -213,6 +225,7 @@ def run_lockstep_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, se
                 if value is not None:
                     rss.append((t, value))
                 loads.append(load_average())
+                pressures.append(cpu_pressure_pct())
                 if trace:
                     traced.append((t, _companion_traced_bytes()))
                 if progress is not None and step % (every * 10) == 0:
@@ -248,7 +261,8 @@ def run_lockstep_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, se
         "companion_traced_bytes": memory_growth(traced, warmup_s) if trace else None,
         "warmup_s": warmup_s,
         "loop": timing,
-        "load_average_1min": _load_summary(loads),
+        "load_average_1min": _summary(loads),
+        "cpu_pressure_pct": _summary(pressures),
         "gcs": {"operator": operator.report(), "observer": observer.report()},
         "radio": _radio_report(radio),
         "base": base,
@@ -265,6 +279,14 @@ def _udp_socket() -> socket.socket:
     s.bind(("127.0.0.1", 0))
     s.setblocking(False)
     return s
+
+
+def _set_nice(pid: int, nice: int) -> str:
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, nice)
+    except OSError as exc:
+        return f"refused: {exc.strerror}"
+    return str(os.getpriority(os.PRIO_PROCESS, pid))
 
 
 def _companion_pid(sitl_pid: int, config_path: Path) -> int | None:
@@ -287,8 +309,11 @@ def _companion_pid(sitl_pid: int, config_path: Path) -> int | None:
 def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, speedup: float = 10.0, seed: int = 5,
                       radio_spec: str | None = None, gps_model: str = "neo6m", sample_s: float = 60.0,
                       warmup_s: float = 300.0, reupload_every: int = 3, start_timeout_s: float = 60.0,
-                      progress: Progress | None = None) -> dict[str, Any]:
-    """The real-time soak (see the module docstring); the report as a JSON-ready dict."""
+                      companion_nice: int | None = None, progress: Progress | None = None) -> dict[str, Any]:
+    """The real-time soak (see the module docstring); the report as a JSON-ready dict.
+
+    :param companion_nice: the companion process's nice value once it runs (as ``Nice=`` in its
+        systemd unit; below 0 needs the privilege to raise a priority), None to leave it."""
     from companion.io.simclock import SharedSimClock
 
     mission = load_mission(plan)
@@ -307,7 +332,9 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
         cmd += ["--radio", radio_spec]
     rss: list[tuple[float, int]] = []
     loads: list[float | None] = [load_average()]
+    pressures: list[float | None] = [cpu_pressure_pct()]
     companion_cpu_s: float | None = None
+    nice_result = "not set"
     received_bytes = [0, 0]
     wall0 = time.monotonic()
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -345,6 +372,8 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
             if pid is None and time.monotonic() >= next_pid_look:
                 next_pid_look = time.monotonic() + 0.5
                 pid = _companion_pid(proc.pid, state / "sitl-companion.toml")
+                if pid is not None and companion_nice is not None:
+                    nice_result = _set_nice(pid, companion_nice)
             if t >= next_sample_s and pid is not None:
                 next_sample_s += sample_s
                 value = rss_bytes(pid)
@@ -352,6 +381,7 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
                     rss.append((t, value))
                 companion_cpu_s = cpu_seconds(pid)
                 loads.append(load_average())
+                pressures.append(cpu_pressure_pct())
             if progress is not None and t >= next_progress_s:
                 next_progress_s += 600.0
                 progress(f"sitl soak: {t / 60.0:.0f} of {sim_s / 60.0:.0f} simulated minutes, "
@@ -386,9 +416,11 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
         "rss_bytes": memory_growth(rss, warmup_s),
         "warmup_s": warmup_s,
         "loop": timing,
+        "companion_nice": nice_result,
         "companion_cpu_s": companion_cpu_s,
         "companion_cpu_pct_of_a_core_at_1x": round(100.0 * companion_cpu_s / t, 2) if companion_cpu_s and t else None,
-        "load_average_1min": _load_summary(loads),
+        "load_average_1min": _summary(loads),
+        "cpu_pressure_pct": _summary(pressures),
         "gcs": {"operator": operator.report(), "observer": observer.report()},
         "gcs_bytes_received": {"operator": received_bytes[0], "observer": received_bytes[1]},
     }
@@ -419,7 +451,8 @@ def _verdict(report: dict[str, Any]) -> dict[str, Any]:
 
 def run_soak(plan: str | os.PathLike[str], *, which: str = "both", sim_s: float = 3600.0, speedup: float = 10.0,
              seed: int = 5, radio_spec: str = DEFAULT_RADIO, sample_s: float = 60.0,
-             warmup_s: float = 300.0, trace: bool = True, progress: Progress | None = None) -> dict[str, Any]:
+             warmup_s: float = 300.0, trace: bool = True, companion_nice: int | None = None,
+             progress: Progress | None = None) -> dict[str, Any]:
     """The soak's runs (``which``: ``lockstep``, ``sitl`` or ``both``) and a verdict against the targets.
 
     ``radio_spec`` is the lockstep run's radio. The SITL run's ground stations are on UDP: the SITL's
@@ -435,7 +468,7 @@ def run_soak(plan: str | os.PathLike[str], *, which: str = "both", sim_s: float 
                                              sample_s=sample_s, warmup_s=warmup_s, trace=trace, progress=progress)
     if which in ("sitl", "both"):
         runs["sitl"] = run_realtime_soak(plan, sim_s=sim_s, speedup=speedup, seed=seed, sample_s=sample_s,
-                                         warmup_s=warmup_s, progress=progress)
+                                         warmup_s=warmup_s, companion_nice=companion_nice, progress=progress)
     report: dict[str, Any] = {"runs": runs}
     report["verdict"] = _verdict(report)
     report["measured_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())

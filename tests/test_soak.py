@@ -109,13 +109,15 @@ def test_bench_soak_prints_json(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 @pytest.mark.sitl
 def test_realtime_soak_reads_the_companion_process_timing_and_memory(tmp_path: Path) -> None:
-    run = run_realtime_soak(short_plan(tmp_path), sim_s=90.0, speedup=10.0, sample_s=10.0, warmup_s=20.0)
+    run = run_realtime_soak(short_plan(tmp_path), sim_s=90.0, speedup=10.0, sample_s=10.0, warmup_s=20.0,
+                            companion_nice=1)
     loop = run["loop"]
     assert loop is not None, "the companion wrote no loop-timing.json when it stopped"
     assert loop["cycles"] > 20 * 20  # it ran its control cycles on the world's time (it starts some 30 s in)
     assert {"missed_deadlines", "max_period_ms", "max_late_ms", "max_pass_busy_ms"} <= set(loop)
     assert run["rss_bytes"]["samples"] >= 5 and run["rss_bytes"]["start"] > 10_000_000  # the companion's, not ours
     assert run["companion_cpu_s"] > 0.5 and run["load_average_1min"]["max"] >= 0.0
+    assert run["companion_nice"] == "1"  # set on the companion process, not on the soak's
     for gcs in run["gcs"].values():
         assert gcs["by_type"].get("HEARTBEAT", 0) > 30
     assert run["missions_completed"] >= 1
