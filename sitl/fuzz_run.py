@@ -67,8 +67,8 @@ def _position_ok(msg: Any, x: float, y: float) -> bool:
 
 def gcs_obeyed_request(msg: Any) -> bool:
     """A well-formed request to the vehicle that it must obey, whatever the fuzzer meant: a clear
-    of a known mission type, an upload of count 0 (a clear), a flight termination with param1 above
-    0.5 (the kill is never refused), a SET_MODE to one of its modes, a go-to point (DO_REPOSITION or a
+    of a known mission type, an upload of count 0 (a clear), a flight termination with param1 of
+    0.5 or more (the kill is never refused), a SET_MODE to one of its modes, a go-to point (DO_REPOSITION or a
     guided mission item) on the Earth."""
     if not _for_vehicle(msg):
         return False
@@ -80,7 +80,7 @@ def gcs_obeyed_request(msg: Any) -> bool:
     if kind in ("COMMAND_LONG", "COMMAND_INT"):
         if msg.command == mavlink.MAV_CMD_DO_REPOSITION:
             return _position_ok(msg, *((msg.x, msg.y) if kind == "COMMAND_INT" else (msg.param5, msg.param6)))
-        return msg.command in _OBEYED_COMMANDS and msg.param1 > 0.5
+        return msg.command in _OBEYED_COMMANDS and msg.param1 >= 0.5
     if kind in ("MISSION_ITEM", "MISSION_ITEM_INT") and msg.current == 2 and msg.mission_type == 0:
         return _position_ok(msg, msg.x, msg.y)  # a go-to point: GUIDED, once the rover has a position
     if kind == "SET_MODE":  # the message's fields are integers: extreme ones can be a real mode
