@@ -44,6 +44,7 @@ import enum
 import errno
 import logging
 import os
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -52,8 +53,8 @@ from typing import Protocol
 
 from companion.mission.plan_files import atomic_write_text
 
-__all__ = ["CORRUPT_MARK", "PROBE_NAME", "StateDir", "StateWriter", "WriteFailed", "WriteFailure", "corrupt_name",
-           "failure_of"]
+__all__ = ["CORRUPT_MARK", "PROBE_NAME", "PendingWrite", "StateDir", "StateWriter", "WriteFailed", "WriteFailure",
+           "corrupt_name", "failure_of"]
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +74,7 @@ class WriteFailure(enum.Enum):
     NO_PERMISSION = "permission denied"
     NO_DIRECTORY = "no such directory"
     OTHER = "write error"
+    TIMED_OUT = "write timed out"  # a background write not done within its bound (a stalled SD card)
 
 
 _BY_ERRNO = {
@@ -128,10 +130,26 @@ def corrupt_name(name: str, epoch_s: float) -> str:
     return f"{name}{CORRUPT_MARK}{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime(epoch_s))}"
 
 
+@dataclass(slots=True, eq=False)
+class PendingWrite:
+    """One file content handed to the port (``StateDir.submit``). ``done`` once the loop has picked
+    up its result (``StateDir.poll``, on the loop's thread); ``failed`` is then None (the content,
+    or a newer content of the same file, is on the disk) or why not. ``on_done`` is called then,
+    on the loop's thread, with this object."""
+
+    name: str
+    on_done: Callable[[PendingWrite], None] | None = None
+    done: bool = False
+    failed: WriteFailed | None = None
+
+
 class StateWriter(Protocol):
     """What the store and the parameter file need of the state directory."""
 
     def write_text(self, name: str, text: str) -> WriteFailed | None: ...
+
+    def submit(self, name: str, text: str,
+               on_done: Callable[[PendingWrite], None] | None = None) -> PendingWrite: ...
 
     def read_bytes(self, name: str) -> bytes | None | WriteFailed: ...
 
@@ -153,14 +171,26 @@ class StateDir:
     :param writer: writes one file atomically or raises OSError; ``atomic_write_text`` by default.
     :param epoch_s: the wall clock (seconds since 1970) that names set-aside files.
     :param reader: reads one file or raises OSError (tests make a failing SD card's EIO with it).
+    :param background: ``submit`` hands the content to a writer thread and returns at once (the
+        rover's loop); False: ``submit`` writes before it returns and its result is ready then.
     """
 
     def __init__(self, path: str | os.PathLike[str], writer: Writer = atomic_write_text,
-                 epoch_s: Callable[[], float] = time.time, reader: Reader = _read) -> None:
+                 epoch_s: Callable[[], float] = time.time, reader: Reader = _read, *,
+                 background: bool = False) -> None:
         self.path = Path(path)
         self._writer = writer
         self._epoch_s = epoch_s
         self._reader = reader
+        self.background = background
+        self.handed_over = 0  # contents submitted so far (benchmarks count the passes that did)
+        self._cond = threading.Condition()
+        # name -> (newest content, everyone waiting for it); insertion order is the writing order.
+        self._queued: dict[str, tuple[str, list[PendingWrite]]] = {}
+        self._writing: str | None = None
+        self._results: list[tuple[PendingWrite, WriteFailed | None]] = []
+        self._thread: threading.Thread | None = None
+        self._closed = False
 
     def read_bytes(self, name: str) -> bytes | None | WriteFailed:
         """The content of ``name``; None when there is no such file; why not when it cannot be read
@@ -187,6 +217,95 @@ class StateDir:
             log.warning("not saved: %s (%s)", failed.text, exc)
             return failed
         return None
+
+    # -- writes off the loop ---------------------------------------------------------------
+
+    def submit(self, name: str, text: str,
+               on_done: Callable[[PendingWrite], None] | None = None) -> PendingWrite:
+        """Hand ``text`` over as the next content of ``name``; its result comes back by ``poll``.
+
+        Writes of one file are coalesced: a content still waiting when a newer one comes is never
+        written, and its waiters get the newer one's result (the file then holds the newer one), so
+        an older content is never written after a newer. Files are written one at a time, in the
+        order they were first handed over. Not ``background`` (or after ``close``): written now,
+        and done (``on_done`` called) before this returns.
+        """
+        pending = PendingWrite(name, on_done)
+        self.handed_over += 1
+        with self._cond:
+            inline = not self.background or self._closed
+            if not inline:
+                queued = self._queued.get(name)
+                self._queued[name] = (text, [*queued[1], pending] if queued is not None else [pending])
+                if self._thread is None:
+                    self._thread = threading.Thread(target=self._work, name="state-writer", daemon=True)
+                    self._thread.start()
+                self._cond.notify_all()
+        if inline:
+            self._finish(pending, self.write_text(name, text))
+        return pending
+
+    def _work(self) -> None:
+        while True:
+            with self._cond:
+                while not self._queued and not self._closed:
+                    self._cond.wait()
+                if not self._queued:
+                    return
+                name = next(iter(self._queued))
+                text, waiters = self._queued.pop(name)
+                self._writing = name
+            failed = self.write_text(name, text)
+            with self._cond:
+                self._writing = None
+                self._results += [(w, failed) for w in waiters]
+                self._cond.notify_all()
+
+    @staticmethod
+    def _finish(pending: PendingWrite, failed: WriteFailed | None) -> None:
+        pending.failed, pending.done = failed, True
+        if pending.on_done is not None:
+            pending.on_done(pending)
+
+    def poll(self) -> int:
+        """Deliver the results of the writes finished since the last call (``on_done``, on the
+        caller's thread, in the order they finished); how many. Cheap when there are none."""
+        if not self._results:
+            return 0
+        with self._cond:
+            results, self._results = self._results, []
+        for pending, failed in results:
+            self._finish(pending, failed)
+        return len(results)
+
+    @property
+    def idle(self) -> bool:
+        """Nothing waiting, being written or not yet delivered."""
+        return not self._queued and self._writing is None and not self._results
+
+    def settle(self, timeout_s: float | None = None) -> bool:
+        """Wait (at most ``timeout_s``) until every content handed over is written, then deliver
+        the results (``poll``); False if some write was still not done. The lockstep simulator
+        calls it between passes, so that a result reaches the next pass whatever the thread's speed."""
+        with self._cond:
+            written = self._cond.wait_for(lambda: not self._queued and self._writing is None, timeout_s)
+        self.poll()
+        return written
+
+    def close(self, timeout_s: float) -> bool:
+        """Write what is pending (waiting at most ``timeout_s``), deliver the results and stop the
+        writer thread; later submits are written inline. False, and the files named in the log, if
+        some write was not done in time (its file then holds its old content, or the new, whole)."""
+        written = self.settle(timeout_s)
+        with self._cond:
+            self._closed = True
+            left = [*([] if self._writing is None else [self._writing]), *self._queued]
+            self._cond.notify_all()
+        if not written:
+            log.error("state writes not done after %.1f s: %s", timeout_s, ", ".join(left))
+        elif self._thread is not None:
+            self._thread.join(timeout_s)
+        return written
 
     def set_aside(self, name: str) -> str | WriteFailed:
         """Rename ``name`` to ``corrupt_name`` (with ``-2``, ``-3`` ... if that name is taken): the

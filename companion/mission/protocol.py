@@ -93,7 +93,7 @@ from typing import NamedTuple, TypeAlias, TypeVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.io.storage import WriteFailed
+from companion.io.storage import PendingWrite, WriteFailed, WriteFailure
 from companion.mission import items as mi
 from companion.mission.items import MissionItem
 from companion.mission.store import (
@@ -190,6 +190,9 @@ class MissionTiming:
         lossy radio this gives the GCS many more requests inside its ack timeout, without
         duplicate requests on a healthy link.
     :param min_item_retry_s: upload: the shortest adaptive retry interval (default 0.1 s).
+    :param save_timeout_s: upload: the longest wait for the store's write of a completed upload
+        (state SAVING); then MAV_MISSION_ERROR, the old list kept (default 5 s, inside QGC's
+        1.5 s ack timeout times its 5 retries of the last item).
     """
 
     item_retry_s: float = 0.5
@@ -203,10 +206,11 @@ class MissionTiming:
     copy_spacing_s: float = 0.05
     adaptive_retry: bool = False
     min_item_retry_s: float = 0.1
+    save_timeout_s: float = 5.0
 
     def __post_init__(self) -> None:
         for name in ("item_retry_s", "count_retry_s", "download_idle_s", "final_ack_repeat_s", "copy_spacing_s",
-                     "min_item_retry_s"):
+                     "min_item_retry_s", "save_timeout_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be a positive number of seconds, not {value}")
@@ -418,6 +422,7 @@ def item_to_message(
 class UploadState(enum.Enum):
     IDLE = "idle"
     RECEIVING = "receiving"
+    SAVING = "saving"  # every item came: the list is being written, the final MISSION_ACK waits for it
 
 
 class DownloadState(enum.Enum):
@@ -430,6 +435,7 @@ class Trigger(enum.Enum):
     START = "start"  # upload: MISSION_COUNT > 0 accepted; download: MISSION_REQUEST_LIST
     ITEM = "item"  # upload: the wanted item arrived; download: a request answered
     RETRY = "retry"  # a timer repeated our last message
+    SAVE = "save"  # upload: the last item came and is valid; its list is handed to the disk
     COMPLETE = "complete"  # upload: stored (or count 0); download: the GCS's final ACK
     FAIL = "fail"  # upload: refused or invalid; nothing stored
     CANCEL = "cancel"  # upload: the GCS cancelled (ACK, CLEAR_ALL)
@@ -445,11 +451,13 @@ UPLOAD_TRANSITIONS: dict[UploadState, dict[Trigger, UploadState]] = {
         _T.START: _U.RECEIVING,
         _T.ITEM: _U.RECEIVING,
         _T.RETRY: _U.RECEIVING,
+        _T.SAVE: _U.SAVING,
         _T.COMPLETE: _U.IDLE,
         _T.FAIL: _U.IDLE,
         _T.CANCEL: _U.IDLE,
         _T.GIVE_UP: _U.IDLE,
     },
+    _U.SAVING: {_T.COMPLETE: _U.IDLE, _T.FAIL: _U.IDLE},
 }
 
 DOWNLOAD_TRANSITIONS: dict[DownloadState, dict[Trigger, DownloadState]] = {
@@ -500,11 +508,14 @@ class _Upload:
     srtt_peer: Peer | None = None  # whose uploads measured srtt_s (each GCS may be on its own link)
     lossy: bool = False  # this upload needed a retry or got a duplicate
     next_ack_s: float = math.inf
+    saving: PendingWrite | None = None  # SAVING: the store's write of the received list
+    save_s: float = 0.0  # when it was handed over
 
     def move(self, trigger: Trigger) -> None:
         self.state = next_state(UPLOAD_TRANSITIONS, self.state, trigger)
         if self.state is UploadState.IDLE:
             self.peer, self.count, self.received, self.legacy, self.retries = None, 0, [], False, 0
+            self.saving = None
 
     @property
     def next_seq(self) -> int:
@@ -544,6 +555,10 @@ HANDLED_MESSAGES = frozenset(
         "MISSION_REQUEST_PARTIAL_LIST",
     }
 )
+
+
+def _being_saved(up: _Upload) -> str:
+    return f"denied: the upload from {up.peer} is being saved"
 
 
 def _not_saved(failed: WriteFailed) -> str:
@@ -723,6 +738,8 @@ class MissionProtocol:
         if mission_type not in MISSION_TYPES:
             return self._unknown_type(peer, mission_type)
         up = self._uploads[mission_type]
+        if up.state is UploadState.SAVING:
+            return self._refuse(peer, mission_type, mavlink.MAV_MISSION_DENIED, _being_saved(up))
         if up.state is UploadState.RECEIVING and up.peer != peer:
             return self._refuse(
                 peer,
@@ -771,6 +788,9 @@ class MissionProtocol:
         up = self._uploads[mission_type]
         if up.state is UploadState.IDLE:
             return self._repeat_final_ack(up, msg.seq, peer, mission_type, now_s)
+        if up.state is UploadState.SAVING:  # the uploader's repeat of its last item: the ACK is coming
+            return [] if peer == up.peer else self._refuse(peer, mission_type, mavlink.MAV_MISSION_DENIED,
+                                                           _being_saved(up))
         if peer != up.peer:
             reason = f"item from {peer} denied: {up.peer} is uploading"
             return self._refuse(peer, mission_type, mavlink.MAV_MISSION_DENIED, reason)
@@ -805,12 +825,23 @@ class MissionProtocol:
         assert up.peer is not None
         peer, items = up.peer, tuple(up.received)
         try:
-            failed = self.store.replace(mission_type, items)
+            saving = self.store.begin_replace(mission_type, items)
         except MissionError as exc:
             up.move(Trigger.FAIL)
             return self._fail(
                 peer, mission_type, exc.result_code, str(exc).removeprefix("upload: "), now_s=now_s, count=len(items)
             )
+        if not saving.done:  # written off the loop: the final ACK waits in SAVING (``_tick_upload``)
+            up.move(Trigger.SAVE)
+            up.saving, up.save_s = saving, now_s
+            return []
+        return self._saved(mission_type, up, saving.failed, now_s)
+
+    def _saved(self, mission_type: int, up: _Upload, failed: WriteFailed | None, now_s: float) -> list[Output]:
+        """The final MISSION_ACK of an upload whose write has a result: ACCEPTED (the store keeps
+        the list) or MAV_MISSION_ERROR (the old list stays)."""
+        assert up.peer is not None
+        peer, items = up.peer, tuple(up.received)
         if failed is not None:
             up.move(Trigger.FAIL)
             return self._fail(
@@ -879,6 +910,14 @@ class MissionProtocol:
             up.acks_left -= 1
             up.next_ack_s = now_s + self.timing.item_retry_s
             return [self._ack(up.done_peer, up.done_result, mission_type)]
+        if up.state is UploadState.SAVING:
+            assert up.saving is not None
+            if up.saving.done:
+                return self._saved(mission_type, up, up.saving.failed, now_s)
+            if now_s - up.save_s < self.timing.save_timeout_s:
+                return []
+            self.store.abandon(mission_type)
+            return self._saved(mission_type, up, WriteFailed(up.saving.name, WriteFailure.TIMED_OUT), now_s)
         if up.state is not UploadState.RECEIVING or now_s - up.last_request_s < self.retry_interval_s(mission_type):
             return []
         return self._retry_or_abandon(mission_type, up, now_s)
@@ -937,6 +976,8 @@ class MissionProtocol:
             return self._unknown_type(peer, requested)
         for mission_type in types:
             up = self._uploads[mission_type]
+            if up.state is UploadState.SAVING:
+                return self._refuse(peer, requested, mavlink.MAV_MISSION_DENIED, _being_saved(up))
             if up.state is UploadState.RECEIVING and up.peer != peer:
                 reason = f"clear from {peer} denied: {up.peer} is uploading the {mission_type_name(mission_type)}"
                 return self._refuse(peer, requested, mavlink.MAV_MISSION_DENIED, reason)

@@ -68,7 +68,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.io.storage import StateDir, StateWriter, WriteFailed
+from companion.io.storage import PendingWrite, StateDir, StateWriter, WriteFailed
 from companion.mission import items as mi
 from companion.mission.items import Mission, MissionItem
 from companion.mission.validate import (
@@ -481,6 +481,10 @@ class MissionStore:
         if storage is None and self._state_dir is not None:
             self._storage = StateDir(self._state_dir)
         self._unsaved: set[int] = set()
+        self._in_flight: dict[int, PendingWrite] = {}  # begin_replace's writes not yet settled
+        self._abandoned: set[int] = set()  # their waiter gave up: the list is refused whatever the disk says
+        self._resave: set[int] = set()  # home changed during a write in flight: write the type again after it
+        self._failures: list[WriteFailed] = []  # home saves refused after the call returned (background port)
         limits = dict(DEFAULT_MAX_ITEMS)
         if max_items is not None:
             for mission_type, limit in max_items.items():
@@ -564,6 +568,73 @@ class MissionStore:
         self._keep(mission_type, new_items)
         return None
 
+    def begin_replace(self, mission_type: int, items: Iterable[MissionItem], *,
+                      source: str = "upload") -> PendingWrite:
+        """``replace`` without waiting for the disk: validate (MissionError, raised; nothing
+        changes), hand the file to the port, and return its ``PendingWrite``. The list is kept when
+        the write's result is picked up (``StateDir.poll``) and is None; a failed write, or one
+        ``abandon``-ed before its result came, changes nothing (an abandoned write that did reach
+        the disk is undone by writing the list in force again). With a synchronous port the
+        write is done, and the list kept, before this returns."""
+        new_items = self._checked(mission_type, items, source)
+        if self._storage is None:
+            self._keep(mission_type, new_items)
+            return PendingWrite(FILE_NAMES[mission_type], done=True)
+        text = format_store_file(mission_type, new_items, self._saved_home)
+
+        def settled(pending: PendingWrite) -> None:
+            self._in_flight.pop(mission_type, None)
+            abandoned = mission_type in self._abandoned
+            self._abandoned.discard(mission_type)
+            if pending.failed is None and not abandoned:
+                self._keep(mission_type, new_items)
+                if mission_type not in self._resave:
+                    self._unsaved.discard(mission_type)
+            elif pending.failed is None:
+                self._resave.add(mission_type)  # the disk holds the refused list: put the kept one back
+            if mission_type in self._resave:
+                self._resave.discard(mission_type)
+                self._save_later(mission_type)
+
+        self._in_flight[mission_type] = pending = PendingWrite(FILE_NAMES[mission_type])
+        submitted = self._storage.submit(FILE_NAMES[mission_type], text, lambda _: None)
+        if submitted.done:  # a synchronous port: the result is here
+            pending.failed, pending.done = submitted.failed, True
+            settled(pending)
+        else:
+            def deliver(done: PendingWrite) -> None:
+                pending.failed, pending.done = done.failed, True
+                settled(pending)
+            submitted.on_done = deliver
+        return pending
+
+    def abandon(self, mission_type: int) -> None:
+        """The waiter of ``begin_replace`` gives up (its timeout): the list will not be kept."""
+        if mission_type in self._in_flight:
+            self._abandoned.add(mission_type)
+
+    def take_failures(self) -> list[WriteFailed]:
+        """Home saves the disk refused after ``set_home`` had returned (a background port), once each."""
+        failures, self._failures = self._failures, []
+        return failures
+
+    def _save_later(self, mission_type: int) -> None:
+        """Write the list in force of ``mission_type`` (and home) without waiting; unsaved until done."""
+        self._unsaved.add(mission_type)
+        self._submit(mission_type, self._items[mission_type], self._saved_home)
+
+    def _submit(self, mission_type: int, items: tuple[MissionItem, ...], home: SavedHome | None) -> PendingWrite:
+        assert self._storage is not None
+
+        def settled(pending: PendingWrite) -> None:
+            if pending.failed is None:
+                if mission_type not in self._in_flight and mission_type not in self._resave:
+                    self._unsaved.discard(mission_type)
+            else:
+                self._unsaved.add(mission_type)
+
+        return self._storage.submit(FILE_NAMES[mission_type], format_store_file(mission_type, items, home), settled)
+
     def _checked(self, mission_type: int, items: Iterable[MissionItem], source: str) -> tuple[MissionItem, ...]:
         _check_type(mission_type)
         new_items = tuple(items)
@@ -609,12 +680,28 @@ class MissionStore:
         rest = self._items[MAV_MISSION_TYPE_MISSION][1:]
         new_items = self._checked(MAV_MISSION_TYPE_MISSION, (home, *rest), "home")
         saved = SavedHome(lat_deg, lon_deg, alt_m, locked)
-        failed = self._save(MAV_MISSION_TYPE_MISSION, new_items, saved)
         self._keep(MAV_MISSION_TYPE_MISSION, new_items)
         self._saved_home = saved
-        if failed is not None:
+        if self._storage is None:
+            return None
+        if MAV_MISSION_TYPE_MISSION in self._in_flight:
+            # An upload's write is in flight: written now, the old items would go over it, or over
+            # the disk after it; the home goes to the disk with whatever list that write leaves.
             self._unsaved.add(MAV_MISSION_TYPE_MISSION)
-        return failed
+            self._resave.add(MAV_MISSION_TYPE_MISSION)
+            return None
+        pending = self._submit(MAV_MISSION_TYPE_MISSION, new_items, saved)
+        if pending.done:
+            return pending.failed
+        previous = pending.on_done
+
+        def said(done: PendingWrite) -> None:
+            if previous is not None:
+                previous(done)
+            if done.failed is not None:
+                self._failures.append(done.failed)
+        pending.on_done = said
+        return None
 
     def set_current(self, seq: int) -> None:
         """Fly item ``seq`` (1..N) next. MissionError (nothing changes) if there is no such item."""
