@@ -466,6 +466,8 @@ class ParamFile:
     def __init__(self, path: str | os.PathLike[str], storage: StateWriter | None = None) -> None:
         self.path = Path(path)
         self._storage: StateWriter = storage if storage is not None else StateDir(self.path.parent)
+        self._handed: dict[str, float | int] = {}  # the values of the last save handed to the port
+        self._failures: list[tuple[tuple[str, ...], WriteFailed]] = []
 
     def load(self) -> LoadResult:
         """Never raises for bad content: a missing file is no values; a corrupt one (not JSON, no
@@ -520,7 +522,20 @@ class ParamFile:
             assert defn is not None
             out[name] = int(value) if defn.is_integer else value
         doc = {"format": PARAM_FILE_FORMAT, "version": PARAM_FILE_VERSION, "params": out}
-        return self._storage.write_text(self.path.name, json.dumps(doc, indent=2, sort_keys=True) + "\n")
+        changed = tuple(sorted(n for n in out.keys() | self._handed.keys() if out.get(n) != self._handed.get(n)))
+        self._handed = out
+        pending = self._storage.submit(self.path.name, json.dumps(doc, indent=2, sort_keys=True) + "\n")
+        if pending.done:
+            return pending.failed
+        # A background port (the rover's): the result comes on a later pass (``take_failures``).
+        pending.on_done = lambda done: None if done.failed is None else self._failures.append((changed, done.failed))
+        return None
+
+    def take_failures(self) -> list[tuple[tuple[str, ...], WriteFailed]]:
+        """Saves refused after ``save`` had returned (a background port): the names that save
+        changed, and why; once each."""
+        failures, self._failures = self._failures, []
+        return failures
 
 
 # ---------------------------------------------------------------------------------------------

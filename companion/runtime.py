@@ -41,7 +41,15 @@ from companion.loop_timing import LoopTiming
 from companion.mavlink.base import BaseLink, BasePortEvent, BaseStatus
 from companion.mavlink.gcs import COMPONENT_ID, GcsEndpoint, Outbound, RawFix
 from companion.mavlink.signing import DEFAULT_KEY_FILE, SetupOutcome, Signing, kill_request_of, load_key_file
-from companion.mavlink.texts import base_port_text, setup_signing_text, signing_counts_text, signing_not_saved_text
+from companion.mavlink.texts import (
+    base_port_text,
+    handler_failed_text,
+    setup_signing_text,
+    signing_counts_text,
+    signing_not_saved_text,
+    unsaved_home_text,
+    unsaved_params_text,
+)
 from companion.mission.protocol import MissionProtocol, MissionTiming
 from companion.mission.store import MissionStore
 from companion.params import (
@@ -73,6 +81,10 @@ DEFAULT_GCS_URL = "udpout:127.0.0.1:14550"
 # peers a UDP link sends to (companion.io.transports.UDP_MAX_PEERS); a dropped peer loses at most
 # a frame split across datagrams.
 GCS_PARSERS_PER_LINK = 16
+# Runtime.close waits this long for the state files handed to the writer thread (a stalled SD
+# card must not keep systemd's stop waiting forever; a write cut short leaves the old file whole).
+CLOSE_WRITES_S = 5.0
+HANDLER_FAILURE_TEXT_EVERY_S = 10.0  # a packet whose handler raised is said at most this often
 LOOP_TIMING_FILE = "loop-timing.json"  # in STATE_DIR: the last run's control-loop timing (companion.loop_timing)
 
 
@@ -182,7 +194,11 @@ class Runtime:
         the program (companion.io.storage)."""
         self.config = config
         self.clock: Clock = clock if clock is not None else MonotonicClock()
-        self.state_dir = state_dir if state_dir is not None else StateDir(config.state_dir, epoch_s=self.clock.epoch_s)
+        # In real time (the rover, ``rover-companion sitl``) state files are written on the port's
+        # writer thread, so a kill never waits behind an fsync; under a simulator's clock inline,
+        # so a run is the same every time.
+        self.state_dir = state_dir if state_dir is not None else StateDir(
+            config.state_dir, epoch_s=self.clock.epoch_s, background=math.isfinite(self.clock.speedup))
         state = self.state_dir.path
         state_problem = self.state_dir.check()
         self.param_file = ParamFile(state / "params.json", storage=self.state_dir)
@@ -254,6 +270,8 @@ class Runtime:
         self._stop = threading.Event()
         self._next_control_s = now
         self.cycles = 0
+        self.handler_failures: dict[str, int] = {}  # ground-station packets whose handler raised, by type
+        self._handler_failure_said_s = -math.inf
         self.loop_timing = LoopTiming(1.0 / CONTROL_HZ)  # read by the soak; written to LOOP_TIMING_FILE at close
 
     # ----- lifecycle ------------------------------------------------------------------------
@@ -297,6 +315,8 @@ class Runtime:
         after each wait; the lockstep simulator calls it once per simulated step."""
         timing = self.loop_timing
         timing.pass_begins()
+        if self.state_dir.poll():  # writes finished on the writer thread: their results, before the timers
+            self._report_unsaved()
         for t in self.transports:
             if ready is None or t in ready or t.needs_polling:
                 self._read(t, now)
@@ -332,6 +352,8 @@ class Runtime:
             t.close()
         if self.tlog is not None:
             self.tlog.close()
+        if not self.state_dir.close(CLOSE_WRITES_S):  # the files handed over are on the disk, or said not to be
+            log.error("shutdown: state files still being written after %.0f s", CLOSE_WRITES_S)
         timing = self.loop_timing.stats()
         log.info("control loop: %d cycles, %d missed deadlines, max period %.0f ms, longest pass %.1f ms "
                  "(%.1f ms CPU)", timing.cycles, timing.missed_deadlines, timing.max_period_s * 1000.0,
@@ -378,8 +400,34 @@ class Runtime:
                         self.tlog.write_received(msg.get_msgbuf(), self.clock.epoch_s())
                     if not self._admitted(msg, link):  # signing: unsigned, forged or replayed (counted)
                         continue
-                    self._send_all(self.gcs.receive(msg, id(t), now))
+                    self._send_all(self._handle(msg, id(t), now))
                     self._carry_out(self.vehicle.take_base_action(), now)  # a kill goes out on receipt
+
+    def _report_unsaved(self) -> None:
+        """Home and parameter saves the disk refused after they took effect: said once each."""
+        texts = [_Text(*unsaved_home_text(failed)) for failed in self.store.take_failures()]
+        texts += [_Text(*unsaved_params_text(names, failed)) for names, failed in self.param_file.take_failures()]
+        for text in texts:
+            log.error("%s", text.text)
+        if texts:
+            self._send_all(self.gcs.on_param_texts(texts))
+
+    def _handle(self, msg: Any, link_id: int, now: float) -> list[Outbound]:
+        """The endpoint's answer to one ground-station packet. A handler that raises is a bug, but no
+        packet from a radio may stop the rover's program (the base would stop, and stay stopped until
+        someone restarts the companion): the packet is dropped, the traceback logged, the failure
+        counted (``handler_failures``, kept at zero by the fuzz tests) and said by STATUSTEXT at
+        most every 10 s."""
+        try:
+            return self.gcs.receive(msg, link_id, now)
+        except Exception:
+            mtype = msg.get_type()
+            self.handler_failures[mtype] = self.handler_failures.get(mtype, 0) + 1
+            log.exception("handling %s failed: packet dropped", mtype)
+            if now - self._handler_failure_said_s < HANDLER_FAILURE_TEXT_EVERY_S:
+                return []
+            self._handler_failure_said_s = now
+            return self.gcs.on_param_texts([_Text(*handler_failed_text(mtype, sum(self.handler_failures.values())))])
 
     def _report_tlog_failure(self) -> None:
         """Say once, by STATUSTEXT, that the disk refused the telemetry log (it stops there; the

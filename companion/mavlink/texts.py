@@ -59,7 +59,8 @@ from companion.vehicle import (
 )
 
 __all__ = ["base_port_text", "event_text", "failsafe_text", "gps_text", "kill_text", "leg_text", "prearm_text",
-           "refusal_text", "setup_signing_text", "signing_counts_text", "signing_not_saved_text"]
+           "refusal_text", "setup_signing_text", "signing_counts_text", "signing_not_saved_text", "unsaved_home_text",
+           "unsaved_params_text"]
 
 _KILL_REQUEST_WORDS = {KillRequest.EMERGENCY_STOP: "Emergency stop",
                        KillRequest.FLIGHT_TERMINATION: "Flight termination"}
@@ -265,6 +266,11 @@ def refusal_text(refusal: Refusal | None) -> str | None:
     return "Flight termination is cleared by arming, not by param1=0"  # TerminationNotCleared
 
 
+def handler_failed_text(msg_type: str, failures: int) -> tuple[int, str]:
+    """A ground-station packet whose handler raised (a bug; the packet was dropped, the loop went on)."""
+    return mavlink.MAV_SEVERITY_ERROR, f"Bug: {msg_type} dropped ({failures}x), see log"
+
+
 def signing_counts_text(counts: SigningCounts) -> tuple[int, str]:
     """What signing refused since the start (said at most every 10 s): "Signing dropped 3 unsigned, ..."."""
     parts = [f"{n} {words}" for n, words in ((counts.unsigned, "unsigned"), (counts.bad_signature, "bad signature"),
@@ -287,3 +293,14 @@ def setup_signing_text(result: SetupResult) -> tuple[int, str]:
 
 def signing_not_saved_text(failed: WriteFailed) -> tuple[int, str]:
     return mavlink.MAV_SEVERITY_ERROR, f"Signing timestamp not saved: {failed.reason.value}"
+
+
+def unsaved_home_text(failed: WriteFailed) -> tuple[int, str]:
+    """A home save the disk refused after the home took effect (the write ran off the loop)."""
+    return mavlink.MAV_SEVERITY_ERROR, f"Home set but not saved: {failed.reason.value}"
+
+
+def unsaved_params_text(names: tuple[str, ...], failed: WriteFailed) -> tuple[int, str]:
+    """A parameter save the disk refused after the values took effect (the write ran off the loop)."""
+    what = f"Param {names[0]}" if len(names) == 1 else f"Params {', '.join(names) or '(none changed)'}"
+    return mavlink.MAV_SEVERITY_ERROR, f"{what} set but not saved: {failed.reason.value}"[:250]
