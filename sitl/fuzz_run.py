@@ -128,6 +128,7 @@ class FuzzReport:
     base_watchdog_trips: int = 0
     tlog_records: int = 0
     tlog_skipped: int = 0
+    handler_failures: int = 0  # packets whose handler raised (caught by the runtime: a bug each)
 
     @property
     def unchanged(self) -> bool:
@@ -145,7 +146,7 @@ class FuzzReport:
             "state_unchanged": self.unchanged, "heartbeats_out": self.heartbeats_out,
             "max_heartbeat_gap_s": round(self.max_heartbeat_gap_s, 3), "base_connected": self.base_connected,
             "base_bad_frames": self.base_bad_frames, "base_last_seq": self.base_last_seq,
-            "commands_sent": self.commands_sent,
+            "commands_sent": self.commands_sent, "handler_failures": self.handler_failures,
             "base_watchdog_trips": self.base_watchdog_trips,
             "tlog_records": self.tlog_records, "tlog_skipped": self.tlog_skipped,
         }
@@ -348,6 +349,7 @@ def _run(port: str, fuzzer: FrameFuzzer, frames: int, seed: int) -> FuzzReport:
             base_last_seq=h.standin.logic.last_seq, commands_sent=rt.base_link.last_seq_sent,
             base_watchdog_trips=h.standin.logic.watchdog_trips - trips0,
             tlog_records=tlog.records if tlog is not None else 0, tlog_skipped=tlog.skipped if tlog is not None else 0,
+            handler_failures=sum(rt.handler_failures.values()),
         )
     finally:
         h.close()

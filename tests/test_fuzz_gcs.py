@@ -4,7 +4,8 @@
 its .tlog on, the base stand-in on the base line) with a mission, fence and rally point uploaded,
 then bad frames of every kind (random bytes, bit flips, truncation, length changes, valid CRC
 around garbage and around extreme fields for every message the vehicle handles) a few at a time
-every 20 ms, while an operator's HEARTBEAT arrives once a second. An exception ends the test.
+every 20 ms, while an operator's HEARTBEAT arrives once a second. A handler that raises is caught
+by the runtime (no packet may stop the program) and counted: the count must stay zero.
 """
 
 from __future__ import annotations
@@ -56,3 +57,7 @@ def test_the_base_link_and_the_log_were_untouched(report: FuzzReport) -> None:
     assert report.base_connected and report.base_watchdog_trips == 0
     assert report.base_last_seq == report.commands_sent
     assert report.tlog_skipped == 0 and report.tlog_records > FRAMES // 2
+
+
+def test_no_handler_raised(report: FuzzReport) -> None:
+    assert report.handler_failures == 0
