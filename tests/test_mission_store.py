@@ -219,9 +219,11 @@ BAD_FENCES = [
     pytest.param(_fence_with(2, lat_deg=math.nan), "latitude nan", MAV_MISSION_INVALID_PARAM5_X, id="lat-nan"),
     pytest.param(_fence_with(3, lon_deg=-181.0), "longitude -181.0", MAV_MISSION_INVALID_PARAM6_Y, id="lon"),
     pytest.param(
-        _fence_with(4, param1=0.0), "radius (param1) 0.0 m must be above 0", MAV_MISSION_INVALID_PARAM1, id="radius"
+        _fence_with(4, param1=0.0), "radius (param1) 0 m must be above 0", MAV_MISSION_INVALID_PARAM1, id="radius"
     ),
     pytest.param(_fence_with(4, param1=math.inf), "radius", MAV_MISSION_INVALID_PARAM1, id="radius-inf"),
+    pytest.param(_fence_with(4, param1=3.4e38), "radius (param1) 3.4e+38 m must be above 0 and at most 100000 m",
+                 MAV_MISSION_INVALID_PARAM1, id="radius-huge"),
     pytest.param(
         tuple(replace(v, param1=2.0) for v in fence_items()[:2]),
         "vertex count (param1) 2.0 must be a whole number of at least 3",

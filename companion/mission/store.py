@@ -134,6 +134,9 @@ DEFAULT_MAX_ITEMS: Mapping[int, int] = {
     MAV_MISSION_TYPE_RALLY: 100,
 }
 MIN_POLYGON_VERTICES = 3
+# A fence circle wider than this is a typo or garbage, not a rover's work area (the local
+# east/north geometry the fence is tested in assumes a few tens of kilometres at most).
+MAX_CIRCLE_RADIUS_M = 100_000.0
 
 STORE_FORMAT = "rover-companion-mission-store"
 STORE_VERSION = 1
@@ -215,8 +218,9 @@ def validate_fence_item(item: MissionItem, source: str) -> None:
             )
     elif item.command in FENCE_CIRCLE_COMMANDS:
         radius_m = item.param1
-        if not math.isfinite(radius_m) or radius_m <= 0.0:
-            raise _bad(item, source, f"radius (param1) {radius_m} m must be above 0", MAV_MISSION_INVALID_PARAM1)
+        if not math.isfinite(radius_m) or radius_m <= 0.0 or radius_m > MAX_CIRCLE_RADIUS_M:
+            raise _bad(item, source, f"radius (param1) {radius_m:g} m must be above 0 and at most "
+                       f"{MAX_CIRCLE_RADIUS_M:g} m", MAV_MISSION_INVALID_PARAM1)
 
 
 def validate_rally_item(item: MissionItem, source: str) -> None:
