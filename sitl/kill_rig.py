@@ -24,8 +24,13 @@ The base's serial line is paced by the base model: simavr's UART takes bytes at 
 One clock: simulated time in integer microseconds, shared by the world, the base and the companion.
 The companion's own processing takes no simulated time; ``kill_pass_cpu_s`` records the CPU time
 of the loop pass that handled each delivered kill on the host (one entry per ``delivered``), and
-``store_pass_wall_s`` the wall time of every pass that ended a mission upload (it writes and
-fsyncs the mission file: a kill arriving meanwhile waits for it).
+``store_pass_wall_s`` the wall time of every pass that sent the final MISSION_ACK of an upload and
+``write_pass_wall_s`` that of every pass that handed a state file to the companion's port (home at
+each arming, an upload's list). With ``state_writes="inline"`` those passes write and fsync the
+file themselves (a kill arriving meanwhile waits for it); with ``"thread"`` (the rover's way) the
+port's writer thread writes it, and the rig waits for that thread between passes
+(``StateDir.settle``), so a result reaches the next pass whatever the host's disk: the run stays
+the same every time.
 """
 
 from __future__ import annotations
@@ -41,8 +46,10 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.clock import ManualClock
+from companion.io.storage import StateDir, Writer
 from companion.mavlink.base_dialect import dialect
 from companion.mission.items import Mission
+from companion.mission.plan_files import atomic_write_text
 from companion.mission.protocol import Peer, item_to_message
 from companion.nav.follower import FollowerConfig, build_legs
 from companion.nav.geo import LocalFrame
@@ -62,6 +69,7 @@ __all__ = ["EMERGENCY_STOP_MAGIC", "KillRig", "OutputProbe", "kill_message", "is
 EMERGENCY_STOP_MAGIC = 21196
 STEP_US = 10_000  # the world's step between events (its default, 10 ms)
 MANUAL_PERIOD_S = 0.05  # MANUAL_CONTROL at 20 Hz while the operator holds the sticks
+SETTLE_S = 30.0  # the longest wait for the writer thread between passes (a slow disk, not a hung one)
 VEHICLE = Peer(1, 1)
 
 
@@ -194,10 +202,17 @@ class KillRig:
     :param radio: the ground-station link through the radio model; None: direct.
     :param gps_model: the simulated receiver (its preset sets the estimator, as ``sim``).
     :param param_values: vehicle parameters over the preset.
+    :param state_writes: ``inline`` (each pass writes what it saves) or ``thread`` (the port's writer
+        thread, as on the rover; waited for between passes unless ``settle_writes`` is False).
+    :param state_writer: the port's atomic writer (tests make one that blocks or fails).
     """
 
     def __init__(self, mission: Mission, *, base: str = "simavr", seed: int = 0, radio: RadioConfig | None = None,
-                 gps_model: str = "rtk", param_values: dict[str, float] | None = None) -> None:
+                 gps_model: str = "rtk", param_values: dict[str, float] | None = None,
+                 state_writes: str = "inline", state_writer: Writer = atomic_write_text,
+                 settle_writes: bool = True) -> None:
+        if state_writes not in ("inline", "thread"):
+            raise ValueError(f"state_writes is inline or thread, not {state_writes!r}")
         self.mission = mission
         self.probe = OutputProbe()
         home = mission.home
@@ -215,7 +230,9 @@ class KillRig:
         self.received = Downlink() if self.radio is not None else self.sent  # what reached the operator
         self.delivered: list[tuple[float, Any]] = []  # kills that reached the companion (t_s, message)
         self.kill_pass_cpu_s: list[float] = []  # per delivered kill: the host CPU time of its loop pass
-        self.store_pass_wall_s: list[float] = []  # wall time of each loop pass that ended an upload
+        self.store_pass_wall_s: list[float] = []  # wall time of each loop pass that sent an upload's final ACK
+        self.write_pass_wall_s: list[float] = []  # wall time of each loop pass that handed a state file over
+        self.settle_writes = settle_writes and state_writes == "thread"
         self.base_latched = False
         self.base_latch_changes: list[tuple[float, bool]] = []
         self.gps_cut = False  # True: the receiver's bytes no longer reach the companion (an unplugged GPS)
@@ -237,9 +254,11 @@ class KillRig:
         values = sim_param_values("companion", gps_model, param_values)
         config = RuntimeConfig(gcs_urls=[], state_dir=self._state_dir.name, param_defaults=values, tlog=False)
         lines = self.lines
+        port = StateDir(self._state_dir.name, writer=state_writer, epoch_s=self.clock.epoch_s,
+                        background=state_writes == "thread")
         self.runtime = Runtime(config, clock=self.clock,
                                links=RuntimeLinks(gcs=[lines["gcs"]], gps=lines["gps"], base=lines["base"],
-                                                  compass=lines["compass"]))
+                                                  compass=lines["compass"]), state_dir=port)
         self.runtime.start()
 
     # ---- time -----------------------------------------------------------------------------
@@ -310,10 +329,15 @@ class KillRig:
 
     def _service(self, now: float) -> None:
         cpu0 = time.thread_time()  # CPU time, not wall: other processes on the host do not count
+        handed_before = self.runtime.state_dir.handed_over
         wall0 = time.perf_counter()
         self.runtime.service(now)
         cpu_s = time.thread_time() - cpu0
         wall_s = time.perf_counter() - wall0
+        if self.runtime.state_dir.handed_over > handed_before:
+            self.write_pass_wall_s.append(wall_s)
+        if self.settle_writes:  # outside the pass: the loop never waited for this
+            self.runtime.state_dir.settle(SETTLE_S)
         new_kills = len(self.delivered) - len(self.kill_pass_cpu_s)
         if new_kills > 0:  # this pass handled them
             self.kill_pass_cpu_s += [cpu_s] * new_kills
@@ -325,7 +349,7 @@ class KillRig:
         down = self.lines["gcs"].take()
         if down:
             self.sent.feed(down, now)
-            if len(self.sent.mission_acks) > acks_before:  # this pass stored an upload (files written)
+            if len(self.sent.mission_acks) > acks_before:  # this pass answered an upload (inline: wrote it)
                 self.store_pass_wall_s.append(wall_s)
         if self.radio is not None:
             if down:
