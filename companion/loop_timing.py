@@ -16,8 +16,10 @@ after it. This module owns the bookkeeping of that schedule, fed by the runtime:
   clock's: in the simulators the clock is simulated time, and the work is what the CPU did;
 * ``gap``: the wall time from the end of one pass to the start of the next: the loop's wait in
   ``select`` (at most a period, divided by the clock's speed-up) plus any time the process was
-  ready but not running. A long gap says the process was starved; a miss without one says the
-  clock jumped (in the SITL: the world ran on while this process was not reading it).
+  ready but not running. A miss after a gap of a period of clock time or more (the wall gap
+  times the clock's speed-up) is counted ``missed_while_starved``: the loop itself did not run.
+  A miss without one means the clock jumped: in the SITL, the world caught up on time it had been
+  kept from (it runs up to 0.2 s ahead of the companion), which on the rover cannot happen.
 
 Times of the clock are in its seconds (simulated seconds in the SITL and the lockstep runner).
 """
@@ -41,6 +43,7 @@ class LoopTimingStats:
     period_s: float
     cycles: int
     missed_deadlines: int
+    missed_while_starved: int
     max_period_s: float
     max_late_s: float
     passes: int
@@ -51,15 +54,16 @@ class LoopTimingStats:
     max_cycle_busy_s: float
     busy_total_s: float
     overlong_passes: int
-    latest_misses: tuple[tuple[float, float], ...] = ()
-    """(clock time, lateness) of the latest missed deadlines, in seconds."""
+    latest_misses: tuple[tuple[float, float, float], ...] = ()
+    """(clock time, lateness, wall gap before the pass) of the latest missed deadlines, in seconds."""
 
     def as_dict(self) -> dict[str, object]:
         d = asdict(self)
         out: dict[str, object] = {}
         for key, value in d.items():
             if key == "latest_misses":
-                out["latest_misses_at_s_late_ms"] = [[round(t, 3), round(late * 1000.0, 1)] for t, late in value]
+                out["latest_misses_at_s_late_ms_gap_ms"] = [
+                    [round(t, 3), round(late * 1000.0, 1), round(gap * 1000.0, 1)] for t, late, gap in value]
             elif key == "max_pass_at_s":
                 out[key] = round(value, 3)
             elif key.endswith("_s"):  # durations, in ms
@@ -74,11 +78,14 @@ class LoopTiming:
     ``cycle_begins`` / ``cycle_ends`` around each control cycle; ``wall_s`` and ``cpu_s`` are the
     wall clock and the thread's CPU clock the busy times are read from."""
 
-    def __init__(self, period_s: float, wall_s: Callable[[], float] = time.perf_counter,
+    def __init__(self, period_s: float, speedup: float = 1.0, wall_s: Callable[[], float] = time.perf_counter,
                  cpu_s: Callable[[], float] = time.thread_time) -> None:
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive: {period_s}")
         self.period_s = period_s
+        self.speedup = speedup  # the clock's seconds per wall second (infinite for a clock its owner sets)
+        self.missed_while_starved = 0
+        self._gap_s = 0.0
         self.wall_s = wall_s
         self.cpu_s = cpu_s
         self._pass_wall_s = self._pass_cpu_s = self._cycle_wall_s = 0.0
@@ -102,7 +109,8 @@ class LoopTiming:
         self._pass_wall_s = self.wall_s()
         self._pass_cpu_s = self.cpu_s()
         if self._pass_end_wall_s is not None:
-            self.max_pass_gap_s = max(self.max_pass_gap_s, self._pass_wall_s - self._pass_end_wall_s)
+            self._gap_s = self._pass_wall_s - self._pass_end_wall_s
+            self.max_pass_gap_s = max(self.max_pass_gap_s, self._gap_s)
 
     def pass_ends(self, now_s: float) -> None:
         """The pass that began last ends; ``now_s`` is its clock time."""
@@ -130,7 +138,9 @@ class LoopTiming:
         missed = late_s >= self.period_s - 1e-6
         if missed:
             self.missed_deadlines += 1
-            self._misses.append((now_s, late_s))
+            if self._gap_s * self.speedup >= self.period_s:
+                self.missed_while_starved += 1
+            self._misses.append((now_s, late_s, self._gap_s))
         return missed
 
     def cycle_done(self, busy_s: float) -> None:
@@ -147,7 +157,8 @@ class LoopTiming:
             self.overlong_passes += 1
 
     def stats(self) -> LoopTimingStats:
-        return LoopTimingStats(self.period_s, self.cycles, self.missed_deadlines, self.max_period_s, self.max_late_s,
+        return LoopTimingStats(self.period_s, self.cycles, self.missed_deadlines, self.missed_while_starved,
+                               self.max_period_s, self.max_late_s,
                                self.passes, self.max_pass_busy_s, self.max_pass_at_s, self.max_pass_cpu_s,
                                self.max_pass_gap_s, self.max_cycle_busy_s,
                                self.busy_total_s, self.overlong_passes, tuple(self._misses))

@@ -272,7 +272,7 @@ class Runtime:
         self.cycles = 0
         self.handler_failures: dict[str, int] = {}  # ground-station packets whose handler raised, by type
         self._handler_failure_said_s = -math.inf
-        self.loop_timing = LoopTiming(1.0 / CONTROL_HZ)  # read by the soak; written to LOOP_TIMING_FILE at close
+        self.loop_timing = LoopTiming(1.0 / CONTROL_HZ, self.clock.speedup)  # written to LOOP_TIMING_FILE at close
 
     # ----- lifecycle ------------------------------------------------------------------------
     def stop(self) -> None:

@@ -36,7 +36,7 @@ def short_plan(tmp_path: Path) -> Path:
 def test_loop_timing_counts_a_cycle_a_period_late_as_a_missed_deadline() -> None:
     wall = [0.0]
     cpu = [0.0]
-    timing = LoopTiming(0.05, wall_s=lambda: wall[0], cpu_s=lambda: cpu[0])
+    timing = LoopTiming(0.05, speedup=1.0, wall_s=lambda: wall[0], cpu_s=lambda: cpu[0])
 
     def one_pass(now_s: float, due_s: float, wall_spent_s: float, cpu_spent_s: float) -> None:
         timing.pass_begins()
@@ -50,15 +50,17 @@ def test_loop_timing_counts_a_cycle_a_period_late_as_a_missed_deadline() -> None
         one_pass(k * 0.05, k * 0.05, 0.002, 0.002)
     wall[0] += 0.2  # the process did not run for 0.2 s between two passes
     one_pass(0.25 + 0.049, 0.25, 0.002, 0.002)  # late, but before the next slot
-    one_pass(0.30 + 0.05, 0.30, 0.06, 0.01)  # the next slot had come: missed; a long pass, mostly waiting
+    one_pass(0.30 + 0.05, 0.30, 0.06, 0.01)  # the next slot had come: missed (the clock jumped); a long pass
+    wall[0] += 0.07  # the process did not run for more than a period
+    one_pass(0.45, 0.35, 0.001, 0.001)  # missed while starved
     stats = timing.stats()
-    assert (stats.cycles, stats.missed_deadlines) == (7, 1)
-    assert stats.max_period_s == pytest.approx(0.299 - 0.20)
-    assert stats.max_late_s == pytest.approx(0.05)
+    assert (stats.cycles, stats.missed_deadlines, stats.missed_while_starved) == (8, 2, 1)
+    assert stats.max_period_s == pytest.approx(0.45 - 0.35)
     assert stats.overlong_passes == 1 and stats.max_pass_at_s == pytest.approx(0.35)
+    assert stats.max_late_s == pytest.approx(0.1)
     assert stats.max_pass_busy_s == pytest.approx(0.06) and stats.max_pass_cpu_s == pytest.approx(0.01)
     assert stats.max_pass_gap_s == pytest.approx(0.2)
-    assert stats.as_dict()["latest_misses_at_s_late_ms"] == [[0.35, 50.0]]
+    assert stats.as_dict()["latest_misses_at_s_late_ms_gap_ms"] == [[0.35, 50.0, 0.0], [0.45, 100.0, 70.0]]
 
 
 def test_memory_growth_compares_the_last_quarter_with_the_first_after_warmup() -> None:
