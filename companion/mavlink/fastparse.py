@@ -24,6 +24,7 @@ from typing import Any
 
 __all__ = ["fast_pack", "fast_parser", "x25_crc"]
 
+_crc_hqx = binascii.crc_hqx
 _REV = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
 _HEADER = struct.Struct("<BBBBBBBHB")
 _MAGIC_V2 = 0xFD
@@ -41,12 +42,17 @@ def x25_crc(data: bytes, crc: int = 0xFFFF) -> int:
     return _reflect16(binascii.crc_hqx(data.translate(_REV), _reflect16(crc)))
 
 
-def _simple_types(dialect: ModuleType) -> dict[int, Any]:
-    """Message classes the fast path may decode: no arrays, no strings (the field order map is all)."""
+def _simple_types(dialect: ModuleType) -> dict[int, tuple[Any, struct.Struct, int, list[int] | None, bytes]]:
+    """Message classes the fast path may decode: no arrays, no strings (the field order map is all).
+
+    Each with what decoding needs: (class, unpacker, payload size, the wire-to-argument order or
+    None when it is the identity, the bit-reversed CRC_EXTRA byte)."""
     out = {}
     for msg_id, cls in dialect.mavlink_map.items():
         if all(n == 1 for n in cls.lengths) and "char" not in cls.fieldtypes and "s" not in cls.unpacker.format:
-            out[msg_id] = cls
+            order = [cls.orders[k] for k in range(len(cls.orders))]
+            out[msg_id] = (cls, cls.unpacker, cls.unpacker.size, None if order == list(range(len(order))) else order,
+                           bytes((_REV[cls.crc_extra],)))
     return out
 
 
@@ -61,27 +67,29 @@ def fast_parser(dialect: ModuleType) -> type:
                 return super().parse_buffer(s)
             if self.buf_len() > 0:  # a frame already begun: pymavlink's parser finishes it
                 return super().parse_buffer(s)
-            data = bytes(s)
+            data = s if type(s) is bytes else bytes(s)
             out: list[Any] = []
             i = 0
             n = len(data)
+            rev = None  # the bit-reversed bytes for the CRC, made once per call when a frame is complete
             while n - i >= _HEADER_LEN + _CRC_LEN and data[i] == _MAGIC_V2:
                 magic, mlen, incompat, compat, seq, src_sys, src_comp, id_low, id_high = _HEADER.unpack_from(data, i)
                 end = i + _HEADER_LEN + mlen + _CRC_LEN
                 msg_id = id_low | (id_high << 16)
-                cls = simple.get(msg_id)
-                if incompat != 0 or end > n or cls is None:
+                info = simple.get(msg_id)
+                if incompat != 0 or end > n or info is None:
                     break
+                cls, unpacker, size, order, rev_extra = info
                 crc = data[end - 2] | (data[end - 1] << 8)
-                if x25_crc(data[i + 1:end - 2] + bytes((cls.crc_extra,))) != crc:
+                if rev is None:
+                    rev = data.translate(_REV)
+                if _crc_hqx(rev_extra, _crc_hqx(rev[i + 1:end - 2], 0xFFFF)) != _reflect16(crc):
                     break
-                payload = data[i + _HEADER_LEN:end - 2]
-                size = cls.unpacker.size
-                if len(payload) < size:
-                    payload += b"\0" * (size - len(payload))
-                t = cls.unpacker.unpack(payload[:size])
-                order = cls.orders
-                m = cls(*[t[order[k]] for k in range(len(t))])
+                if mlen >= size:
+                    t = unpacker.unpack_from(data, i + _HEADER_LEN)
+                else:
+                    t = unpacker.unpack(data[i + _HEADER_LEN:end - 2] + b"\0" * (size - mlen))
+                m = cls(*t) if order is None else cls(*[t[k] for k in order])
                 msgbuf = bytearray(data[i:end])
                 m._signed = False
                 m._msgbuf = msgbuf
@@ -115,15 +123,29 @@ def fast_pack(mav: Any, msg: Any) -> bytes:
     """``msg.pack(mav)``: the same MAVLink 2 frame (trailing zeros of the payload stripped, seq and
     addresses from ``mav``), for an unsigned link; a signing link goes through pymavlink."""
     cls = type(msg)
-    if mav.signing.sign_outgoing or any(n != 1 for n in cls.lengths) or "char" in cls.fieldtypes:
+    how = _PACKING.get(cls)
+    if how is None:
+        how = _PACKING[cls] = _packing(cls)
+    if mav.signing.sign_outgoing or not how:
         return bytes(msg.pack(mav))
-    payload = cls.unpacker.pack(*[getattr(msg, name) for name in cls.ordered_fieldnames])
+    packer, fieldnames, msg_id, extra = how
+    payload = packer.pack(*[getattr(msg, name) for name in fieldnames])
     plen = len(payload)
     while plen > 1 and payload[plen - 1] == 0:
         plen -= 1
-    msg_id = cls.id
     header = _HEADER.pack(_MAGIC_V2, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
                           msg_id >> 16)
     body = header[1:] + payload[:plen]
-    crc = x25_crc(body + bytes((cls.crc_extra,)))
+    crc = x25_crc(body + extra)
     return header[:1] + body + bytes((crc & 0xFF, crc >> 8))
+
+
+_PACKING: dict[type, tuple[struct.Struct, list[str], int, bytes] | tuple[()]] = {}
+
+
+def _packing(cls: type) -> tuple[struct.Struct, list[str], int, bytes] | tuple[()]:
+    """What ``fast_pack`` needs of a message class (packer, wire field order, id, CRC_EXTRA byte),
+    or () for one it leaves to pymavlink (arrays, strings)."""
+    if any(n != 1 for n in cls.lengths) or "char" in cls.fieldtypes:
+        return ()
+    return cls.unpacker, list(cls.ordered_fieldnames), cls.id, bytes((cls.crc_extra,))
