@@ -170,7 +170,7 @@ def cmd_bench_kill(args: argparse.Namespace) -> int:
     progress = None if args.quiet else (lambda line: print(line, file=sys.stderr))
     try:
         report = run_kill_bench(mission, kills=args.kills, lossy_kills=args.lossy_kills, seed=args.seed,
-                                base=args.base, progress=progress)
+                                base=args.base, progress=progress, state_writes=args.state_writes)
     except RuntimeError as exc:  # no AVR toolchain, a failed firmware build, or a rover that never started
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -324,6 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
     kill.add_argument("--plan", help="the mission the rover drives between kills (default: purbachal_square)")
     kill.add_argument("--base", choices=("simavr", "sim"), default="simavr",
                       help="simavr: the firmware (the figures); sim: the stand-in, a quick check of the behaviour")
+    kill.add_argument("--state-writes", choices=("thread", "inline"), default="thread",
+                      help="thread: state files written off the loop, as on the rover (default); inline: in the "
+                           "pass that saves them (the behaviour before, for comparison)")
     kill.add_argument("--json", help="also write the report here")
     kill.add_argument("--quiet", action="store_true", help="no progress lines")
     kill.set_defaults(func=cmd_bench_kill)

@@ -210,14 +210,18 @@ _REQUESTS = (KillRequest.EMERGENCY_STOP, KillRequest.FLIGHT_TERMINATION)
 
 
 def run_kill_bench(mission: Mission, *, kills: int = 200, lossy_kills: int = 40, seed: int = 1,
-                   base: str = "simavr", progress: Callable[[str], None] | None = None) -> dict:
+                   base: str = "simavr", progress: Callable[[str], None] | None = None,
+                   state_writes: str = "thread") -> dict:
     """Run ``kills`` kills on a direct link, then ``lossy_kills`` through the lossy radio; the report.
 
     :param base: ``simavr`` (the firmware: the measured figures) or ``sim`` (the stand-in, for a
         quick check of the behaviour; its latency is the stand-in's millisecond tick, not the firmware's).
+    :param state_writes: ``thread``: state files written by the port's writer thread, as on the
+        rover (waited for between passes: the run is the same every time); ``inline``: by the
+        pass that saves them, as before (``write_pass_ms`` then includes their fsync).
     """
     wall0 = time.perf_counter()
-    with KillRig(mission, base=base, seed=seed) as rig:
+    with KillRig(mission, base=base, seed=seed, state_writes=state_writes) as rig:
         if not rig.wait_started():
             raise RuntimeError(f"the rover never started its mission: {rig.setup.failure or 'no pre-arm pass'}")
         rig.send(mavlink.MAVLink_request_data_stream_message(1, 1, mavlink.MAV_DATA_STREAM_ALL, 4, 1))
@@ -244,14 +248,16 @@ def run_kill_bench(mission: Mission, *, kills: int = 200, lossy_kills: int = 40,
         lossy_records = bench.records[len(direct_records):]
         sim_s = rig.t_s
         store_ms = [w * 1000.0 for w in rig.store_pass_wall_s]
+        write_ms = [w * 1000.0 for w in rig.write_pass_wall_s]
         radio_stats = {d: asdict(rig.radio.stats(d)) for d in ("to_vehicle", "to_gcs")} if rig.radio else None
     wall_s = time.perf_counter() - wall0
     return _report(direct_records, lossy_records, bench, seed=seed, base=base, sim_s=sim_s, wall_s=wall_s,
-                   store_ms=store_ms, radio_stats=radio_stats)
+                   store_ms=store_ms, write_ms=write_ms, state_writes=state_writes, radio_stats=radio_stats)
 
 
 def _report(direct: list[KillRecord], lossy: list[KillRecord], bench: _Bench, *, seed: int, base: str,
-            sim_s: float, wall_s: float, store_ms: list[float], radio_stats: dict | None) -> dict:
+            sim_s: float, wall_s: float, store_ms: list[float], write_ms: list[float], state_writes: str,
+            radio_stats: dict | None) -> dict:
     latencies = [r.latency_ms for r in direct if r.latency_ms is not None]
     lossy_ms = [r.from_send_ms for r in lossy if r.from_send_ms is not None]
     everyone = direct + lossy
@@ -285,6 +291,9 @@ def _report(direct: list[KillRecord], lossy: list[KillRecord], bench: _Bench, *,
         "no_drive_cycles": bench.no_drive,
         "companion_pass_us": _summary([r.pass_us for r in direct if r.pass_us is not None]),
         "upload_store_pass_ms": _summary(store_ms),
+        "write_pass_ms": _summary(write_ms),
+        "write_passes": len(write_ms),
+        "state_writes": state_writes,
         "latency_plus_pass_ms": _summary([r.latency_ms + r.pass_us / 1000.0 for r in direct
                                           if r.latency_ms is not None and r.pass_us is not None]),
         "seed": seed,

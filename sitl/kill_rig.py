@@ -209,7 +209,7 @@ class KillRig:
 
     def __init__(self, mission: Mission, *, base: str = "simavr", seed: int = 0, radio: RadioConfig | None = None,
                  gps_model: str = "rtk", param_values: dict[str, float] | None = None,
-                 state_writes: str = "inline", state_writer: Writer = atomic_write_text,
+                 state_writes: str = "inline", state_writer: Writer | None = None,
                  settle_writes: bool = True) -> None:
         if state_writes not in ("inline", "thread"):
             raise ValueError(f"state_writes is inline or thread, not {state_writes!r}")
@@ -254,7 +254,7 @@ class KillRig:
         values = sim_param_values("companion", gps_model, param_values)
         config = RuntimeConfig(gcs_urls=[], state_dir=self._state_dir.name, param_defaults=values, tlog=False)
         lines = self.lines
-        port = StateDir(self._state_dir.name, writer=state_writer, epoch_s=self.clock.epoch_s,
+        port = StateDir(self._state_dir.name, writer=state_writer or atomic_write_text, epoch_s=self.clock.epoch_s,
                         background=state_writes == "thread")
         self.runtime = Runtime(config, clock=self.clock,
                                links=RuntimeLinks(gcs=[lines["gcs"]], gps=lines["gps"], base=lines["base"],

@@ -13,7 +13,8 @@ loop hands the content over and goes on, and picks the result up on a later pass
   only after the write is released, ACCEPTED with the new mission on the disk, or
   MAV_MISSION_ERROR with the old one in force and on the disk (a refused write, a write not done
   within ``MissionTiming.save_timeout_s``); rapid PARAM_SETs each take effect at once and reach
-  the disk as their newest values; ``Runtime.close`` writes what is pending before it returns.
+  the disk as their newest values; ``Runtime.close`` writes what is pending before it returns;
+  signing.json's timestamp promise is handed over once at a time and counts once written.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.cli import bundled_course
 from companion.clock import ManualClock
 from companion.io.storage import StateDir, WriteFailure
+from companion.mavlink.signing import STATE_FILE as SIGNING_STATE_FILE
+from companion.mavlink.signing import Signing, timestamp_of
 from companion.mission.items import Mission
 from companion.mission.plan_files import atomic_write_text, load_mission
 from companion.mission.protocol import UploadState
@@ -132,6 +135,56 @@ def test_close_writes_what_is_pending_and_gives_up_after_its_bound(tmp_path: Pat
     assert time.monotonic() - t0 < WAIT_S
     assert not stuck.done
     hung.release()
+
+
+def test_a_home_set_while_an_upload_is_being_written_goes_to_the_disk_after_it(tmp_path: Path) -> None:
+    """Written at once, the home's file (old items, new home) would be coalesced over the upload's
+    or land after it: the disk would hold the old items under an ACCEPTED upload."""
+    mission = load_mission(bundled_course("purbachal_square.plan"))
+    writer = GatedWriter()
+    store = MissionStore(tmp_path, storage=StateDir(tmp_path, writer=writer, background=True))
+    port = store._storage
+    assert isinstance(port, StateDir)
+    writer.hold()
+    upload = store.begin_replace(MISSION, (mission.home, *mission.items[:3]))
+    assert writer.blocked.wait(WAIT_S)
+    assert store.set_home(23.7, 90.4, 10.0) is None  # in force now, on the disk later
+    assert store.saved_home is not None and store.unsaved == {MISSION}
+    writer.release()
+    assert port.settle(WAIT_S) and port.settle(WAIT_S)  # the upload's result, then the home's write
+    assert upload.done and upload.failed is None
+    assert [name for name, _ in writer.written] == ["mission.json", "mission.json"]
+    first, second = (json.loads(text) for _, text in writer.written)
+    assert len(first["items"]) == len(second["items"]) == 4  # the new items both times, never the old
+    assert second["home"]["lat_deg"] == pytest.approx(23.7)
+    reloaded = MissionStore(tmp_path)
+    reloaded.load()
+    assert len(reloaded.items(MISSION)) == 4 and reloaded.saved_home is not None
+    assert reloaded.saved_home.lat_deg == pytest.approx(23.7)
+    assert store.unsaved == frozenset()
+
+
+def test_the_signing_promise_is_written_off_the_loop_once_at_a_time(tmp_path: Path) -> None:
+    """signing.json's timestamp promise goes to the writer thread; while it is held, 30 s of packets
+    hand over no second one (the old promise is still ahead), and the new one counts once written."""
+    writer = GatedWriter()
+    port = StateDir(tmp_path, writer=writer, background=True)
+    writer.hold()
+    wall_s = 1_797_000_000.0
+    signing = Signing(bytes(range(1, 33)), tmp_path / "signing.key", port, wall_s)  # promises at start
+    assert port.handed_over == 1 and writer.blocked.wait(WAIT_S)
+    for step in range(1, 101):  # 10 s of packets at 10 Hz, the promise not yet on the disk
+        signing.before_send(wall_s + step / 10)
+    assert port.handed_over == 1
+    writer.release()
+    assert port.settle(WAIT_S)
+    promised = json.loads((tmp_path / SIGNING_STATE_FILE).read_text())["timestamp"]
+    assert promised >= timestamp_of(wall_s) + 29 * 100_000  # 30 s ahead (10 us ticks)
+    for step in range(101, 301):  # 20 s more: the promise moved on, through the thread
+        signing.before_send(wall_s + step / 10)
+        port.settle(WAIT_S)
+    assert json.loads((tmp_path / SIGNING_STATE_FILE).read_text())["timestamp"] > promised
+    assert signing.take_save_failure() is None
 
 
 def test_runtime_close_waits_for_a_pending_parameter_save(tmp_path: Path) -> None:

@@ -9,8 +9,8 @@ home: small JSON files in ``STATE_DIR``) and the vocabulary of a failed write:
   error. Control flow reads this enum, never an error's text.
 * ``WriteFailed``, the value a refused write (or read: ``read_bytes``) returns: what was being
   written, the reason, the errno. ``text`` is made from them for STATUSTEXT and the log.
-* ``StateDir``, the port the runtime owns and hands to the ``MissionStore`` and the ``ParamFile``:
-  ``write_text(name, text)`` creates the directory if needed and replaces the file atomically
+* ``StateDir``, the port the runtime owns and hands to the ``MissionStore``, the ``ParamFile`` and
+  the signing module: ``write_text(name, text)`` creates the directory if needed and replaces the file atomically
   (``plan_files.atomic_write_text``: a failure leaves the old file whole and no temporary file),
   returning None when the file is on the disk and a ``WriteFailed`` otherwise. ``check()``, at
   start, creates the directory and writes and removes a small probe file, so a full, read-only or
@@ -27,14 +27,26 @@ companion persists is one file: an upload writes only its type's file, a paramet
 Nothing is split across two files, so no crash can leave a state half old and half new; the
 mission cursor is not persisted (a restart begins the mission at item 1, MIS_RESTART = 0).
 
-Why a port and not effects queued for later: the mission protocol must answer the final
+Writes off the loop (``StateDir(..., background=True)``, the rover's): ``submit(name, text)``
+hands the content to the port's writer thread and returns a ``PendingWrite`` at once; the loop
+picks the result up on a later pass (``poll``, which calls the waiter's ``on_done`` on the loop's
+thread), so a kill, a control cycle or telemetry never waits behind an fsync (tens of ms on a PC's
+disk, hundreds on a Pi's SD card). One thread writes one file at a time, in the order the files
+were handed over; a content still waiting when a newer one of the same file comes is dropped and
+its waiters get the newer one's result, so an older content is never written after a newer.
+``settle`` waits for the thread (the lockstep simulator calls it between passes, so a result
+reaches the next pass whatever the host's disk); ``close`` writes what is pending within a bound.
+Without ``background`` (the default; tests, tools, simulators) ``submit`` writes before it
+returns, and the ``PendingWrite`` is done then.
+
+Why a port and not effects queued in the core: the mission protocol must answer the final
 MISSION_ACK of an upload truthfully (ACCEPTED only once the list is on the disk, else
-MAV_MISSION_ERROR with the old list still in force), in the same call that received the last item.
-A synchronous port that reports its failure as a value keeps that answer exact and keeps the
-core's code free of ``try``/``except OSError``: the core decides what a failure means (refuse an
-upload; keep a parameter and say it is unsaved; keep home in force), the port only tells it.
-The writer is injectable (``StateDir(path, writer=...)``) so tests can make any errno happen; a
-real full or read-only file system gives the same values.
+MAV_MISSION_ERROR with the old list still in force); it waits for the ``PendingWrite`` in a state
+of its own (``UploadState.SAVING``). A port that reports its failure as a value keeps that answer
+exact and keeps the core's code free of ``try``/``except OSError``: the core decides what a
+failure means (refuse an upload; keep a parameter and say it is unsaved; keep home in force), the
+port only tells it. The writer is injectable (``StateDir(path, writer=...)``) so tests can make any
+errno happen, or hold a write; a real full or read-only file system gives the same values.
 """
 
 from __future__ import annotations

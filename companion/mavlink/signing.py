@@ -208,6 +208,7 @@ class Signing:
         self.state_problem: str | None = None  # a signing.json that did not load, for the start-up texts
         self.save_failed: WriteFailed | None = None  # signing.json refused a write: said once
         self._saving = True
+        self._promise_in_flight = False  # a signing.json handed to a background port, not yet written
         self._streams: dict[tuple[int, int, int], int]  # (link id, sysid, compid) -> its last timestamp
         self._promised, self._streams = self._load_state()
         self.outgoing.timestamp = max(self._promised, timestamp_of(epoch_s))
@@ -259,11 +260,21 @@ class Signing:
         ``save_now``: write it anyway (a new stream, the end of the run)."""
         if self.outgoing.timestamp + REFRESH_TICKS <= self._promised and not save_now:
             return
+        if self._promise_in_flight and not save_now:  # the port is writing the last one (off the loop)
+            return
         promise = max(self._promised, self.outgoing.timestamp + RESERVE_TICKS)
         streams = [[*stream, last] for stream, last in self._streams.items()]
-        failed = self._state.write_text(STATE_FILE, json.dumps({"timestamp": promise, "streams": streams}) + "\n")
+        pending = self._state.submit(STATE_FILE, json.dumps({"timestamp": promise, "streams": streams}) + "\n")
+        if pending.done:
+            self._promise_saved(promise, pending.failed)
+        else:  # a background port: in force once written; the old promise is still REFRESH_TICKS ahead
+            self._promise_in_flight = True
+            pending.on_done = lambda done: self._promise_saved(promise, done.failed)
+
+    def _promise_saved(self, promise: int, failed: WriteFailed | None) -> None:
+        self._promise_in_flight = False
         if failed is None:
-            self._promised = promise
+            self._promised = max(self._promised, promise)
             self._saving = True
         else:
             if self._saving:  # said once per failure, not at every retry

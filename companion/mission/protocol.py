@@ -21,11 +21,16 @@ Behaviour (ArduPilot's vehicle side, with QGroundControl's and MAVProxy's timing
   MISSION_ACK carrying its precise MAV_MISSION_RESULT. After the last item the whole list is
   validated and saved (``MissionStore.replace``) and MISSION_ACK ACCEPTED is sent. The stored
   list changes only then: a failed, cancelled or abandoned upload leaves the old one, which the
-  vehicle keeps flying. The store writes through the runtime's IO port, which answers a refused
-  write (disk full, read-only, I/O error) with a ``WriteFailed`` value, in the same call: the
-  upload then ends with MISSION_ACK MAV_MISSION_ERROR and a ``TransferFailed`` event carrying
-  the failure (an ERROR STATUSTEXT, "could not be saved (disk full); the old one is kept"), and
-  no ``MissionChanged``, so the vehicle keeps the old list too. A clear the disk refuses is
+  vehicle keeps flying. The store writes through the runtime's IO port
+  (``MissionStore.begin_replace``). On the rover the port writes on its own thread: the upload
+  then waits in ``UploadState.SAVING`` (a repeat of the last item is ignored, a new MISSION_COUNT
+  or MISSION_CLEAR_ALL of that type is denied) and ``tick`` sends the final MISSION_ACK once the
+  write's result has come, or MAV_MISSION_ERROR after ``MissionTiming.save_timeout_s`` (a write
+  that lands after that is undone: the store writes the old list again). A synchronous port
+  answers in the same call. A refused write (disk full, read-only, I/O error) is a ``WriteFailed``
+  value: the upload then ends with MISSION_ACK MAV_MISSION_ERROR and a ``TransferFailed`` event
+  carrying the failure (an ERROR STATUSTEXT, "could not be saved (disk full); the old one is
+  kept"), and no ``MissionChanged``, so the vehicle keeps the old list too. A clear the disk refuses is
   answered the same way. Mission seq 0 is home and is stored as such (ArduPilot convention).
   Count 0 clears (a mission keeps its home). A count above ``MissionStore.max_items`` gets
   MAV_MISSION_NO_SPACE.

@@ -28,11 +28,15 @@ read-only, failing) comes back as a ``WriteFailed`` value, and so do ``replace``
 (``MissionError``, raised: a bad list is the peer's fault, and the protocol turns it into its
 result code) and writes second, and changes memory only after the file is written, so an
 invalid list or a refused write changes nothing: the mission protocol then answers
-MAV_MISSION_ERROR and the old list stays in force. ``set_home`` is the exception: home is the
+MAV_MISSION_ERROR and the old list stays in force. ``begin_replace`` is ``replace`` for a port
+that writes off the loop (the rover's): it returns the write's ``PendingWrite`` and keeps the list
+when its result comes; a home set while such a write is in flight is written after it (never the
+old items over the new). ``set_home`` is the exception: home is the
 vehicle's, not the plan's, and it is in force whether or not the disk takes it, so the store
 keeps the new home (downloads show it at seq 0) and returns the failure for the ground station
-to be told; ``unsaved`` lists the types whose memory differs from their file. ``load`` reads the files at
-start; a file that cannot be read (an I/O error) or does not validate (truncated, garbage, another
+to be told (a background port's failure comes later, from ``take_failures``); ``unsaved`` lists
+the types whose memory differs from their file. ``load`` reads the files at start; a file that
+cannot be read (an I/O error) or does not validate (truncated, garbage, another
 schema, another version) leaves that type empty, is renamed to ``<name>.corrupt-<UTC time>`` (kept for a person
 to look at, not overwritten by the next save; ``StateDir.set_aside``) and its problem is logged
 and kept in ``load_errors`` (the runtime says them by STATUSTEXT to every ground station that
