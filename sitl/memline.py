@@ -39,6 +39,16 @@ class MemoryLine(Transport):
         return data
 
     # ---- the companion's end (Transport) ----
+    def read(self) -> bytes:
+        """``Transport.read`` without the list of chunks: the runtime reads every line every pass."""
+        inbox = self._inbox
+        if not inbox:
+            return b""
+        data = bytes(inbox[0]) if len(inbox) == 1 else b"".join(inbox)
+        inbox.clear()
+        self.bytes_in += len(data)
+        return data
+
     def read_chunks(self) -> list[tuple[Any, bytes]]:
         if not self._inbox:
             return []
