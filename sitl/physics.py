@@ -93,8 +93,14 @@ class RoverPhysics:
             self._kick_sigma = p.yaw_disturbance_rms_dps * math.sqrt(1.0 - self._phi * self._phi)
         lag = self._lag
         left0, right0 = s.left_mps, s.right_mps
-        s.left_mps += (self._wheel_target_mps(self._duty_left, 1.0) - s.left_mps) * lag
-        s.right_mps += (self._wheel_target_mps(self._duty_right, p.right_side_strength) - s.right_mps) * lag
+        # _wheel_target_mps inline (one step per 50 ms of every lockstep run); the same arithmetic
+        deadband, top = p.deadband_duty, p.top_speed_mps
+        duty = self._duty_left
+        target = 0.0 if abs(duty) < deadband else duty * top * 1.0
+        s.left_mps += (target - left0) * lag
+        duty = self._duty_right
+        target = 0.0 if abs(duty) < deadband else duty * top * p.right_side_strength
+        s.right_mps += (target - right0) * lag
         left = 0.5 * (left0 + s.left_mps)
         right = 0.5 * (right0 + s.right_mps)
         s.yaw_disturbance_dps = s.yaw_disturbance_dps * self._phi + self._kick_sigma * self._rng.gauss(0.0, 1.0)
