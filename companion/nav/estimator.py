@@ -253,12 +253,13 @@ class PoseEstimator:
         heading = self.heading_deg
         if self._kf is None:
             return Pose(now_s, 0.0, 0.0, 0.0, 0.0, heading if heading is not None else 0.0, math.inf, False)
-        x = self._kf.x
+        # As Python floats in one call each (numpy's element access is the slow part of a pose);
+        # float64 and float arithmetic give the same bits.
+        e, n, ve, vn = self._kf.x[:, 0].tolist()
         dt = now_s - self._kf_t_s
-        ve, vn = float(x[2, 0]), float(x[3, 0])
-        p = self._kf.P
-        sigma = math.sqrt(max(0.0, p[0, 0] + p[1, 1] + (p[2, 2] + p[3, 3]) * dt * dt))
-        return Pose(now_s, float(x[0, 0]) + ve * dt, float(x[1, 0]) + vn * dt, ve, vn,
+        p00, p11, p22, p33 = self._kf.P.diagonal().tolist()
+        sigma = math.sqrt(max(0.0, p00 + p11 + (p22 + p33) * dt * dt))
+        return Pose(now_s, e + ve * dt, n + vn * dt, ve, vn,
                     heading if heading is not None else 0.0, sigma, heading is not None)
 
     # ----- internals ----------------------------------------------------------------------
