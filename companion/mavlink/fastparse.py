@@ -18,7 +18,9 @@ valid, mutated and random input, and the same frames when packing.
 from __future__ import annotations
 
 import binascii
+import operator
 import struct
+from collections.abc import Callable
 from types import ModuleType
 from typing import Any
 
@@ -128,8 +130,8 @@ def fast_pack(mav: Any, msg: Any) -> bytes:
         how = _PACKING[cls] = _packing(cls)
     if mav.signing.sign_outgoing or not how:
         return bytes(msg.pack(mav))
-    packer, fieldnames, msg_id, extra = how
-    payload = packer.pack(*[getattr(msg, name) for name in fieldnames])
+    packer, fields, msg_id, extra = how
+    payload = packer.pack(*fields(msg))
     plen = len(payload)
     while plen > 1 and payload[plen - 1] == 0:
         plen -= 1
@@ -140,12 +142,20 @@ def fast_pack(mav: Any, msg: Any) -> bytes:
     return header[:1] + body + bytes((crc & 0xFF, crc >> 8))
 
 
-_PACKING: dict[type, tuple[struct.Struct, list[str], int, bytes] | tuple[()]] = {}
+_Packing = tuple[struct.Struct, Callable[[Any], tuple[Any, ...]], int, bytes]
+_PACKING: dict[type, _Packing | tuple[()]] = {}
 
 
-def _packing(cls: type) -> tuple[struct.Struct, list[str], int, bytes] | tuple[()]:
-    """What ``fast_pack`` needs of a message class (packer, wire field order, id, CRC_EXTRA byte),
-    or () for one it leaves to pymavlink (arrays, strings)."""
+def _packing(cls: type) -> _Packing | tuple[()]:
+    """What ``fast_pack`` needs of a message class (packer, the fields' values in wire order, id,
+    CRC_EXTRA byte), or () for one it leaves to pymavlink (arrays, strings)."""
     if any(n != 1 for n in cls.lengths) or "char" in cls.fieldtypes:
         return ()
-    return cls.unpacker, list(cls.ordered_fieldnames), cls.id, bytes((cls.crc_extra,))
+    names = list(cls.ordered_fieldnames)
+    if len(names) > 1:
+        fields = operator.attrgetter(*names)
+    else:  # attrgetter of one name gives the value, not a tuple (and of none, an error)
+
+        def fields(msg: Any) -> tuple[Any, ...]:
+            return tuple(getattr(msg, name) for name in names)
+    return cls.unpacker, fields, cls.id, bytes((cls.crc_extra,))
