@@ -97,6 +97,26 @@ def test_writes_of_one_file_are_coalesced_and_never_reordered(tmp_path: Path) ->
     assert port.idle
 
 
+def test_a_waited_for_write_goes_after_what_was_handed_over_before_it(tmp_path: Path) -> None:
+    """A clear (``MissionStore.replace``, which waits) after an arming's home save still queued: the
+    home's older content must not land after the clear's."""
+    writer = GatedWriter()
+    port = StateDir(tmp_path, writer=writer, background=True)
+    writer.hold()
+    port.submit("mission.json", "home 1\n")
+    assert writer.blocked.wait(WAIT_S)
+    queued = port.submit("mission.json", "home 2\n")
+    answers: list[object] = []
+    waiter = threading.Thread(target=lambda: answers.append(port.write_text("mission.json", "cleared\n")))
+    waiter.start()
+    writer.release()
+    waiter.join(WAIT_S)
+    assert answers == [None]
+    assert [text for _, text in writer.written] == ["home 1\n", "cleared\n"]  # home 2 superseded, never after
+    assert (tmp_path / "mission.json").read_text() == "cleared\n"
+    assert port.settle(WAIT_S) and queued.done and queued.failed is None
+
+
 def test_a_failed_background_write_comes_back_as_a_value_on_poll(tmp_path: Path) -> None:
     writer = GatedWriter()
     writer.fail = OSError(errno.ENOSPC, "No space left on device")

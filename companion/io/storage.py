@@ -220,7 +220,21 @@ class StateDir:
         return self.path / name
 
     def write_text(self, name: str, text: str) -> WriteFailed | None:
-        """Replace ``name`` in the directory with ``text``; None when done, else why not."""
+        """Replace ``name`` in the directory with ``text`` and wait for it: None when done, else why
+        not. With the writer thread running, the write goes through its queue (after what was
+        handed over before it, so never an older content of the file after this one) and this
+        waits for it, and for what is ahead of it."""
+        if not self.background or self._closed or threading.current_thread() is self._thread:
+            return self._write(name, text)
+        pending = self.submit(name, text)
+        with self._cond:
+            self._cond.wait_for(lambda: any(p is pending for p, _ in self._results))
+            failed = next(f for p, f in self._results if p is pending)
+            self._results = [(p, f) for p, f in self._results if p is not pending]  # the others: for poll
+        self._finish(pending, failed)
+        return failed
+
+    def _write(self, name: str, text: str) -> WriteFailed | None:
         try:
             self.path.mkdir(parents=True, exist_ok=True)
             self._writer(self.path / name, text)
@@ -254,7 +268,7 @@ class StateDir:
                     self._thread.start()
                 self._cond.notify_all()
         if inline:
-            self._finish(pending, self.write_text(name, text))
+            self._finish(pending, self._write(name, text))
         return pending
 
     def _work(self) -> None:
@@ -267,7 +281,7 @@ class StateDir:
                 name = next(iter(self._queued))
                 text, waiters = self._queued.pop(name)
                 self._writing = name
-            failed = self.write_text(name, text)
+            failed = self._write(name, text)
             with self._cond:
                 self._writing = None
                 self._results += [(w, failed) for w in waiters]
