@@ -14,7 +14,8 @@ loop hands the content over and goes on, and picks the result up on a later pass
   MAV_MISSION_ERROR with the old one in force and on the disk (a refused write, a write not done
   within ``MissionTiming.save_timeout_s``); rapid PARAM_SETs each take effect at once and reach
   the disk as their newest values; ``Runtime.close`` writes what is pending before it returns;
-  signing.json's timestamp promise is handed over once at a time and counts once written.
+  signing.json's timestamp promise is handed over once at a time and counts once written; the
+  kill bench with the writer thread gives the same report on every run.
 """
 
 from __future__ import annotations
@@ -359,3 +360,16 @@ def test_rapid_parameter_saves_take_effect_at_once_and_the_newest_reaches_the_di
     assert saved == pytest.approx([values[0], values[-1]])
     on_disk = json.loads((rig.runtime.state_dir.path / "params.json").read_text())
     assert on_disk["params"]["WP_RADIUS"] == pytest.approx(values[-1])
+
+
+def test_the_kill_bench_with_the_writer_thread_is_the_same_every_run() -> None:
+    """The rig waits for the writer thread between passes: a result always reaches the next pass,
+    whatever the host's disk or scheduler, so two runs give the same report but the wall times."""
+    from sitl.kill_bench import run_kill_bench
+
+    wall = {"wall_time_s", "companion_pass_us", "upload_store_pass_ms", "write_pass_ms", "latency_plus_pass_ms"}
+    mission = load_mission(bundled_course("purbachal_square.plan"))
+    runs = [{k: v for k, v in run_kill_bench(mission, kills=6, lossy_kills=2, base="sim", seed=4).items()
+             if k not in wall} for _ in range(2)]
+    assert runs[0]["state_writes"] == "thread" and runs[0]["ok"] == 8 and runs[0]["uploads_accepted"] >= 1
+    assert runs[0] == runs[1]
