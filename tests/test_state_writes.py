@@ -135,6 +135,24 @@ def test_a_failed_background_write_comes_back_as_a_value_on_poll(tmp_path: Path)
     assert not (tmp_path / "mission.json").exists()
 
 
+def test_a_writer_that_raises_is_a_failed_write_and_the_thread_goes_on(tmp_path: Path) -> None:
+    calls: list[str] = []
+
+    def buggy(path: Path, text: str) -> None:
+        calls.append(text)
+        if text == "bad\n":
+            raise RuntimeError("a bug, not an OSError")
+        atomic_write_text(path, text)
+
+    port = StateDir(tmp_path, writer=buggy, background=True)
+    bad = port.submit("params.json", "bad\n")
+    assert port.settle(WAIT_S)
+    assert bad.failed is not None and bad.failed.reason is WriteFailure.OTHER
+    good = port.submit("params.json", "good\n")
+    assert port.settle(WAIT_S) and good.failed is None
+    assert (tmp_path / "params.json").read_text() == "good\n"
+
+
 def test_close_writes_what_is_pending_and_gives_up_after_its_bound(tmp_path: Path) -> None:
     writer = GatedWriter()
     port = StateDir(tmp_path / "a", writer=writer, background=True)

@@ -281,7 +281,11 @@ class StateDir:
                 name = next(iter(self._queued))
                 text, waiters = self._queued.pop(name)
                 self._writing = name
-            failed = self._write(name, text)
+            try:
+                failed = self._write(name, text)
+            except Exception:  # a bug in a writer must not stop the thread: every later save would wait for ever
+                log.exception("writing %s failed", name)
+                failed = WriteFailed(name, WriteFailure.OTHER)
             with self._cond:
                 self._writing = None
                 self._results += [(w, failed) for w in waiters]
