@@ -123,3 +123,29 @@ def test_fast_pack_gives_pymavlinks_frames(seed: int) -> None:
             dialect.MAVLink_base_status_message(*([0] * 16)),
         ])
         assert fast_pack(mav, msg) == bytes(msg.pack(mav))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_empty_reads_between_chunks_change_nothing(seed: int) -> None:
+    """The runtime hands the parser every pass's bytes, often none: the fast parser's shortcut for
+    an empty read leaves it in the state pymavlink's parser is left in (a mutated stream, so
+    partial frames and, when not robust, the prefix-error flag are in play)."""
+    rng = random.Random(seed)
+    data = bytearray(b"".join(_frames(rng, 40)))
+    for _ in range(10):
+        data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
+    # A lone bad byte leaves a non-robust parser with the prefix-error flag up and nothing buffered.
+    chunks = [b"\x00", b"", b"\x00"] + [c for chunk in _chunked(bytes(data), rng) for c in (chunk, b"", b"")]
+    slow, fast = dialect.MAVLink(None), FastMAVLink(None)
+    slow.robust_parsing = fast.robust_parsing = seed % 2 == 0
+
+    def outcome(parser: dialect.MAVLink, chunk: bytes) -> object:
+        try:
+            return _parse_all(parser, [chunk])
+        except dialect.MAVError as e:
+            return ("raised", str(e))
+
+    for chunk in chunks:
+        assert outcome(fast, chunk) == outcome(slow, chunk)
+        assert (fast.have_prefix_error, fast.buf_len(), fast.expected_length, fast.total_bytes_received) == (
+            slow.have_prefix_error, slow.buf_len(), slow.expected_length, slow.total_bytes_received)

@@ -66,6 +66,12 @@ def fast_parser(dialect: ModuleType) -> type:
     class FastMAVLink(dialect.MAVLink):  # type: ignore[misc, name-defined]
         def parse_buffer(self, s: bytes) -> list[Any] | None:
             if not s:
+                if self.buf_len() == 0:  # nothing new, nothing pending: what pymavlink's parser does then
+                    self.have_prefix_error = False
+                    if self.buf_index != 0:
+                        self.buf = bytearray()
+                        self.buf_index = 0
+                    return None
                 return super().parse_buffer(s)
             if self.buf_len() > 0:  # a frame already begun: pymavlink's parser finishes it
                 return super().parse_buffer(s)
