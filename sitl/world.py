@@ -67,7 +67,14 @@ def format_hdt(heading_deg: float, talker: str = "HC") -> bytes:
     text = f"{heading_deg % 360.0:.1f}"
     if text == "360.0":
         text = "0.0"
-    return nmea_sentence(f"{talker}HDT,{text},T")
+    key = (talker, text)
+    sentence = _HDT_SENTENCES.get(key)
+    if sentence is None:
+        sentence = _HDT_SENTENCES[key] = nmea_sentence(f"{talker}HDT,{text},T")
+    return sentence
+
+
+_HDT_SENTENCES: dict[tuple[str, str], bytes] = {}  # at most 3600 headings a talker: 20 lines a second each run
 
 
 class _Stream:
