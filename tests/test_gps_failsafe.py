@@ -246,3 +246,17 @@ def test_lockstep_a_long_dropout_holds_and_the_mission_resumes_by_itself() -> No
     texts = report["gcs_texts"]
     assert any(t.startswith("GPS lost 12.") and t.endswith(": holding") for t in texts)
     assert any(t.startswith("GPS regained after ") and t.endswith(": resuming AUTO") for t in texts)
+
+
+def test_sitl_gps_dropout_option_is_start_colon_end_in_seconds(capsys) -> None:  # noqa: ANN001 - pytest's fixture
+    import pytest
+
+    from companion.cli import build_parser
+
+    args = build_parser().parse_args(["sitl", "--gps-dropout", "60:70", "--gps-dropout", "100.5:108"])
+    assert args.gps_dropout == [(60.0, 70.0), (100.5, 108.0)]
+    for bad in ("60", "70:60", "a:b", "-1:5"):
+        with pytest.raises(SystemExit) as exc:
+            build_parser().parse_args(["sitl", f"--gps-dropout={bad}"])
+        assert exc.value.code == 2
+        assert "expected START:END in seconds" in capsys.readouterr().err
