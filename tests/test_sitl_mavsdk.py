@@ -18,6 +18,7 @@ import math
 import time
 from collections.abc import AsyncIterator, Callable, Coroutine, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 import pytest
@@ -90,12 +91,13 @@ async def collect_texts(telemetry: TelemetryAsync, texts: list[str]) -> None:
         texts.append(status.text)
 
 
-@pytest.fixture(scope="module")
-def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Client]:
-    tmp = tmp_path_factory.mktemp("sitl_mavsdk")
+@contextlib.contextmanager
+def mavsdk_client(state_dir: Path, speedup: float = 5.0, extra: list[str] | None = None) -> Iterator[Client]:
+    """A SITL at ``speedup`` (``extra``: more ``rover-companion sitl`` options) and one MAVSDK connected to it,
+    once the rover is ready as MAVSDK's examples wait for it."""
     port = free_udp_port()
     loop = asyncio.new_event_loop()
-    with sitl_process(tmp / "state", port, speedup=5.0):
+    with sitl_process(state_dir, port, speedup=speedup, extra=extra):
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         collector = None
         try:
@@ -119,6 +121,12 @@ def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Client]:
             sdk.destroy()
             loop.run_until_complete(loop.shutdown_default_executor())
             loop.close()
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Client]:
+    with mavsdk_client(tmp_path_factory.mktemp("sitl_mavsdk") / "state") as c:
+        yield c
 
 
 def raw_item(seq: int, lat: float, lon: float, frame: int = MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -268,3 +276,39 @@ def test_mission_plugin_first_waypoint_becomes_home_and_the_rest_is_driven(clien
     assert haversine_m(pos.latitude_deg, pos.longitude_deg, *far) > 50.0  # never went to the "first" one
     # The plugin's own numbering: item 0 is never current; 1 then 2 are; the mission ends "3 of 3".
     assert 0 not in progress and progress[-3:] == [1, 2, 3], progress
+
+
+def test_a_mission_at_10x_rides_through_gps_dropouts_to_the_end(tmp_path: Path) -> None:
+    """The issue's case: a MAVSDK mission at 10x through the simulated NEO-6M's dropouts (8 s every
+    30 s of simulated time, wherever the mission starts) finishes; the rover drives on its estimate,
+    stays in MISSION mode and says so (before, it held at the first dropout and never finished)."""
+    dropouts = [arg for start in range(30, 900, 30) for arg in ("--gps-dropout", f"{start}:{start + 8}")]
+    with mavsdk_client(tmp_path / "state", speedup=10.0, extra=dropouts) as c:
+        points = [FRAME.to_ll(0.0, 30.0), FRAME.to_ll(25.0, 50.0), FRAME.to_ll(25.0, 80.0)]  # ~100 m
+        c.run(c.mission_raw.upload_mission(raw_mission(points)), 20)
+        modes: list[FlightMode] = []
+
+        async def record() -> None:
+            async for m in c.telemetry.subscribe_flight_mode():
+                if not modes or modes[-1] != m:
+                    modes.append(m)
+
+        recorder = c.loop.create_task(record())
+        try:
+            arm(c)
+            c.run(c.mission_raw.start_mission(), 10)
+            c.run(first(c.telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION), 10)
+            mark = len(c.texts)
+            pos = drive_to_the_end(c, c.mission_raw.is_mission_finished, timeout=90.0)
+        finally:
+            recorder.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                c.loop.run_until_complete(recorder)
+        texts = c.texts_since(mark)
+    assert haversine_m(pos.latitude_deg, pos.longitude_deg, *points[-1]) < 1.5
+    driving = modes[modes.index(FlightMode.MISSION):]
+    assert driving == [FlightMode.MISSION, FlightMode.HOLD], modes  # MISSION until the end (no GPS hold), then HOLD
+    assert "GPS lost: driving on estimate up to 12 s" in texts, texts  # it met a dropout while driving
+    assert any(t.startswith("GPS regained after ") for t in texts), texts
+    assert not any(t.startswith("GPS lost") and t.endswith("holding") for t in texts), texts
+    assert any("Mission complete" in t for t in texts), texts
