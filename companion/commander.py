@@ -1,16 +1,17 @@
 """The commander: arming, modes and failsafes as explicit transition tables.
 
-Owns the rules of what the rover may do, as h11 keeps its connection states: every mode change is
-a (mode, trigger) entry of ``MODE_TRANSITIONS``, every arming change an (arm state, trigger) entry
-of ``ARM_TRANSITIONS``, and what a failsafe does is an entry of ``FAILSAFE_RESPONSES``. A missing
-entry is an illegal transition: a request is refused with a MAV_RESULT, a failsafe changes no mode
-(it is only reported). Guards (``MODE_GUARDS``) are conditions on the vehicle that a target mode
-needs; a guard that fails refuses the change with the guard's MAV_RESULT. docs/modes.md draws these
-tables, and tests/test_commander.py reads them.
+Owns the rules of what the rover may do, as h11 keeps its connection states: every mode change is a
+(mode, trigger) entry of ``MODE_TRANSITIONS``, every arming change an (arm state, trigger) entry of
+``ARM_TRANSITIONS`` (an arm must also pass ``ARM_GUARDS``, in order), and what a failsafe does is an
+entry of ``FAILSAFE_RESPONSES``. A missing entry is an illegal transition: a request is refused with
+a MAV_RESULT, a failsafe changes no mode (it is only reported). Guards (``MODE_GUARDS``) are
+conditions on the vehicle that a target mode needs; a guard that fails refuses the change with the
+guard's MAV_RESULT. docs/modes.md draws these tables, and tests/test_commander.py reads them.
 
-The commander holds no vehicle state: ``mode_change`` and ``arm_change`` are pure functions of
-the tables, the current state and a ``Conditions`` snapshot. Reasons and refusals are enums; the
-sentences a person reads are made from them at the ground-station edge (companion.mavlink.texts).
+The commander holds no vehicle state: ``mode_change``, ``arm_change`` and ``arm_refusal`` are pure
+functions of the tables, the current state and a ``Conditions`` / ``ArmConditions`` snapshot.
+Reasons and refusals are enums; the sentences a person reads are made from them at the
+ground-station edge (companion.mavlink.texts).
 """
 
 from __future__ import annotations
@@ -20,12 +21,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 __all__ = [
-    "ACCEPTED", "ARM_TRANSITIONS", "DENIED", "DRIVING_MODES", "FAILED", "FAILSAFE_RESPONSES", "GUARD_RESULTS",
-    "MODE_GUARDS",
-    "MODE_TRANSITIONS", "TEMPORARILY_REJECTED", "TRIGGER_REASONS", "UNSUPPORTED", "ArmState", "ArmTrigger",
-    "Conditions", "FailsafeAction", "FailsafeKind", "FlightMode", "Guard", "ModeDecision", "ModeReason",
-    "ModeTrigger", "arm_change", "failsafe_mode_change", "failsafe_trigger", "mode_change", "mode_table_markdown",
-    "request_trigger",
+    "ACCEPTED", "ARM_GUARDS", "ARM_TRANSITIONS", "DENIED", "DRIVING_MODES", "FAILED", "FAILSAFE_RESPONSES",
+    "GUARD_RESULTS", "MODE_GUARDS", "MODE_TRANSITIONS", "TEMPORARILY_REJECTED", "TRIGGER_REASONS", "UNSUPPORTED",
+    "ArmConditions", "ArmGuard", "ArmState", "ArmTrigger", "Conditions", "FailsafeAction", "FailsafeKind",
+    "FlightMode", "Guard", "ModeDecision", "ModeReason", "ModeTrigger", "arm_change", "arm_refusal",
+    "failsafe_mode_change", "failsafe_trigger", "mode_change", "mode_table_markdown", "request_trigger",
 ]
 
 # MAV_RESULT
@@ -327,6 +327,40 @@ ARM_TRANSITIONS: Mapping[ArmState, Mapping[ArmTrigger, ArmState]] = {
 def arm_change(state: ArmState, trigger: ArmTrigger) -> ArmState | None:
     """The new arm state, or None when the trigger does not change it."""
     return ARM_TRANSITIONS[state].get(trigger)
+
+
+class ArmGuard(enum.Enum):
+    """A condition ``ArmTrigger.ARM`` needs (docs/safety.md's latch rule 4, docs/modes.md)."""
+
+    ESTOP_RELEASED = "estop released"  # the base's hardware e-stop input: nothing skips it
+    PREARM_CHECKS = "pre-arm checks"  # skipped by a force-arm (param2 2989) or ARMING_CHECK = 0
+    MISSION_CLEAR_OF_FENCE = "mission clear of fence"  # AUTO's legs vs the fence: FENCE_ENABLE is its switch
+
+
+ARM_GUARDS: tuple[ArmGuard, ...] = (ArmGuard.ESTOP_RELEASED, ArmGuard.PREARM_CHECKS, ArmGuard.MISSION_CLEAR_OF_FENCE)
+"""The guards of an arm, in the order they are checked: the first that fails refuses (DENIED)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ArmConditions:
+    """What the arm guards read, a snapshot the vehicle takes at the request."""
+
+    estop_input: bool  # the base reports its e-stop input active
+    prearm_ok: bool  # every pre-arm check passes
+    checks_skipped: bool  # a force-arm, or ARMING_CHECK = 0
+    mission_clear_of_fence: bool  # no leg of the mission AUTO would drive crosses the fence (or no fence)
+
+    def holds(self, guard: ArmGuard) -> bool:
+        if guard is ArmGuard.ESTOP_RELEASED:
+            return not self.estop_input
+        if guard is ArmGuard.PREARM_CHECKS:
+            return self.prearm_ok or self.checks_skipped
+        return self.mission_clear_of_fence
+
+
+def arm_refusal(conditions: ArmConditions) -> ArmGuard | None:
+    """The first arm guard that fails, or None: the arm may go ahead."""
+    return next((guard for guard in ARM_GUARDS if not conditions.holds(guard)), None)
 
 
 def mode_table_markdown() -> str:

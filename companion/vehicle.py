@@ -29,6 +29,8 @@ from companion.commander import (
     FAILED,
     TEMPORARILY_REJECTED,
     UNSUPPORTED,
+    ArmConditions,
+    ArmGuard,
     ArmState,
     ArmTrigger,
     Conditions,
@@ -40,6 +42,7 @@ from companion.commander import (
     ModeReason,
     ModeTrigger,
     arm_change,
+    arm_refusal,
     failsafe_mode_change,
     mode_change,
     request_trigger,
@@ -477,15 +480,18 @@ class Vehicle:
     def arm(self, now_s: float, force: bool = False) -> Result:
         if self.armed:
             return Result(ACCEPTED)
-        checks = self.params.get("ARMING_CHECK", 1.0) != 0.0 and not force
         problems = self.prearm_failures(now_s)
-        if self.base.estop_input:
+        crossing = self.arming_crossing(now_s)
+        failed = arm_refusal(ArmConditions(
+            estop_input=self.base.estop_input, prearm_ok=not problems,
+            checks_skipped=force or self.params.get("ARMING_CHECK", 1.0) == 0.0,
+            mission_clear_of_fence=crossing is None))
+        if failed is ArmGuard.ESTOP_RELEASED:
             return Result(DENIED, EstopEngaged())
-        if checks and problems:
+        if failed is ArmGuard.PREARM_CHECKS:
             self._events.append(PrearmFailed(tuple(problems), self.fence_breach))
             return Result(DENIED, PrearmRefused())
-        crossing = self.arming_crossing(now_s)  # FENCE_ENABLE is the switch for this, not ARMING_CHECK
-        if crossing is not None:
+        if failed is ArmGuard.MISSION_CLEAR_OF_FENCE:
             return Result(DENIED, MissionCrossesFence(crossing))
         self._arm_transition(ArmTrigger.ARM)
         if self.kill_request is not None or self.base.killed:

@@ -8,11 +8,14 @@ import pytest
 
 from companion.commander import (
     ACCEPTED,
+    ARM_GUARDS,
     ARM_TRANSITIONS,
     DENIED,
     DRIVING_MODES,
     MODE_TRANSITIONS,
     TEMPORARILY_REJECTED,
+    ArmConditions,
+    ArmGuard,
     ArmState,
     ArmTrigger,
     Conditions,
@@ -22,6 +25,7 @@ from companion.commander import (
     ModeReason,
     ModeTrigger,
     arm_change,
+    arm_refusal,
     failsafe_mode_change,
     mode_change,
     mode_table_markdown,
@@ -99,3 +103,21 @@ def test_arming_table() -> None:
     for trigger in (ArmTrigger.DISARM, ArmTrigger.KILL, ArmTrigger.BASE_KILLED):
         assert arm_change(ArmState.ARMED, trigger) is ArmState.DISARMED
     assert set(ARM_TRANSITIONS) == set(ArmState)
+
+
+def test_arm_guards_in_order_and_what_skips_them() -> None:
+    def cond(**kw: bool) -> ArmConditions:
+        base = dict(estop_input=False, prearm_ok=True, checks_skipped=False, mission_clear_of_fence=True)
+        return ArmConditions(**{**base, **kw})
+
+    assert ARM_GUARDS == (ArmGuard.ESTOP_RELEASED, ArmGuard.PREARM_CHECKS, ArmGuard.MISSION_CLEAR_OF_FENCE)
+    assert arm_refusal(cond()) is None
+    # the hardware e-stop first, and nothing skips it (latch rule 4)
+    assert arm_refusal(cond(estop_input=True, prearm_ok=False, mission_clear_of_fence=False)) is ArmGuard.ESTOP_RELEASED
+    assert arm_refusal(cond(estop_input=True, checks_skipped=True)) is ArmGuard.ESTOP_RELEASED
+    # pre-arm checks: a force-arm or ARMING_CHECK=0 skips them ...
+    assert arm_refusal(cond(prearm_ok=False)) is ArmGuard.PREARM_CHECKS
+    assert arm_refusal(cond(prearm_ok=False, checks_skipped=True)) is None
+    # ... but not the mission's legs against the fence (FENCE_ENABLE is that switch)
+    assert arm_refusal(cond(prearm_ok=False, mission_clear_of_fence=False)) is ArmGuard.PREARM_CHECKS
+    assert arm_refusal(cond(checks_skipped=True, mission_clear_of_fence=False)) is ArmGuard.MISSION_CLEAR_OF_FENCE
