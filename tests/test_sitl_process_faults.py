@@ -211,6 +211,7 @@ def test_base_unplugged_and_plugged_back_the_companion_reconnects(run: Run) -> N
     assert run.truth()[-1].t_s > plug_s
 
 
+@pytest.mark.firmware  # the compiled firmware in simavr: left out by -m "not firmware" with the rest
 def test_companion_killed_over_the_real_firmware_its_watchdog_stops_the_rover(tmp_path: Path) -> None:
     """``kill -9`` with the compiled firmware in simavr as the base: its own 500 ms watchdog stops
     the rover (the duty at the firmware's motor pins, as the simavr harness reports them)."""
