@@ -442,6 +442,27 @@ def test_the_kill_and_radio_status_pass_unsigned_a_plain_disarm_does_not(rig: Ri
     assert (counts.unsigned, counts.unsigned_kills) == (1, 1)
 
 
+def test_unsigned_commands_with_nan_or_infinite_arguments_are_refused_and_the_loop_goes_on(rig: Rig) -> None:
+    """Signing asks whether an unsigned command is a kill before it drops it: NaN or inf in ARM_DISARM's
+    param2 made that question raise out of the loop (a stranger's radio stopped the program)."""
+    assert rig.command(rig.owner, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    stranger = _encoder(None, 0)
+    for p1, p2 in ((0.0, float("nan")), (0.0, float("inf")), (float("nan"), float("-inf")), (1.0, EMERGENCY_STOP)):
+        frame = mavlink.MAVLink_command_long_message(rig.sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, p1, p2,
+                                                     0, 0, 0, 0, 0)
+        rig.owner.write(bytes(frame.pack(stranger)))
+    _until(lambda: rig.runtime.signing.counts.unsigned == 4, "four unsigned commands refused")
+    # (1, 21196) is an arm as the handler reads it, so it needs the signature like any arm.
+    assert rig._thread.is_alive() and rig.vehicle.armed and rig.runtime.signing.counts.unsigned_kills == 0
+    # What passes unsigned is what the handler kills for: the magic with any param1 but 1.
+    estop = mavlink.MAVLink_command_long_message(rig.sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0.7,
+                                                 EMERGENCY_STOP, 0, 0, 0, 0, 0)
+    rig.owner.write(bytes(estop.pack(stranger)))
+    ack = rig.owner.wait(lambda m: m.get_type() == "COMMAND_ACK", "ACK of the unsigned emergency stop")
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED and not rig.vehicle.armed
+    assert rig.vehicle.kill_request is not None and rig.runtime.signing.counts.unsigned_kills == 1
+
+
 def test_setup_signing_only_on_the_secure_link(rig: Rig) -> None:
     setup = mavlink.MAVLink_setup_signing_message(rig.sysid, 1, list(NEW_KEY), timestamp_of(time.time()))
     rig.owner.conn.mav.send(setup)  # signed with the right key, but on the radio link: refused

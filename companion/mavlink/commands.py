@@ -90,13 +90,25 @@ def whole_number(value: float, low: int, high: int) -> int | None:
     return int(value)
 
 
+def kill_request(command: int, param1: float, param2: float) -> KillRequest | None:
+    """The kill a command asks for, or None: the one rule for the handlers and for signing's exemption
+    (a kill passes unsigned). QGC's Emergency Stop (ARM_DISARM, param2 21196) kills unless param1
+    arms (1); DO_FLIGHTTERMINATION kills at param1 0.5 or more. Comparisons only: NaN or infinite
+    arguments from a hostile radio raise nothing."""
+    if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and param2 == EMERGENCY_DISARM_MAGIC and param1 != 1.0:
+        return KillRequest.EMERGENCY_STOP
+    if command == mavlink.MAV_CMD_DO_FLIGHTTERMINATION and param1 >= 0.5:
+        return KillRequest.FLIGHT_TERMINATION
+    return None
+
+
 def _denied(command: int, index: int, value: float, expected: ParamExpected) -> CommandReply:
     return CommandReply(Result(DENIED, InvalidParam(command, index, value, expected)))
 
 
 def _arm_disarm(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
     p = cmd.params
-    if p[1] == EMERGENCY_DISARM_MAGIC and p[0] != 1.0:
+    if kill_request(cmd.command, p[0], p[1]) is KillRequest.EMERGENCY_STOP:
         return CommandReply(host.vehicle.disarm(now_s, force=True, emergency=True))
     if p[0] == 1.0:
         return CommandReply(host.vehicle.arm(now_s, force=p[1] == FORCE_ARM_MAGIC))
@@ -106,7 +118,7 @@ def _arm_disarm(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
 
 
 def _flight_termination(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
-    if cmd.params[0] >= 0.5:
+    if kill_request(cmd.command, cmd.params[0], cmd.params[1]) is KillRequest.FLIGHT_TERMINATION:
         return CommandReply(host.vehicle.kill(KillRequest.FLIGHT_TERMINATION))
     return CommandReply(Result(DENIED, TerminationNotCleared()))
 

@@ -48,7 +48,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.io.storage import StateDir, WriteFailed
-from companion.mavlink.commands import EMERGENCY_DISARM_MAGIC
+from companion.mavlink.commands import kill_request
 from companion.safety import KillRequest
 
 __all__ = ["DEFAULT_KEY_FILE", "KEY_BYTES", "STATE_FILE", "Admission", "SetupOutcome", "SetupResult", "Signing",
@@ -126,15 +126,12 @@ def write_key_file(path: str | os.PathLike[str], key: bytes) -> None:
 
 
 def kill_request_of(msg: Any) -> KillRequest | None:
-    """The kill a COMMAND_LONG / COMMAND_INT asks for (QGC's Emergency Stop, flight termination), or None."""
+    """The kill a COMMAND_LONG / COMMAND_INT asks for (QGC's Emergency Stop, flight termination), or None:
+    the command handlers' own rule (``companion.mavlink.commands.kill_request``), so that what passes
+    unsigned is exactly what kills."""
     if msg.get_type() not in ("COMMAND_LONG", "COMMAND_INT"):
         return None
-    if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 < 0.5 and \
-            int(msg.param2) == EMERGENCY_DISARM_MAGIC:
-        return KillRequest.EMERGENCY_STOP
-    if msg.command == mavlink.MAV_CMD_DO_FLIGHTTERMINATION and msg.param1 >= 0.5:
-        return KillRequest.FLIGHT_TERMINATION
-    return None
+    return kill_request(msg.command, msg.param1, msg.param2)
 
 
 class Admission(enum.Enum):
