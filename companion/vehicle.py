@@ -56,7 +56,7 @@ from companion.nav.fence_legs import LegCrossing, first_leg_crossing
 from companion.nav.follower import Follower, FollowerConfig, FollowerOutput
 from companion.nav.followers import FollowerKind, make_follower
 from companion.nav.geo import LocalFrame, haversine_m
-from companion.nav.mixer import MotorCommand, drive
+from companion.nav.mixer import STOP, MotorCommand, Setpoint, Teleop, to_duty
 from companion.refusals import (
     BadPosition,
     EstopEngaged,
@@ -627,18 +627,19 @@ class Vehicle:
             # A home as soon as the position is good, as ArduPilot sets one: ground stations wait
             # for it (MAVSDK's health.is_home_position_ok, which its examples wait for to start).
             self._set_home_here(now_s)
-        command = MotorCommand.neutral()
+        setpoint: Setpoint = STOP
         nav: FollowerOutput | None = None
         if self.armed and self.base.connected and not self.base.killed:
             if self.mode == FlightMode.MANUAL:
-                command = self._manual_command(now_s)
+                setpoint = self._manual_setpoint(now_s)
             elif self.mode in DRIVING_MODES and self.follower is not None and self.estimator is not None:
                 if not self.gps_health.healthy:  # riding a dropout through: the motors' speed, the compass
                     self.estimator.on_dead_reckoning(self._commanded_speed_mps, now_s)
                 nav = self.follower.update(self.estimator.pose(now_s), now_s)
-                command = nav.command
+                setpoint = nav.setpoint
                 self._on_nav(nav, now_s)
         self._last_nav = nav
+        command = to_duty(setpoint, self.follower_config.limits)  # the one mixer, every mode's setpoint
         self._lag_commanded_speed(command, now_s)
         return StepOutput(command, self.armed, self.take_events(), nav, self.take_base_action())
 
@@ -821,10 +822,10 @@ class Vehicle:
                 self.guided_target = None
                 self.follower = None
 
-    def _manual_command(self, now_s: float) -> MotorCommand:
+    def _manual_setpoint(self, now_s: float) -> Setpoint:
         if self._manual_s is None or now_s - self._manual_s > MANUAL_TIMEOUT_S:
-            return MotorCommand.neutral()
-        return drive(*self._manual)  # the one mixer (companion.nav.mixer), as the followers' setpoints
+            return STOP
+        return Teleop(*self._manual)
 
     def _check_failsafes(self, now_s: float) -> None:
         self._check_gps(now_s)

@@ -4,7 +4,20 @@ import math
 
 import pytest
 
-from companion.nav.mixer import MixerLimits, clamp_each, mix, pivot
+from companion.nav.mixer import (
+    STOP,
+    Drive,
+    MixerLimits,
+    MixRule,
+    MotorCommand,
+    Pivot,
+    Teleop,
+    clamp_each,
+    drive,
+    mix,
+    pivot,
+    to_duty,
+)
 from companion.nav.pid import Pid, PidGains
 
 
@@ -75,3 +88,13 @@ def test_pivot_turns_in_place_with_at_least_starting_torque() -> None:
     assert cw.left == pytest.approx(0.18) and cw.right == pytest.approx(-0.18)
     ccw = pivot(-0.4, LIM)
     assert ccw.left == pytest.approx(-0.4) and ccw.right == pytest.approx(0.4)
+
+
+def test_to_duty_is_the_one_mixer_for_every_setpoint() -> None:
+    lim = MixerLimits(min_duty=0.2, max_duty=0.9)
+    assert to_duty(STOP, lim) == MotorCommand.neutral()
+    assert to_duty(Drive(0.85, 0.2), lim) == mix(0.85, 0.2, lim)  # ours keeps the turn: (0.5, 0.9)
+    assert to_duty(Drive(0.85, 0.2, MixRule.CLAMP_EACH), lim) == clamp_each(0.85, 0.2, lim)  # the paper's: (0.65, 0.9)
+    assert to_duty(Drive(0.85, 0.2), lim) != to_duty(Drive(0.85, 0.2, MixRule.CLAMP_EACH), lim)
+    assert to_duty(Pivot(-0.05), lim) == pivot(-0.05, lim) == MotorCommand(-0.2, 0.2)
+    assert to_duty(Teleop(-0.5, 0.8), lim) == drive(-0.5, 0.8)  # no minimum duty, reverse allowed

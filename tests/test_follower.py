@@ -14,6 +14,7 @@ from companion.mission.items import (
 from companion.nav.estimator import Pose
 from companion.nav.follower import FollowerConfig, LegFollower, Mode, build_legs
 from companion.nav.geo import LocalFrame
+from companion.nav.mixer import STOP, Drive, MotorCommand, Pivot, to_duty
 
 HOME = (38.40645, -110.79192)
 FRAME = LocalFrame(*HOME)
@@ -30,6 +31,11 @@ def mission_from_en(points, extra=None, **wp_params) -> Mission:
 def pose(e: float, n: float, heading: float, speed: float = 0.7) -> Pose:
     h = math.radians(heading)
     return Pose(0.0, e, n, speed * math.sin(h), speed * math.cos(h), heading, 0.2, True)
+
+
+def duty(out) -> MotorCommand:  # noqa: ANN001 - a FollowerOutput
+    """What the vehicle's mixer makes of the follower's setpoint, with the default motor limits."""
+    return to_duty(out.setpoint, FollowerConfig().limits)
 
 
 def test_legs_pivot_flags_and_turn_angles() -> None:
@@ -63,11 +69,11 @@ def test_cross_track_sign_drives_back_to_the_line() -> None:
     f.update(pose(0.0, 0.0, 0.0), 0.0)  # the first leg starts where the rover is
     right_of_line = f.update(pose(1.0, 20.0, 0.0), 0.05)
     assert right_of_line.xtrack_m == pytest.approx(1.0)
-    assert right_of_line.command.right > right_of_line.command.left  # turn left, toward the line
+    assert duty(right_of_line).right > duty(right_of_line).left  # turn left, toward the line
     f2 = LegFollower(build_legs(mission_from_en([(0, 100)]), FRAME, FollowerConfig()))
     f2.update(pose(0.0, 0.0, 0.0), 0.0)
     left_of_line = f2.update(pose(-1.0, 20.0, 0.0), 0.05)
-    assert left_of_line.command.left > left_of_line.command.right
+    assert duty(left_of_line).left > duty(left_of_line).right
 
 
 def test_drive_through_corner_uses_acceptance_radius_or_the_perpendicular() -> None:
@@ -89,11 +95,11 @@ def test_drive_through_corner_uses_acceptance_radius_or_the_perpendicular() -> N
 def test_slows_down_before_the_last_waypoint_and_stops_on_it() -> None:
     cfg = FollowerConfig()
     f = LegFollower(build_legs(mission_from_en([(0, 100)]), FRAME, cfg))
-    far = f.update(pose(0, 20, 0, 0.75), 0.0).command
-    near = f.update(pose(0, 99.0, 0, 0.3), 0.05).command
+    far = duty(f.update(pose(0, 20, 0, 0.75), 0.0))
+    near = duty(f.update(pose(0, 99.0, 0, 0.3), 0.05))
     assert (near.left + near.right) < (far.left + far.right)
     out = f.update(pose(0, 99.95, 0, 0.17), 0.1)
-    assert out.reached_seq == 1 and out.command.left == 0.0 and out.command.right == 0.0
+    assert out.reached_seq == 1 and duty(out).left == 0.0 and duty(out).right == 0.0
     out = f.update(pose(0, 100.0, 0, 0.0), 0.15)
     assert out.finished and f.mode == Mode.DONE
 
@@ -106,8 +112,8 @@ def test_sharp_corner_stops_then_pivots_to_the_next_leg() -> None:
     f.update(pose(0, 50, 0, 0.0), 0.1)
     assert f.mode == Mode.PIVOT
     out = f.update(pose(0, 50, 10.0, 0.0), 0.15)
-    assert out.command.left == -out.command.right  # in place
-    assert out.command.left > 0  # target 180 from heading 10: turn clockwise
+    assert duty(out).left == -duty(out).right  # in place
+    assert duty(out).left > 0  # target 180 from heading 10: turn clockwise
     out = f.update(pose(0, 50, 178.5, 0.0), 0.2)
     assert f.mode == Mode.DRIVE and f.leg_index == 1
 
@@ -116,7 +122,7 @@ def test_waits_for_a_settled_estimate_then_starts_where_it_is() -> None:
     f = LegFollower(build_legs(mission_from_en([(0, 100)]), FRAME, FollowerConfig()))
     unsettled = Pose(0.0, 2.0, -1.0, 0.0, 0.0, 0.0, 0.8, True)
     out = f.update(unsettled, 0.0)
-    assert f.mode == Mode.WAIT_FOR_POSE and out.command.left == 0.0 and out.command.right == 0.0
+    assert f.mode == Mode.WAIT_FOR_POSE and duty(out).left == 0.0 and duty(out).right == 0.0
     f.update(pose(2.0, -1.0, 0.0), 0.2)
     assert f.mode == Mode.DRIVE
     g = f.legs[0].geometry
@@ -137,3 +143,14 @@ def test_an_estimate_that_settles_above_the_start_bound_still_drives_off() -> No
 def test_empty_mission_is_refused() -> None:
     with pytest.raises(ValueError, match="at least one waypoint"):
         LegFollower([])
+
+
+def test_the_follower_emits_setpoints_the_vehicle_mixes() -> None:
+    f = LegFollower(build_legs(mission_from_en([(0, 50), (0, 0)]), FRAME, FollowerConfig()))
+    assert f.update(Pose(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.8, True), 0.0).setpoint == STOP  # waiting for a pose
+    f = LegFollower(build_legs(mission_from_en([(0, 50), (0, 0)]), FRAME, FollowerConfig()))
+    f.update(pose(0, 10, 0), 0.0)
+    assert isinstance(f.update(pose(0, 20, 0), 0.05).setpoint, Drive)
+    f.update(pose(0, 49.95, 0, 0.2), 0.1)
+    f.update(pose(0, 50, 0, 0.0), 0.15)
+    assert isinstance(f.update(pose(0, 50, 10.0, 0.0), 0.2).setpoint, Pivot)

@@ -3,11 +3,12 @@
 Owns the decision of what the motors should do given a pose. ``Follower`` is the one interface the
 vehicle drives every follower through (ours here, the paper's in ``companion.nav.paper``; the
 vehicle picks one by the NAV_FOLLOWER parameter, see ``companion.nav.followers``). It is sans-IO:
-``update(pose, now_s)`` returns a ``FollowerOutput`` with the motor command and what the follower
-believes (cross-track and along-track distance, distance to the waypoint, mode), and never touches
-a clock or a port. Raw receiver fixes and compass readings also reach the follower
-(``on_fix``/``on_heading``): ours steers on the estimator's pose and ignores them, the paper's
-method averages the raw fixes itself.
+``update(pose, now_s)`` returns a ``FollowerOutput`` with a setpoint (``companion.nav.mixer``:
+drive, pivot or stop; the vehicle's one mixer turns it into duty) and what the follower believes
+(cross-track and along-track distance, distance to the waypoint, mode), and never touches a clock or
+a port. Raw receiver fixes and compass readings also reach the follower (``on_fix``/``on_heading``):
+ours steers on the estimator's pose and ignores them, the paper's method averages the raw fixes
+itself.
 
 Arrival at a waypoint one drives through: inside its acceptance radius (mission item param2, else
 ``wp_radius_m``) or past the line through the waypoint perpendicular to the leg. A waypoint the
@@ -31,7 +32,7 @@ from companion.mission.items import (
 )
 from companion.nav.estimator import Pose
 from companion.nav.geo import LegGeometry, LocalFrame, wrap_180_deg
-from companion.nav.mixer import MixerLimits, MotorCommand, mix, pivot
+from companion.nav.mixer import STOP, Drive, MixerLimits, Pivot, Setpoint
 from companion.nav.pid import Pid, PidGains, clamp
 from companion.param_decl import INT8, INT16, PERCENT, REAL32, Conversion, Param, nested, param, params
 
@@ -184,7 +185,7 @@ class Mode(enum.Enum):
 
 @dataclass(frozen=True, slots=True)
 class FollowerOutput:
-    command: MotorCommand
+    setpoint: Setpoint  # what the motors should do; the vehicle's mixer makes the duty (companion.nav.mixer)
     mode: Mode
     leg_index: int
     xtrack_m: float
@@ -208,7 +209,7 @@ class Follower(Protocol):
         """A raw compass reading (true heading), as it arrived."""
 
     def update(self, pose: Pose, now_s: float) -> FollowerOutput:
-        """The motor command for this control cycle, from the estimator's pose."""
+        """The setpoint for this control cycle, from the estimator's pose."""
 
     def set_config(self, config: FollowerConfig) -> None:
         """New tuning (parameters changed): gains act on the next cycle, legs are not rebuilt."""
@@ -293,7 +294,7 @@ class LegFollower:
         remaining = leg.geometry.length_m - along
         wp_dist = math.hypot(leg.geometry.end_e_m - pose.e_m, leg.geometry.end_n_m - pose.n_m)
         reached: int | None = None
-        command = MotorCommand.neutral()
+        setpoint: Setpoint = STOP
 
         if self.mode == Mode.WAIT_FOR_POSE and pose.valid and self._wait_since_s is None:
             self._wait_since_s = now_s
@@ -321,7 +322,7 @@ class LegFollower:
                     along, cross = leg.geometry.project(pose.e_m, pose.n_m)
                     remaining = leg.geometry.length_m - along
             if self.mode == Mode.DRIVE:
-                command = self._drive(leg, cross, remaining, pose, dt)
+                setpoint = self._drive(leg, cross, remaining, pose, dt)
         elif self.mode == Mode.SETTLE:
             still = pose.speed_mps < c.settle_speed_mps and abs(self._heading_rate_dps) < 5.0
             if still or now_s - self._mode_since_s > c.settle_timeout_s:
@@ -345,14 +346,14 @@ class LegFollower:
                 self._enter(Mode.DRIVE, now_s)
             else:
                 duty = clamp(c.pivot_gain_per_deg * abs(error), c.pivot_min_duty, c.pivot_max_duty)
-                command = pivot(math.copysign(duty, error), c.limits)
+                setpoint = Pivot(math.copysign(duty, error))
 
         leg = self.leg
-        return FollowerOutput(command, self.mode, self.leg_index, cross, along, wp_dist,
+        return FollowerOutput(setpoint, self.mode, self.leg_index, cross, along, wp_dist,
                               leg.geometry.bearing_deg, reached, self.mode == Mode.DONE)
 
     # ----- internals ----------------------------------------------------------------------
-    def _drive(self, leg: Leg, cross_m: float, remaining_m: float, pose: Pose, dt: float) -> MotorCommand:
+    def _drive(self, leg: Leg, cross_m: float, remaining_m: float, pose: Pose, dt: float) -> Drive:
         c = self.config
         speed_target = self.speed_override_mps or leg.speed_mps
         v_min = c.limits.min_duty * c.full_speed_mps
@@ -373,7 +374,7 @@ class LegFollower:
         # The cross-track loop gain falls with speed (the line is approached at v*sin(heading error)):
         # schedule the gains so the loop behaves the same when the rover slows for a stop.
         comp *= clamp(c.cruise_speed_mps / speed, 1.0, c.max_gain_schedule)
-        return mix(base_duty, comp, c.limits)
+        return Drive(base_duty, comp)
 
     def _start_from(self, pose: Pose) -> None:
         """The first leg starts where the rover believes it is (as ArduPilot starts a mission from the

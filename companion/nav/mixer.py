@@ -5,12 +5,15 @@ duty that overcomes the motors' starting torque; outputs are kept at or above it
 Unlike a per-side clamp (what the paper does), ``mix`` keeps the difference between the sides, and
 so the turn, when one side saturates: the surplus is taken off both sides.
 
-This is the one mixer: the followers' setpoints (base duty and compensation, or a pivot) and
-MANUAL's throttle and steering (``drive``) all become left/right duty here.
+This is the one mixer. Modes emit setpoints (``Setpoint``): a follower in AUTO, RTL or GUIDED a
+``Drive`` (base duty and compensation, with the mixing rule its method publishes) or a ``Pivot``,
+MANUAL a ``Teleop`` (throttle and steering), anything else ``STOP``; the vehicle turns the one it
+has into left/right duty with ``to_duty`` and the motor limits from the parameters.
 """
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 
@@ -78,3 +81,56 @@ def drive(throttle: float, steering: float) -> MotorCommand:
     throttle = max(-1.0, min(1.0, throttle))
     steering = max(-1.0, min(1.0, steering))
     return MotorCommand(max(-1.0, min(1.0, throttle + steering)), max(-1.0, min(1.0, throttle - steering)))
+
+
+class MixRule(enum.Enum):
+    """How a ``Drive`` setpoint becomes two duties."""
+
+    KEEP_TURN = "keep turn"  # ``mix``: ours, the turn survives saturation
+    CLAMP_EACH = "clamp each"  # ``clamp_each``: the paper's eq. 9 as published
+
+
+@dataclass(frozen=True, slots=True)
+class Stop:
+    """Both sides neutral."""
+
+
+@dataclass(frozen=True, slots=True)
+class Drive:
+    """Forward driving: left = base - compensation, right = base + compensation (then ``rule``)."""
+
+    base_duty: float
+    compensation: float
+    rule: MixRule = MixRule.KEEP_TURN
+
+
+@dataclass(frozen=True, slots=True)
+class Pivot:
+    """Turn in place; positive ``turn_duty`` turns clockwise."""
+
+    turn_duty: float
+
+
+@dataclass(frozen=True, slots=True)
+class Teleop:
+    """MANUAL: the driver's throttle and steering, each in [-1, 1]."""
+
+    throttle: float
+    steering: float
+
+
+Setpoint = Stop | Drive | Pivot | Teleop
+STOP = Stop()
+
+
+def to_duty(setpoint: Setpoint, limits: MixerLimits) -> MotorCommand:
+    """The left/right duty for ``setpoint`` within the motors' ``limits`` (Teleop has no minimum)."""
+    if isinstance(setpoint, Drive):
+        if setpoint.rule is MixRule.CLAMP_EACH:
+            return clamp_each(setpoint.base_duty, setpoint.compensation, limits)
+        return mix(setpoint.base_duty, setpoint.compensation, limits)
+    if isinstance(setpoint, Pivot):
+        return pivot(setpoint.turn_duty, limits)
+    if isinstance(setpoint, Teleop):
+        return drive(setpoint.throttle, setpoint.steering)
+    return MotorCommand.neutral()

@@ -33,13 +33,13 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from companion.mission.items import Mission
 from companion.nav.estimator import Pose
 from companion.nav.follower import FollowerConfig, FollowerOutput, Mode, build_legs
 from companion.nav.geo import LocalFrame, haversine_m, initial_bearing_deg, wrap_180_deg
-from companion.nav.mixer import MixerLimits, MotorCommand, clamp_each, pivot
+from companion.nav.mixer import STOP, Drive, MixRule, Pivot, Setpoint
 
 METRES_PER_DEGREE = 111_320.0
 
@@ -82,8 +82,7 @@ class PaperConfig:
     ki: float = 0.0
     kd: float = 1.0
     output_limit: float = 0.6
-    limits: MixerLimits = field(default_factory=MixerLimits)
-    pivot_duty: float = 0.3
+    pivot_duty: float = 0.3  # the motors' limits (MOT_THR_MIN/MAX) are the vehicle's mixer's
     pivot_tolerance_deg: float = 5.0
     stop_before_pivot_s: float = 1.0
 
@@ -148,7 +147,7 @@ class PaperFollower:
         """``pose`` (the estimator's) is not used: the paper steers on its own average of raw fixes."""
         c = self.config
         reached = None
-        command = MotorCommand.neutral()
+        setpoint: Setpoint = STOP
         if self.mode == Mode.WAIT_FOR_POSE and self._avg is not None and self._heading_deg is not None:
             self.mode = Mode.DRIVE
         start = self.points[self.leg_index]
@@ -175,7 +174,7 @@ class PaperFollower:
                     self._deviation_m = paper_deviation_m(start.lat_deg, start.lon_deg, target.lat_deg,
                                                           target.lon_deg, lat, lon)
                     self._comp = self._pid(self._deviation_m, now_s)
-                command = clamp_each(self.base_duty, self._comp, c.limits)
+                setpoint = Drive(self.base_duty, self._comp, MixRule.CLAMP_EACH)  # eq. 9: each side clamped
         elif self.mode == Mode.SETTLE:
             if now_s - self._mode_since_s >= c.stop_before_pivot_s:
                 self.mode = Mode.PIVOT
@@ -188,9 +187,9 @@ class PaperFollower:
                 self.leg_index += 1
                 self.mode = Mode.DRIVE
             else:
-                command = pivot(math.copysign(c.pivot_duty, error), c.limits)
+                setpoint = Pivot(math.copysign(c.pivot_duty, error))
         bearing_leg = self.legs[self.leg_index].geometry.bearing_deg
-        return FollowerOutput(command, self.mode, self.leg_index, self._deviation_m, 0.0, dist, bearing_leg,
+        return FollowerOutput(setpoint, self.mode, self.leg_index, self._deviation_m, 0.0, dist, bearing_leg,
                               reached, self.mode == Mode.DONE)
 
     def control_position_en(self) -> tuple[float, float] | None:
