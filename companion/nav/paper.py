@@ -99,7 +99,8 @@ class PaperFollower:
 
     It steers on its own moving average of the raw fixes and on the raw compass, never on the
     estimator's pose; its tuning is its own (``PaperConfig``) and the vehicle's parameters do not
-    change it, nor does DO_CHANGE_SPEED (the paper drove at one duty).
+    change it, nor does DO_CHANGE_SPEED (the paper drove at one duty). Only the motors' limits
+    (MOT_THR_MIN/MAX) are the vehicle's: its setpoints go through the vehicle's one mixer.
     """
 
     def __init__(self, mission: Mission, frame: LocalFrame, config: PaperConfig | None = None) -> None:
@@ -140,7 +141,8 @@ class PaperFollower:
         self._heading_deg = heading_deg
 
     def set_config(self, config: FollowerConfig) -> None:
-        """The paper's tuning is fixed (``PaperConfig``): the vehicle's parameters do not reach it."""
+        """The paper's tuning is fixed (``PaperConfig``): the vehicle's parameters do not reach it (the
+        motor limits apply in the vehicle's mixer)."""
 
     # ----- control ------------------------------------------------------------------------
     def update(self, pose: Pose, now_s: float) -> FollowerOutput:
