@@ -33,14 +33,12 @@ a bad signature. Signing outgoing packets is pymavlink's, unchanged.
 
 from __future__ import annotations
 
-import contextlib
 import enum
 import hashlib
 import hmac
 import json
 import os
 import struct
-import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -49,6 +47,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.io.storage import StateDir, WriteFailed
 from companion.mavlink.commands import kill_request
+from companion.mission.plan_files import atomic_write_text
 from companion.safety import KillRequest
 
 __all__ = ["DEFAULT_KEY_FILE", "KEY_BYTES", "STATE_FILE", "Admission", "SetupOutcome", "SetupResult", "Signing",
@@ -107,22 +106,7 @@ def write_key_file(path: str | os.PathLike[str], key: bytes) -> None:
     0600; raises OSError, leaving the old file whole."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")  # mode 0600
-    try:
-        with os.fdopen(fd, "w", encoding="ascii") as fh:
-            fh.write(key_file_text(key))
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    dir_fd = os.open(target.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    atomic_write_text(target, key_file_text(key), mode=0o600)
 
 
 def kill_request_of(msg: Any) -> KillRequest | None:

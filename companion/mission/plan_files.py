@@ -390,19 +390,22 @@ def save_wpl(mission: Mission, path: PathLike) -> None:
     atomic_write_text(path, format_wpl(mission))
 
 
-def atomic_write_text(path: PathLike, text: str) -> None:
+def atomic_write_text(path: PathLike, text: str, mode: int | None = None) -> None:
     """Replace ``path`` with ``text`` so that readers see the old file or the new one, never a mix.
 
     Writes a temporary file in the same directory (so ``os.replace`` is a rename on one file
     system), fsyncs it, renames it over ``path`` and fsyncs the directory. On any failure the
-    temporary file is removed and ``path`` is untouched. An existing file's permissions are kept.
+    temporary file is removed and ``path`` is untouched. The new file gets ``mode``; without one an
+    existing file's permissions are kept (0644 for a new file). The temporary file is 0600 until it
+    is complete, so a secret is never readable by others on the way.
     """
     target = Path(path)
     directory = target.parent
-    try:
-        mode = target.stat().st_mode & 0o7777
-    except FileNotFoundError:
-        mode = 0o644
+    if mode is None:
+        try:
+            mode = target.stat().st_mode & 0o7777
+        except FileNotFoundError:
+            mode = 0o644
     fd, tmp_name = tempfile.mkstemp(dir=directory, prefix=f".{target.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as tmp:
