@@ -19,6 +19,7 @@ import select
 import socket
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -35,10 +36,13 @@ from companion.mavlink.signing import (
     Admission,
     Signing,
     SigningKeyError,
+    kill_request_of,
     load_key_file,
     timestamp_of,
 )
 from companion.runtime import Runtime, RuntimeConfig
+from sitl.fuzz import FrameFuzzer
+from sitl.fuzz_run import fuzz_gcs_settings
 
 KEY = bytes(range(1, 33))
 OTHER_KEY = bytes(range(101, 133))
@@ -169,6 +173,26 @@ def test_a_forged_future_timestamp_does_not_lock_the_owner_out(tmp_path: Path) -
     naive.robust_parsing = True
     got = (naive.parse_buffer(forged) or []) + (naive.parse_buffer(owner) or [])
     assert [m.get_type() for m in got] == ["BAD_DATA", "BAD_DATA"]  # pymavlink: the owner is locked out
+
+
+def test_the_gcs_fuzzers_frames_through_the_signing_check_raise_nothing_and_none_passes_as_signed(
+        tmp_path: Path) -> None:
+    """What the runtime asks of every packet before any handler's guard (``Runtime._admitted``), for the
+    ground-station fuzzer's frames with signing on: the fuzz tests run without a key, and three frames
+    in these 50,000 (NaN or infinite ARM_DISARM param2) raised out of the kill check."""
+    signing = _signing(tmp_path / "state")
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    verdicts: Counter[Admission] = Counter()
+    for _, data in FrameFuzzer(**fuzz_gcs_settings(1)).frames(50_000):
+        for msg in parser.parse_buffer(data) or []:
+            if msg.get_type() != "BAD_DATA":
+                verdicts[signing.admit(msg.get_msgbuf(), msg.get_msgId(), False,
+                                       kill=kill_request_of(msg) is not None)] += 1
+    assert Admission.SIGNED not in verdicts  # no mutation of a frame forges a signature
+    assert verdicts[Admission.UNSIGNED] > 10_000 and verdicts[Admission.BAD_SIGNATURE] > 100
+    assert verdicts[Admission.KILL] > 0 and verdicts[Admission.RADIO] > 0
+    assert signing.counts.unsigned == verdicts[Admission.UNSIGNED]
 
 
 # ----- the real Runtime ---------------------------------------------------------------------------
