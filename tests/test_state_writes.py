@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.cli import bundled_course
 from companion.clock import ManualClock
-from companion.io.storage import StateDir, WriteFailure
+from companion.io.storage import StateDir, WriteFailed, WriteFailure
 from companion.mavlink.signing import STATE_FILE as SIGNING_STATE_FILE
 from companion.mavlink.signing import Signing, timestamp_of
 from companion.mission.items import Mission
@@ -116,6 +116,26 @@ def test_a_waited_for_write_goes_after_what_was_handed_over_before_it(tmp_path: 
     assert [text for _, text in writer.written] == ["home 1\n", "cleared\n"]  # home 2 superseded, never after
     assert (tmp_path / "mission.json").read_text() == "cleared\n"
     assert port.settle(WAIT_S) and queued.done and queued.failed is None
+
+
+def test_a_waited_for_write_on_a_stalled_card_gives_up_after_its_bound(tmp_path: Path) -> None:
+    """A clear waits in the loop; a card that never finishes must not stop the loop for good (no
+    heartbeat, no kill acknowledged): TIMED_OUT after the bound, and the write lands once the card
+    comes back (the file then holds the new content, whole)."""
+    writer = GatedWriter()
+    port = StateDir(tmp_path, writer=writer, background=True)
+    writer.hold()
+    port.submit("params.json", "p\n")
+    assert writer.blocked.wait(WAIT_S)
+    answers: list[WriteFailed | None] = []
+    waiter = threading.Thread(target=lambda: answers.append(port.write_text("mission.json", "cleared\n", 0.2)))
+    waiter.start()
+    waiter.join(WAIT_S)  # without the bound it waits for ever: the join times out and answers stays empty
+    assert len(answers) == 1 and answers[0] is not None and answers[0].reason is WriteFailure.TIMED_OUT
+    assert not (tmp_path / "mission.json").exists()
+    writer.release()
+    assert port.settle(WAIT_S)
+    assert (tmp_path / "mission.json").read_text() == "cleared\n"
 
 
 def test_a_failed_background_write_comes_back_as_a_value_on_poll(tmp_path: Path) -> None:

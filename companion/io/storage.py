@@ -77,6 +77,9 @@ _TEMP_GLOB = ".*.tmp"
 _PROBE_TEXT = "rover-companion checks that its state directory takes writes\n" * 8  # about 500 bytes
 
 
+WRITE_WAIT_S = 5.0  # the longest StateDir.write_text waits for the writer thread (as an upload's save_timeout_s)
+
+
 class WriteFailure(enum.Enum):
     """Why a write to the state directory failed; the value is the phrase a person reads."""
 
@@ -219,16 +222,20 @@ class StateDir:
     def file(self, name: str) -> Path:
         return self.path / name
 
-    def write_text(self, name: str, text: str) -> WriteFailed | None:
+    def write_text(self, name: str, text: str, timeout_s: float = WRITE_WAIT_S) -> WriteFailed | None:
         """Replace ``name`` in the directory with ``text`` and wait for it: None when done, else why
         not. With the writer thread running, the write goes through its queue (after what was
         handed over before it, so never an older content of the file after this one) and this
-        waits for it, and for what is ahead of it."""
+        waits for it, and for what is ahead of it, at most ``timeout_s``: the loop that waits must
+        not stop for good on a stalled card. Past it the answer is TIMED_OUT, and the write stays
+        queued (the file then holds its old content or this one, whole)."""
         if not self.background or self._closed or threading.current_thread() is self._thread:
             return self._write(name, text)
         pending = self.submit(name, text)
         with self._cond:
-            self._cond.wait_for(lambda: any(p is pending for p, _ in self._results))
+            if not self._cond.wait_for(lambda: any(p is pending for p, _ in self._results), timeout_s):
+                log.warning("not saved: %s: not written within %.1f s", name, timeout_s)
+                return WriteFailed(name, WriteFailure.TIMED_OUT)
             failed = next(f for p, f in self._results if p is pending)
             self._results = [(p, f) for p, f in self._results if p is not pending]  # the others: for poll
         self._finish(pending, failed)
