@@ -81,6 +81,7 @@ DEFAULT_GCS_URL = "udpout:127.0.0.1:14550"
 # peers a UDP link sends to (companion.io.transports.UDP_MAX_PEERS); a dropped peer loses at most
 # a frame split across datagrams.
 GCS_PARSERS_PER_LINK = 16
+GREETED_PEERS_PER_LINK = 64  # peers that get the start-up texts when first heard (then no more)
 # Runtime.close waits this long for the state files handed to the writer thread (a stalled SD
 # card must not keep systemd's stop waiting forever; a write cut short leaves the old file whole).
 CLOSE_WRITES_S = 5.0
@@ -179,6 +180,7 @@ class _GcsLink:
     transport: Transport
     parsers: dict[Any, Any] = field(default_factory=dict)  # per peer (UDP can carry several)
     secure: bool = False  # marked secure in the config (companion.mavlink.signing)
+    greeted: set[Any] = field(default_factory=set)  # peers that were sent the start-up texts
 
 
 class Runtime:
@@ -386,10 +388,13 @@ class Runtime:
                 if parser is None:
                     parser = mavlink.MAVLink(None, srcSystem=self.system_id, srcComponent=COMPONENT_ID)
                     parser.robust_parsing = True
-                    # A ground station heard for the first time hears what went wrong at start
-                    # (a state directory that refuses writes, a corrupt file): the first sending
-                    # went out before it was there.
-                    self._send_all([Outbound(o.message, id(t)) for o in self._startup_outbound()])
+                    if peer not in link.greeted and len(link.greeted) < GREETED_PEERS_PER_LINK:
+                        # A ground station heard for the first time hears what went wrong at start
+                        # (a state directory that refuses writes, a corrupt file): the first sending
+                        # went out before it was there. Once per peer, and for a bounded number of
+                        # peers: forged source addresses must not turn into a flood of texts.
+                        link.greeted.add(peer)
+                        self._send_all([Outbound(o.message, id(t)) for o in self._startup_outbound()])
                 link.parsers[peer] = parser  # the most recently heard last
                 while len(link.parsers) > GCS_PARSERS_PER_LINK:  # forged source addresses cost no memory
                     del link.parsers[next(iter(link.parsers))]

@@ -26,7 +26,7 @@ from companion.io.tlog import iter_records
 from companion.io.transports import open_transport
 from companion.mission.items import MissionItem
 from companion.mission.protocol import Peer, item_to_message
-from companion.runtime import GCS_PARSERS_PER_LINK, Runtime, RuntimeConfig, RuntimeLinks
+from companion.runtime import GCS_PARSERS_PER_LINK, GREETED_PEERS_PER_LINK, Runtime, RuntimeConfig, RuntimeLinks
 from sitl.fuzz_run import MemoryRig, VehicleState
 from sitl.memline import MemoryLine
 
@@ -336,8 +336,9 @@ def test_manual_control_for_another_system_or_unused_axes_drives_nothing(rig: Me
 
 def test_a_flood_of_udp_source_addresses_keeps_memory_bounded_and_the_link_answering(tmp_path: Any) -> None:
     """One pymavlink parser is kept per UDP peer (a frame may span datagrams): 300 source ports,
-    as a sender forging addresses would use, leave at most GCS_PARSERS_PER_LINK of them, and the
-    port still answers the next ground station at once."""
+    as a sender forging addresses would use, leave at most GCS_PARSERS_PER_LINK of them, the
+    start-up texts go to the first GREETED_PEERS_PER_LINK only, and the port still answers the next
+    ground station at once."""
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     probe.bind(("127.0.0.1", 0))
     port = probe.getsockname()[1]
@@ -364,6 +365,8 @@ def test_a_flood_of_udp_source_addresses_keeps_memory_bounded_and_the_link_answe
         clock.set(clock.now_s() + 0.02)
         runtime.service(clock.now_s())
         assert len(runtime.gcs_links[0].parsers) <= GCS_PARSERS_PER_LINK
+        # the start-up texts go to a peer once, and to a bounded number of peers: no flood of replies
+        assert len(runtime.gcs_links[0].greeted) == GREETED_PEERS_PER_LINK
         gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
         asker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         senders.append(asker)
