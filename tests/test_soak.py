@@ -118,7 +118,8 @@ def test_realtime_soak_reads_the_companion_process_timing_and_memory(tmp_path: P
     assert loop["cycles"] > 20 * 20  # it ran its control cycles on the world's time (it starts some 30 s in)
     assert {"missed_deadlines", "max_period_ms", "max_late_ms", "max_pass_busy_ms"} <= set(loop)
     assert run["rss_bytes"]["samples"] >= 5 and run["rss_bytes"]["start"] > 10_000_000  # the companion's, not ours
-    assert run["companion_cpu_s"] > 0.5 and run["load_average_1min"]["max"] >= 0.0
+    assert run["companion_cpu_s"] > 0.5
+    assert run["load_average_1min"]["max"] > 0.0  # sampled while the SITL ran: never exactly idle
     assert run["companion_nice"] == "1"  # set on the companion process, not on the soak's
     for gcs in run["gcs"].values():
         assert gcs["by_type"].get("HEARTBEAT", 0) > 30
