@@ -63,7 +63,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from companion.mission.plan_files import atomic_write_text
+from companion.mission.plan_files import atomic_write_text, fsync_directory
 
 __all__ = ["CORRUPT_MARK", "PROBE_NAME", "PendingWrite", "StateDir", "StateWriter", "WriteFailed", "WriteFailure",
            "corrupt_name", "failure_of"]
@@ -125,19 +125,6 @@ class WriteFailed:
     def text(self) -> str:
         """``mission.json: disk full``."""
         return f"{self.what}: {self.reason.value}"
-
-
-def _fsync_directory(directory: Path) -> None:
-    """Make a directory's entries durable (POSIX); where a directory cannot be opened or synced, skip."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        with contextlib.suppress(OSError):
-            os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def corrupt_name(name: str, epoch_s: float) -> str:
@@ -382,7 +369,7 @@ class StateDir:
         except OSError as exc:
             return WriteFailed.from_os_error(self.path.name or str(self.path), exc)
         if created:  # the new directory's own entry, durable before any file in it counts as saved
-            _fsync_directory(self.path.parent)
+            fsync_directory(self.path.parent)
         self.remove_leftovers()
         failed = self.write_text(PROBE_NAME, _PROBE_TEXT)
         with contextlib.suppress(OSError):

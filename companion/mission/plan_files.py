@@ -418,11 +418,12 @@ def atomic_write_text(path: PathLike, text: str, mode: int | None = None) -> Non
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp_name)
         raise
-    _fsync_directory(directory)
+    fsync_directory(directory)
 
 
-def _fsync_directory(directory: Path) -> None:
-    """Make the rename durable (POSIX); platforms that cannot open a directory skip it."""
+def fsync_directory(directory: Path) -> None:
+    """Make a directory's entries durable, a rename for one (POSIX); where a directory cannot be
+    opened or synced, skip."""
     try:
         dir_fd = os.open(directory, os.O_RDONLY)
     except OSError:
