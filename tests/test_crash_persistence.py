@@ -157,13 +157,37 @@ def test_saves_killed_at_random_moments_leave_whole_files_of_one_generation(tmp_
 # ----- level 2: the real program ------------------------------------------------------------------------
 @dataclass
 class Model:
-    """What the ground station knows: the last state the companion acknowledged (mission, fence,
-    rally, params, and the home a DO_SET_HOME gave, None before one) and, while a request is in
-    flight, what it changes (a new home changes the home and the mission's seq 0, in one file)."""
+    """What the ground station knows: the state the last restart served (``base``: mission, fence,
+    rally, params, and the home a DO_SET_HOME gave, None before one), the changes acknowledged since
+    (``acked``), and, while a request is in flight, what it changes (a new home changes the home
+    and the mission's seq 0, in one file).
 
-    confirmed: dict[str, Any] = field(default_factory=lambda: {"mission": (), "fence": (), "rally": (),
-                                                               "params": dict(PARAM_DEFAULTS), "set_home": None})
+    An upload is acknowledged only once it is on the disk; a PARAM_SET or DO_SET_HOME is answered
+    when it takes effect and written a few ms later by the state port's writer thread (so that a
+    kill never waits behind an fsync; ArduPilot queues its parameter saves the same way), files in
+    the order they were handed over. A kill may so find an earlier whole state: every change up to
+    the last acknowledged upload, then any prefix of the later acknowledged changes, or all of them
+    and the one in flight. Never a mix, never an acknowledged upload lost."""
+
+    base: dict[str, Any] = field(default_factory=lambda: {"mission": (), "fence": (), "rally": (),
+                                                          "params": dict(PARAM_DEFAULTS), "set_home": None})
+    acked: list[tuple[dict[str, Any], bool]] = field(default_factory=list)  # (change, on disk when acked)
     pending: dict[str, Any] | None = None
+
+    @property
+    def confirmed(self) -> dict[str, Any]:
+        """The state with every acknowledged change (what the ground station was last told)."""
+        return self._with(len(self.acked))
+
+    def ack(self, change: dict[str, Any], durable: bool) -> None:
+        self.acked.append((change, durable))
+        self.pending = None
+
+    def _with(self, count: int) -> dict[str, Any]:
+        state = dict(self.base)
+        for change, _ in self.acked[:count]:
+            state.update(change)
+        return state
 
     @staticmethod
     def served(state: dict[str, Any]) -> dict[str, Any]:
@@ -173,23 +197,29 @@ class Model:
         return {**{k: v for k, v in state.items() if k != "set_home"}, "home": home}
 
     def candidates(self) -> list[dict[str, Any]]:
-        """The old state, and the new one when a request is in flight."""
-        return [self.confirmed] + ([{**self.confirmed, **self.pending}] if self.pending else [])
+        """The states a kill may leave: from the last acknowledged upload's on, each prefix of the
+        acknowledged changes, and all of them with the request in flight."""
+        durable = max((i + 1 for i, (_, on_disk) in enumerate(self.acked) if on_disk), default=0)
+        states = [self._with(n) for n in range(durable, len(self.acked) + 1)]
+        return states + ([{**self.confirmed, **self.pending}] if self.pending else [])
 
     def check(self, seen: dict[str, Any], when: str) -> None:
-        """What the restarted companion serves is wholly the old state or wholly the new one."""
+        """What the restarted companion serves is one whole state of those, never a mix."""
         assert any(seen == self.served(c) for c in self.candidates()), \
-            f"{when}: neither the acknowledged state nor the one in flight: {seen}"
+            f"{when}: neither the acknowledged state nor an earlier whole one nor the one in flight: {seen}"
 
     def settle(self, seen: dict[str, Any], outcomes: dict[str, int]) -> None:
-        """Take the candidate the restarted companion serves as the new truth; count what the
-        request in flight became."""
-        old, *new = self.candidates()
-        if new and seen == self.served(new[0]) and self.served(new[0]) != self.served(old):
-            self.confirmed = new[0]
-            outcomes["new"] += 1
-        elif new:
-            outcomes["old"] += 1
+        """Take the state the restarted companion serves as the new base; count what the request in
+        flight became (found done, or not)."""
+        acked = self.confirmed
+        if self.pending:
+            new = {**acked, **self.pending}
+            if seen == self.served(new) and self.served(new) != self.served(acked):
+                outcomes["new"] += 1
+            else:
+                outcomes["old"] += 1
+        self.base = next(c for c in reversed(self.candidates()) if self.served(c) == seen)
+        self.acked.clear()
         self.pending = None
 
 
@@ -349,8 +379,7 @@ def operate(gcs: Gcs, model: Model, rng: random.Random, killed: threading.Event,
                             and m.result == mavlink.MAV_RESULT_ACCEPTED, killed)
         if not done:
             return  # killed with the request in flight
-        model.confirmed.update(new)
-        model.pending = None
+        model.ack(new, durable=choice < 0.6)  # an upload is acknowledged once it is on the disk
 
 
 @pytest.mark.xdist_group("realtime")  # the real program in real time: one at a time with the SITL tests
