@@ -205,8 +205,11 @@ class Model:
 
     def check(self, seen: dict[str, Any], when: str) -> None:
         """What the restarted companion serves is one whole state of those, never a mix."""
-        assert any(seen == self.served(c) for c in self.candidates()), \
-            f"{when}: neither the acknowledged state nor an earlier whole one nor the one in flight: {seen}"
+        candidates = [self.served(c) for c in self.candidates()]
+        differing = [sorted(k for k in seen if seen[k] != c.get(k)) for c in candidates]
+        assert any(not d for d in differing), \
+            f"{when}: neither the acknowledged state nor an earlier whole one nor the one in flight; " \
+            f"keys differing from each candidate (oldest first): {differing}; served: {seen}"
 
     def settle(self, seen: dict[str, Any], outcomes: dict[str, int]) -> None:
         """Take the state the restarted companion serves as the new base; count what the request in
