@@ -43,6 +43,7 @@ from companion.mavlink.signing import (
 from companion.runtime import Runtime, RuntimeConfig
 from sitl.fuzz import FrameFuzzer
 from sitl.fuzz_run import fuzz_gcs_settings
+from tests.sitl_gcs import free_udp_port
 
 KEY = bytes(range(1, 33))
 OTHER_KEY = bytes(range(101, 133))
@@ -196,12 +197,6 @@ def test_the_gcs_fuzzers_frames_through_the_signing_check_raise_nothing_and_none
 
 
 # ----- the real Runtime ---------------------------------------------------------------------------
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _pty() -> tuple[int, int, str]:
     master, slave = os.openpty()
     os.set_blocking(master, False)
@@ -259,7 +254,7 @@ class Rig:
         self.key_path = tmp / "rover.key"
         if key is not None:
             self.key_path.write_text(key.hex() + "\n", encoding="ascii")
-        radio_port, secure_port = _free_udp_port(), _free_udp_port()
+        radio_port, secure_port = free_udp_port(), free_udp_port()
         os.environ["MAVLINK20"] = "1"
         self.owner = Gcs(radio_port, key)  # the owner's ground station on the radio link, with the key
         self.secure = Gcs(secure_port, None)  # a laptop on the secure link, no key
@@ -517,7 +512,7 @@ def test_config_entries_and_a_bad_key_file_stop_run_with_a_clear_error(tmp_path:
     key = tmp_path / "rover.key"
     key.write_text("not a key\n", encoding="ascii")
     config = tmp_path / "rover.toml"
-    config.write_text(f'gcs = ["udpin:127.0.0.1:{_free_udp_port()}", "udpin:127.0.0.1:14999"]\n'
+    config.write_text(f'gcs = ["udpin:127.0.0.1:{free_udp_port()}", "udpin:127.0.0.1:14999"]\n'
                       f'secure_gcs = ["udpin:127.0.0.1:14999"]\nsigning_key = "{key}"\n'
                       f'state_dir = "{tmp_path / "state"}"\n', encoding="utf-8")
     cfg = RuntimeConfig.from_toml(config)
