@@ -7,6 +7,9 @@ Markers (registered in pyproject.toml, ``--strict-markers``):
 * ``firmware``: needs the AVR toolchain and simavr (builds the base firmware, runs it in the
   simavr harness).
 * ``slow``: a test that takes more than about 20 s on its own (a whole course, a long drive).
+* ``realtime``: runs processes in real time; every ``sitl`` and ``firmware`` test gets it here, other
+  tests carry it themselves. ``./dev test`` runs them one at a time after the rest (a CPU-bound test
+  beside them on a 2-core machine starves their processes).
 
 They are applied here, by module (``SITL_MODULES``, ``FIRMWARE_MODULES``) and by fixture (any
 test using the firmware fixtures below is a ``firmware`` test); tests of other modules carry
@@ -43,6 +46,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         if module in FIRMWARE_MODULES or fixtures & FIRMWARE_FIXTURES:
             item.add_marker(pytest.mark.firmware)
         if item.get_closest_marker("sitl") is not None or item.get_closest_marker("firmware") is not None:
+            item.add_marker(pytest.mark.realtime)
+        if item.get_closest_marker("realtime") is not None:
             # Under pytest-xdist (``./dev test`` runs ``--dist loadgroup``) the tests that run processes in
             # real time (SITL, the firmware in simavr) share one worker, one at a time: two of them side by
             # side on a 2-core machine starved each other's processes, and a real-time companion starved

@@ -385,7 +385,7 @@ def operate(gcs: Gcs, model: Model, rng: random.Random, killed: threading.Event,
         model.ack(new, durable=choice < 0.6)  # an upload is acknowledged once it is on the disk
 
 
-@pytest.mark.xdist_group("realtime")  # the real program in real time: one at a time with the SITL tests
+@pytest.mark.realtime  # the real program in real time: one at a time, with the SITL tests
 def test_kill_9_at_random_moments_leaves_the_old_state_or_the_new(tmp_path: Path) -> None:
     rng = random.Random(SEED)
     state = tmp_path / "state"
@@ -526,7 +526,7 @@ def statustexts(gcs: Gcs, seconds: float) -> list[tuple[int, str]]:
     return said
 
 
-@pytest.mark.xdist_group("realtime")
+@pytest.mark.realtime
 def test_the_real_program_keeps_corrupt_files_aside_says_so_and_starts_with_the_rest(tmp_path: Path) -> None:
     state = tmp_path / "state"
     _good_state(state)
