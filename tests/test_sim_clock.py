@@ -6,6 +6,8 @@ from __future__ import annotations
 import math
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -44,6 +46,50 @@ def test_two_views_of_one_file(tmp_path: Path) -> None:
     assert world.world_may_step(1e9)
     world.close()
     companion.close()
+
+
+_WRITER = """
+import sys, time
+from companion.io.simclock import SharedSimClock
+clock = SharedSimClock(sys.argv[1])
+t_s, n, end = 1.0, 0, time.monotonic() + float(sys.argv[2])
+while time.monotonic() < end:
+    for _ in range(1000):
+        t_s += 0.01
+        n += 7
+        clock.set_world_time_s(t_s, (n, n, n))
+"""
+
+
+def test_a_time_read_while_the_other_process_writes_it_is_never_half_written(tmp_path: Path) -> None:
+    """The world writes its time and byte counts as fast as it can; the companion's reads never go
+    back. struct.pack_into clears a slot before it writes it: 0.0 read there set the companion's
+    clock back to the start for a pass, and the base statuses it read then were as old as the run
+    at the next cycle ("Base link lost"); a few of a million reads did, double reads included."""
+    path = tmp_path / "clock.bin"
+    SharedSimClock(path, create=True).close()
+    reader = SharedSimClock(path)
+    writer = subprocess.Popen([sys.executable, "-c", _WRITER, str(path), "2.5"], cwd=Path(__file__).parents[1])
+    try:
+        deadline = time.monotonic() + 10.0
+        while reader.world_time_s() == 0.0 and time.monotonic() < deadline:
+            time.sleep(0.001)
+        prev_s, prev_n, reads, went_back = reader.world_time_s(), 0, 0, []
+        assert prev_s >= 1.0, "the writer started"
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end and len(went_back) < 5:
+            for _ in range(1000):
+                t_s = reader.world_time_s()
+                n = reader.written_bytes()[2]
+                reads += 1
+                if t_s < prev_s or n < prev_n:
+                    went_back.append((prev_s, t_s, prev_n, n))
+                prev_s, prev_n = t_s, n
+    finally:
+        writer.wait(10.0)
+        reader.close()
+    assert writer.returncode == 0
+    assert not went_back, f"{len(went_back)} of {reads} reads went back: {went_back}"
 
 
 def test_a_file_of_the_wrong_size_is_refused(tmp_path: Path) -> None:

@@ -18,6 +18,13 @@ a millisecond or two. The companion's clock then passes base statuses it cannot 
 also waits while a byte it wrote more than ``MAX_WORLD_LEAD_S`` ago has not been read. Neither
 process can then starve the other of time or of data, and on an idle machine nothing changes.
 
+Each slot is read and written whole: one aligned 8-byte load or store through a typed view of
+the map, never ``struct.pack_into``, which clears its target before it writes the value. A reader
+in the other process that came between the two (the writer preempted there, on a busy machine) read
+a time of 0.0: the companion's clock jumped back to the start of the run for one pass, every base
+status it read in that pass was stamped at 0 s, and at its next control cycle that status was as
+old as the run: "Base link lost", with the link healthy (the real-time tests' intermittent failure).
+
 Waiting has a limit, because a companion can also die or hang, and the SITL must then show what
 the rover would do (its base's watchdog stops it): a companion whose time has stood still for
 ``COMPANION_HANG_S`` of wall time is left behind until its time moves again, and one the world saw
@@ -51,12 +58,15 @@ COMPANION_HANG_S = 2.5
 without a word) before it goes on without it, as the real world would: the base's watchdog then
 stops the rover. Longer than any pause of a live process on a busy machine, and than LINE_STALL_S."""
 NOT_WATCHED = -1  # a line's read count while the companion does not read it (the world does not wait for it)
-_FMT = "<dd3q3q"  # world time, companion time (s; NaN = not yet / no longer there), written, read
+# World time, companion time (s; NaN = not yet / no longer there), bytes written, bytes read, as the
+# views see them: native doubles and 64-bit integers (both processes run on one machine).
+_FMT = "=dd3q3q"
 _SIZE = struct.calcsize(_FMT)
-_WORLD = 0
-_COMPANION = 8
-_WRITTEN = 16
-_READ = _WRITTEN + 8 * len(LINES)
+_WORLD = 0  # slot indexes into the double view
+_COMPANION = 1
+_WRITTEN = 2  # slot indexes into the integer view
+_READ = _WRITTEN + len(LINES)
+assert 8 * (_READ + len(LINES)) == _SIZE
 
 
 class ByteCounter(Protocol):
@@ -91,6 +101,10 @@ class SharedSimClock:
             self._map = mmap.mmap(fd, _SIZE)
         finally:
             os.close(fd)
+        # One 8-byte load or store per access (memoryview copies an item with a fixed-size memcpy;
+        # the map is page-aligned), so the other process never sees a slot half written.
+        self._f64 = memoryview(self._map).cast("d")
+        self._i64 = memoryview(self._map).cast("q")
         self._wall_clock = wall_clock
         self._watched: list[ByteCounter | None] = [None] * len(LINES)
         # World side: (time, bytes written per line) of recent steps, the bytes of each line that
@@ -106,18 +120,9 @@ class SharedSimClock:
         self.lost_bytes = 0
         """Bytes the world stopped waiting for after ``LINE_STALL_S`` (world side)."""
 
-    def _read(self, fmt: str, offset: int) -> float:
-        # One writer per slot; a read racing a write is retried until two reads agree.
-        value = struct.unpack_from(fmt, self._map, offset)[0]
-        while True:
-            again = struct.unpack_from(fmt, self._map, offset)[0]
-            if again == value or (isinstance(value, float) and math.isnan(again) and math.isnan(value)):
-                return again
-            value = again
-
     # ---- the world's side ----
     def world_time_s(self) -> float:
-        return self._read("<d", _WORLD)
+        return self._f64[_WORLD]
 
     def set_world_time_s(self, t_s: float, written: Sequence[int] | None = None) -> None:
         """Publish the world's time; ``written``: bytes written so far per line (``LINES`` order),
@@ -125,19 +130,19 @@ class SharedSimClock:
         if written is not None:
             self._written = tuple(written)
             for i, n in enumerate(self._written):
-                struct.pack_into("<q", self._map, _WRITTEN + 8 * i, n)
+                self._i64[_WRITTEN + i] = n
             history = self._history
             history.append((t_s, self._written))
             while len(history) > 1 and history[1][0] <= t_s - MAX_WORLD_LEAD_S:
                 history.popleft()
-        struct.pack_into("<d", self._map, _WORLD, t_s)
+        self._f64[_WORLD] = t_s
 
     def written_bytes(self) -> tuple[int, ...]:
-        return tuple(int(self._read("<q", _WRITTEN + 8 * i)) for i in range(len(LINES)))
+        return tuple(self._i64[_WRITTEN:_WRITTEN + len(LINES)])
 
     def read_bytes(self) -> tuple[int, ...]:
         """Bytes the companion has read per line (``LINES`` order; ``NOT_WATCHED`` for a line it does not read)."""
-        return tuple(int(self._read("<q", _READ + 8 * i)) for i in range(len(LINES)))
+        return tuple(self._i64[_READ:_READ + len(LINES)])
 
     def world_may_step(self, world_t_s: float) -> bool:
         """False while the world is more than MAX_WORLD_LEAD_S ahead of an attached companion, or
@@ -171,7 +176,7 @@ class SharedSimClock:
 
     def detach_companion(self) -> None:
         """World side: the companion process is gone (the world saw it exit); wait for it no more."""
-        struct.pack_into("<d", self._map, _COMPANION, math.nan)
+        self._f64[_COMPANION] = math.nan
 
     def _lines_read_up_to(self, t_s: float) -> bool:
         read = self.read_bytes()
@@ -211,7 +216,7 @@ class SharedSimClock:
     # ---- the companion's side ----
     def companion_time_s(self) -> float:
         """The time the companion has processed up to; NaN while no companion is attached."""
-        return self._read("<d", _COMPANION)
+        return self._f64[_COMPANION]
 
     def watch_lines(self, **transports: ByteCounter | None) -> None:
         """The companion's transports of the world's serial lines, by name (``gps``, ``compass``, ``base``)."""
@@ -222,8 +227,10 @@ class SharedSimClock:
         """Processed up to ``t_s`` (NaN: detached), having read what the watched transports counted."""
         for i, transport in enumerate(self._watched):
             if transport is not None:
-                struct.pack_into("<q", self._map, _READ + 8 * i, transport.bytes_in)
-        struct.pack_into("<d", self._map, _COMPANION, t_s)
+                self._i64[_READ + i] = transport.bytes_in
+        self._f64[_COMPANION] = t_s
 
     def close(self) -> None:
+        self._f64.release()
+        self._i64.release()
         self._map.close()
