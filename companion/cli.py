@@ -20,6 +20,8 @@ from companion.mission.validate import MissionError
 from companion.tlog_plot import add_plot_arguments
 
 GPS_CHOICES = ("neo6m", "neo6m-sbas", "rtk", "perfect")
+#: sitl.lockstep.FOLLOWERS (not imported here: ``run`` on the Pi needs no simulator)
+FOLLOWER_CHOICES = ("companion", "paper", "pure-pursuit", "l1", "oracle")
 #: Commands that need the [sim] extra (the simulator, benches and plots); `run` needs only the plain install.
 SIM_COMMANDS = frozenset({"sim", "sitl", "bench", "demo", "plot"})
 SIM_EXTRA_HINT = "pip install 'rover-companion[sim]'"
@@ -140,12 +142,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 def cmd_bench_nav(args: argparse.Namespace) -> int:
     from sitl.bench import format_table, print_progress, run_bench
+    from sitl.lockstep import FOLLOWERS
 
     plans = args.plan or [str(p) for p in bundled_courses()]
-    result = run_bench(plans, args.seeds, gps_model=args.gps, workers=args.workers,
+    followers = args.follower or FOLLOWERS
+    result = run_bench(plans, args.seeds, gps_model=args.gps, followers=followers, workers=args.workers,
                        progress=None if args.quiet else print_progress, param_values=dict(args.param or []))
     write_json_atomic(args.json, result)
-    print(format_table(result))
+    print(format_table(result, followers))
     return 0
 
 
@@ -282,7 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim = sub.add_parser("sim", help="drive a mission in the lockstep simulator and score it")
     sim.add_argument("--plan", required=True, help="QGroundControl .plan or QGC WPL 110 file")
     sim.add_argument("--seed", type=int, default=0)
-    sim.add_argument("--follower", choices=("companion", "paper", "oracle"), default="companion")
+    sim.add_argument("--follower", choices=FOLLOWER_CHOICES, default="companion",
+                     help="ours, the paper's method, PX4's pure pursuit, ArduPilot's L1, or ours with perfect sensors")
     sim.add_argument("--gps", choices=GPS_CHOICES, default="neo6m")
     sim.add_argument("--report", required=True, help="where to write the JSON report")
     sim.add_argument("--plot", help="where to write a PNG of the track and cross-track error")
@@ -297,10 +302,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="benchmarks")
     bench_sub = bench.add_subparsers(dest="bench", required=True)
-    nav = bench_sub.add_parser("nav", help="companion vs paper vs oracle on the same seeds")
+    nav = bench_sub.add_parser("nav", help="companion vs paper, PX4 pure pursuit, ArduPilot L1 and oracle on the "
+                                           "same seeds")
     nav.add_argument("--plan", action="append", help="plan file (repeatable); default: every bundled course")
     nav.add_argument("--seeds", type=int, default=25)
     nav.add_argument("--gps", choices=GPS_CHOICES, default="neo6m")
+    nav.add_argument("--follower", action="append", choices=FOLLOWER_CHOICES,
+                     help="follower to run (repeatable); default: all five")
     nav.add_argument("--json", required=True, help="where to write the pooled JSON result")
     nav.add_argument("--workers", type=int, default=None, help="parallel runs (default: one per core)")
     nav.add_argument("--quiet", action="store_true", help="no progress line")

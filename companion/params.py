@@ -59,6 +59,8 @@ from companion import param_decl
 from companion.io.storage import StateDir, StateWriter, WriteFailed
 from companion.nav.estimator import EstimatorConfig
 from companion.nav.follower import LEG_CONFIG_FIELDS, FollowerConfig
+from companion.nav.l1 import L1Config
+from companion.nav.pure_pursuit import PurePursuitConfig
 from companion.param_decl import ParamDef, config_from, declared_defs, declared_fields, fmt_number, values_from_config
 
 __all__ = [
@@ -130,11 +132,13 @@ def _direct(name: str, param_type: int, default: float, lo: float, hi: float, un
 DIRECT_PARAMS: tuple[ParamDef, ...] = (
     _direct("SYSID_THISMAV", INT16, 1, 1, 255, "", "system", "companion.runtime",
             "MAVLink system id of this vehicle. Takes effect when the companion restarts.", reboot=True),
-    _direct("NAV_FOLLOWER", INT8, 0, 0, 1, "", "navigation", "companion.vehicle",
+    _direct("NAV_FOLLOWER", INT8, 0, 0, 3, "", "navigation", "companion.vehicle",
             "Which follower drives AUTO, RTL and GUIDED legs: 0 ours (cross-track PID on the Kalman pose, braking "
             "stops, pivots), 1 the paper's published method (moving average of raw fixes, eq. 6-11), kept as a "
-            "baseline. A change takes effect at the next leg start (a driving mode restarts its leg at once).",
-            values="0:Companion,1:Paper"),
+            "baseline, 2 PX4's pure pursuit (PP_*, RD_*, RO_*, NAV_ACC_RAD), 3 ArduPilot's L1 with Rover's "
+            "pivots (NAVL1_*, WP_PIVOT_RATE, ATC_STR_*, ATC_DECEL_MAX); the peers steer on the same Kalman pose. "
+            "A change takes effect at the next leg start (a driving mode restarts its leg at once).",
+            values="0:Companion,1:Paper,2:Pure pursuit (PX4),3:L1 (ArduPilot)"),
     _direct("COMPASS_DEC", REAL32, 0.0, -math.pi, math.pi, "rad", "compass", "companion.runtime",
             "Magnetic declination (east positive), added to the compass heading to give true heading. "
             "Radians, as in ArduPilot."),
@@ -203,7 +207,7 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
 )
 
 #: The configs the vehicle builds from parameters, and the parameters each one's fields declare.
-CONFIG_TYPES: tuple[type, ...] = (FollowerConfig, EstimatorConfig)
+CONFIG_TYPES: tuple[type, ...] = (FollowerConfig, EstimatorConfig, PurePursuitConfig, L1Config)
 
 # The protocol's index order, which ground stations see (the order of the table before the declarations
 # moved beside their configs). Only the order lives here: a declaration missing from it, or a name here
@@ -215,6 +219,10 @@ _INDEX_ORDER = (
     "XTRK_P", "XTRK_I", "XTRK_D", "XTRK_IMAX", "XTRK_I_BAND", "XTRK_OUT_MAX", "XTRK_APPR_ANG", "XTRK_SCHED_MAX",
     "MOT_THR_MIN", "MOT_THR_MAX", "MOT_FULL_SPEED", "BRAKE_DECEL", "STOP_LEAD", "SETTLE_SPEED", "SETTLE_TIMEOUT",
     "PIVOT_P", "PIVOT_DUTY_MIN", "PIVOT_DUTY_MAX", "PIVOT_DONE_ANG", "PIVOT_LEAD",
+    "PP_LOOKAHD_GAIN", "PP_LOOKAHD_MIN", "PP_LOOKAHD_MAX", "NAV_ACC_RAD", "RD_TRANS_DRV_TRN", "RD_TRANS_TRN_DRV",
+    "RO_YAW_P", "RO_YAW_RATE_LIM", "RO_DECEL_LIM", "RO_JERK_LIM", "RD_WHEEL_TRACK",
+    "NAVL1_PERIOD", "NAVL1_DAMPING", "NAVL1_XTRACK_I", "WP_PIVOT_RATE", "ATC_STR_ANG_P", "ATC_STR_RAT_FF",
+    "ATC_DECEL_MAX",
     "GPS_POS_SIGMA", "GPS_VEL_SIGMA", "GPS_LATENCY", "EST_DRIFT_PSD", "EST_ACCEL_PSD", "EST_GATE_CHI2",
     "EST_REACQ_TIME", "EST_REACQ_DIST", "EST_NHC_ENABLE", "EST_NHC_HDG_SIG", "EST_NHC_SLIP", "EST_HDG_BIAS_TAU",
     "EST_HDG_MIN_SPD", "EST_HDG_MAX_YAW", "EST_DR_SPD_SIG",

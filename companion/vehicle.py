@@ -54,7 +54,7 @@ from companion.nav.estimator import EstimatorConfig, Pose, PoseEstimator
 from companion.nav.fence import Fence, FenceBreach
 from companion.nav.fence_legs import LegCrossing, first_leg_crossing
 from companion.nav.follower import Follower, FollowerConfig, FollowerOutput
-from companion.nav.followers import FollowerKind, make_follower
+from companion.nav.followers import FollowerKind, make_follower, retune
 from companion.nav.geo import LocalFrame, haversine_m
 from companion.nav.mixer import STOP, MotorCommand, Setpoint, Teleop, to_duty
 from companion.refusals import (
@@ -402,6 +402,7 @@ class Vehicle:
         kind_changed = self.follower is not None and self._follower_kind != self.follower_kind
         if self.follower is not None:
             self.follower.set_config(follower_config)
+            retune(self.follower, params)  # the peers' own parameters (PX4's, ArduPilot's names)
             if (legs_changed or kind_changed) and self.mode in DRIVING_MODES:
                 self._start_follower(self.mode)
 
@@ -782,7 +783,7 @@ class Vehicle:
             target = MissionItem(seq=1, command=MAV_CMD_NAV_WAYPOINT, lat_deg=lat, lon_deg=lon)
             mission = Mission(home=home_item, items=(target,))
         self._follower_kind = self.follower_kind
-        self.follower = make_follower(self._follower_kind, mission, self.frame, self.follower_config)
+        self.follower = make_follower(self._follower_kind, mission, self.frame, self.follower_config, self.params)
         if self.follower is None:
             return
         legs = self.follower.legs

@@ -1,12 +1,12 @@
 """The navigation benchmark: the same seeds on every plan through several followers, side by side.
 
-``rover-companion bench nav`` runs ``companion``, ``paper`` and ``oracle`` (the companion fed a
-perfect GPS and compass) on identical seeds, each run the rover's own program in the lockstep
-simulator (``sitl.lockstep``), pools the runs per follower and per plan, and writes medians, 95th
-percentiles and maxima, and how each run ended. Runs go to a process pool (one worker per core);
-the figures do not depend on the number of workers (every run is seeded on its own); each run's
-own simulated-seconds-per-wall-second is measured inside its worker, and ``wall_s`` is the
-whole bench's.
+``rover-companion bench nav`` runs ``companion``, ``paper``, the peers ``pure-pursuit`` (PX4) and
+``l1`` (ArduPilot), and ``oracle`` (the companion fed a perfect GPS and compass) on identical seeds,
+each run the rover's own program in the lockstep simulator (``sitl.lockstep``), pools the runs per
+follower and per plan, and writes medians, 95th percentiles and maxima, and how each run ended.
+Runs go to a process pool (one worker per core); the figures do not depend on the number of
+workers (every run is seeded on its own); each run's own simulated-seconds-per-wall-second is
+measured inside its worker, and ``wall_s`` is the whole bench's.
 """
 
 from __future__ import annotations
@@ -85,12 +85,15 @@ def run_bench(
     workers: int | None = None,
     progress: Callable[[int, int, dict], None] | None = None,
     param_values: dict[str, float] | None = None,
+    first_seed: int = 0,
 ) -> dict:
+    """Every follower on every plan with seeds ``first_seed`` .. ``first_seed + seeds - 1`` (the benchmark's
+    figures use 0..; a tuning sweep takes others)."""
     plan_paths = [str(p) for p in plans]
     followers = list(followers)
     for p in plan_paths:
         load_mission(p)  # fail early, with the file's own error, before any worker starts
-    tasks = [(p, s, f) for p in plan_paths for s in range(seeds) for f in followers]
+    tasks = [(p, s, f) for p in plan_paths for s in range(first_seed, first_seed + seeds) for f in followers]
     reports: list[dict] = []
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
@@ -104,6 +107,7 @@ def run_bench(
     result: dict = {
         "gps": gps_model,
         "seeds": seeds,
+        "first_seed": first_seed,
         "plans": [Path(p).stem for p in plan_paths],
         "workers": workers,
         "wall_s": round(time.perf_counter() - t0, 2),

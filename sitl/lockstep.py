@@ -33,9 +33,10 @@ from companion.clock import ManualClock
 from companion.commander import ModeReason
 from companion.mission.items import Mission
 from companion.mission.plan_zones import PlanZones
-from companion.nav.follower import FollowerConfig, Leg, LegFollower, Mode, build_legs
+from companion.nav.follower import FollowerConfig, Leg, Mode, build_legs
 from companion.nav.followers import FollowerKind
 from companion.nav.geo import LocalFrame, haversine_m, leg_offsets_m
+from companion.nav.paper import PaperFollower
 from companion.params import RECEIVER_PRESETS, Params
 from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
 from companion.vehicle import FlightMode, Vehicle
@@ -48,7 +49,10 @@ from sitl.memline import MemoryLine
 from sitl.physics import RoverParams
 from sitl.world import World
 
-FOLLOWERS = ("companion", "paper", "oracle")
+FOLLOWERS = ("companion", "paper", "pure-pursuit", "l1", "oracle")
+#: NAV_FOLLOWER for each follower a run can ask for (the oracle is ours with perfect sensors).
+FOLLOWER_KINDS = {"companion": FollowerKind.COMPANION, "paper": FollowerKind.PAPER,
+                  "pure-pursuit": FollowerKind.PURE_PURSUIT, "l1": FollowerKind.L1, "oracle": FollowerKind.COMPANION}
 BASES = BASE_CHOICES
 GPS_MODEL_NAMES = ("neo6m", "neo6m-sbas", "rtk", "perfect")
 STEP_S = 0.05
@@ -137,7 +141,7 @@ def sim_param_values(follower: str, gps_model: str, overrides: Mapping[str, floa
     if gps_model not in RECEIVER_PRESETS:
         raise ValueError(f"unknown GPS model {gps_model!r}: choose one of {', '.join(GPS_MODEL_NAMES)}")
     values = dict(RECEIVER_PRESETS["perfect" if follower == "oracle" else gps_model])
-    values["NAV_FOLLOWER"] = float(FollowerKind.PAPER if follower == "paper" else FollowerKind.COMPANION)
+    values["NAV_FOLLOWER"] = float(FOLLOWER_KINDS[follower])
     values.update(overrides or {})
     Params(defaults=values)  # validates every name and value
     return values
@@ -186,12 +190,14 @@ def run_sim(
     base_kill_at_s: float | None = None,
     base_outage_s: tuple[float, float] | None = None,
     gps_dropouts_s: tuple[tuple[float, float], ...] = (),
+    param_sets: Mapping[str, float] | None = None,
 ) -> SimResult:
     """Run one mission on the rover's program until it ends (or a time limit) and score it.
 
     :param zones: the plan's fence and rally points, uploaded before the mission.
-    :param follower: ``companion``, ``paper`` (NAV_FOLLOWER 1), or ``oracle`` (ours with a perfect
-        receiver and compass, and the perfect receiver's estimator preset).
+    :param follower: ``companion``, ``paper`` (NAV_FOLLOWER 1), ``pure-pursuit`` (2, PX4's), ``l1`` (3,
+        ArduPilot's), or ``oracle`` (ours with a perfect receiver and compass, and the perfect
+        receiver's estimator preset).
     :param params: the rover's physics (``sitl.physics.RoverParams``).
     :param param_values: vehicle parameters, as ``sim --param NAME=VALUE`` (over the presets).
     :param base: ``sim`` (the firmware's logic ported to Python) or ``simavr`` (the firmware).
@@ -200,6 +206,8 @@ def run_sim(
         the base is lost (a pulled cable).
     :param gps_dropouts_s: (start, end) sim times at which the receiver loses its fix, besides its
         model's random dropouts (``GpsModelSpec.scheduled_dropouts_s``).
+    :param param_sets: parameters the ground station sets by PARAM_SET before the upload (as a user does
+        in QGC; ``param_values`` are the vehicle's stored values at start).
     """
     if base not in BASES:
         raise ValueError(f"unknown base {base!r}: choose one of {', '.join(BASES)}")
@@ -221,7 +229,8 @@ def run_sim(
                   start_heading_deg=start_heading, params=params, compass=compass,
                   base=SimavrBase() if base == "simavr" else BaseStandin())
     gps_line, compass_line, base_line, gcs_line = (MemoryLine(n) for n in ("gps", "compass", "base", "gcs"))
-    gcs = LockstepGcs(mission, fence=zones.fence, rally=zones.rally, kill_at_s=base_kill_at_s)
+    gcs = LockstepGcs(mission, fence=zones.fence, rally=zones.rally, kill_at_s=base_kill_at_s,
+                      param_sets=dict(param_sets or {}))
 
     waypoints_ll = [(home.lat_deg, home.lon_deg)] + [(leg.lat_deg, leg.lon_deg) for leg in plan_legs]
     path_m = planned_path_m(waypoints_ll)
@@ -371,6 +380,8 @@ def run_sim(
         "base": base,
         "base_stats": base_stats,
         "gcs_texts": gcs.texts,
+        "follower_class": type(active).__name__ if active is not None else None,
+        "gcs_param_values": gcs.param_values,
     }
     return SimResult(report, track)
 
@@ -385,8 +396,9 @@ def _plan_leg_index(plan_legs: list[Leg], follower, leg_index: int) -> int:  # n
 
 
 def _own_position(follower) -> bool:  # noqa: ANN001 - a companion.nav.follower.Follower
-    """True for a follower that steers on a position of its own (the paper's average of raw fixes)."""
-    return follower is not None and not isinstance(follower, LegFollower)
+    """True for a follower that steers on a position of its own (the paper's average of raw fixes);
+    ours and the peers steer on the estimator's pose."""
+    return isinstance(follower, PaperFollower)
 
 
 def _believed_en(vehicle: Vehicle, follower, now_s: float) -> tuple[float, float] | None:  # noqa: ANN001

@@ -5,7 +5,9 @@ takes the vehicle's bytes. It follows a fixed script, as a person would before a
 
 1. say HEARTBEAT (MAV_TYPE_GCS) every second, and ask for no telemetry streams
    (REQUEST_DATA_STREAM all, stop: the run is scored from the truth, not from telemetry);
-2. upload the plan's fence, then its rally points, then the mission, each with the MAVLink
+2. set ``param_sets`` (PARAM_SET, as QGC's parameter editor sends it; every PARAM_VALUE echo is
+   kept in ``param_values``), then upload the plan's fence, then its rally points, then the
+   mission, each with the MAVLink
    mission protocol (MISSION_COUNT, an item for every MISSION_REQUEST_INT, MISSION_ACK), as QGC
    does (resending MISSION_COUNT when no request comes);
 3. arm (COMPONENT_ARM_DISARM) once a second until the vehicle accepts (its pre-arm checks pass
@@ -61,12 +63,14 @@ class LockstepGcs:
     fence: tuple[MissionItem, ...] = ()
     rally: tuple[MissionItem, ...] = ()
     kill_at_s: float | None = None
+    param_sets: dict[str, float] = field(default_factory=dict)
     phase: Phase = Phase.UPLOAD
     started_at_s: float | None = None
     killed_at_s: float | None = None
     failure: str = ""
     acks: list[tuple[int, int]] = field(default_factory=list)  # (command, result)
     texts: list[str] = field(default_factory=list)
+    param_values: dict[str, float] = field(default_factory=dict)  # PARAM_VALUE echoes, by name
     _mav: Any = None
     _uploads: list[_Upload] = field(default_factory=list)
     _next_heartbeat_s: float = 0.0
@@ -74,6 +78,7 @@ class LockstepGcs:
     _mode_sent_s: float | None = None
     _out: list[bytes] = field(default_factory=list)
     _streams_stopped: bool = False
+    _params_sent: bool = False
 
     def __post_init__(self) -> None:
         self._mav = mavlink.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=GCS_COMPONENT_ID)
@@ -102,6 +107,11 @@ class LockstepGcs:
                 self._streams_stopped = True
                 self._send(mavlink.MAVLink_request_data_stream_message(
                     VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID, mavlink.MAV_DATA_STREAM_ALL, 0, 0))
+        if self.param_sets and not self._params_sent:
+            self._params_sent = True
+            for name, value in self.param_sets.items():
+                self._send(mavlink.MAVLink_param_set_message(VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID, name.encode(),
+                                                             value, mavlink.MAV_PARAM_TYPE_REAL32))
         if self.phase == Phase.UPLOAD:
             upload = self._uploads[0] if self._uploads else None
             if upload is None:
@@ -139,6 +149,8 @@ class LockstepGcs:
                 self._on_command_ack(msg, now_s)
             elif mtype == "STATUSTEXT":
                 self.texts.append(msg.text)
+            elif mtype == "PARAM_VALUE":
+                self.param_values[msg.param_id] = msg.param_value
 
     def _on_request(self, msg: Any) -> None:
         if not self._uploads or msg.mission_type != self._uploads[0].mission_type:

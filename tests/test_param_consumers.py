@@ -26,6 +26,8 @@ from companion.nav.estimator import EstimatorConfig
 from companion.nav.fence import Fence
 from companion.nav.follower import FollowerConfig
 from companion.nav.geo import LocalFrame
+from companion.nav.l1 import L1Config
+from companion.nav.pure_pursuit import PurePursuitConfig
 from companion.param_decl import REAL32, ParamDef, declared_fields, param
 from companion.params import (
     CONFIG_TYPES,
@@ -39,7 +41,8 @@ from companion.vehicle import ACCEPTED, BaseState, FlightMode, Vehicle
 
 PACKAGE = Path(__file__).resolve().parent.parent / "companion"
 #: The function that builds each config from parameter values (the vehicle, runtime and GCS call them).
-BUILDERS: dict[type, str] = {FollowerConfig: "follower_config_from", EstimatorConfig: "estimator_config_from"}
+BUILDERS: dict[type, str] = {FollowerConfig: "follower_config_from", EstimatorConfig: "estimator_config_from",
+                             PurePursuitConfig: "pure_pursuit_config_from", L1Config: "l1_config_from"}
 #: Modules that declare or map parameters: a mention there is not a use.
 NOT_CONSUMERS = frozenset({"companion.params", "companion.param_decl"})
 
@@ -338,6 +341,16 @@ def battery_sags_in_auto(values: Mapping[str, float]) -> list[FlightMode]:
     return modes
 
 
+def rtl_with_a_rally_point_30_m_away(values: Mapping[str, float]) -> tuple[float, float]:
+    """Where RTL's leg ends for a rover at home with one rally point 30 m north (RTL_TARGET 0: home, 2: the rally)."""
+    v, t = _auto(values)
+    v.set_rally((FRAME.to_ll(0.0, 30.0),))
+    assert v.set_mode(int(FlightMode.RTL), t).code == ACCEPTED
+    assert v.follower is not None
+    leg = v.follower.legs[-1]
+    return round(leg.lat_deg, 7), round(leg.lon_deg, 7)
+
+
 def follower_driving_auto(values: Mapping[str, float]) -> str:
     v, t = _auto(values)
     _sensors(v, t, 0.5, gcs=True)
@@ -362,6 +375,7 @@ BEHAVIOUR = {
     "NAV_FOLLOWER": (follower_driving_auto, {}, 1),
     "BATT_FS_LOW_ACT": (battery_sags_in_auto, {"BATT_CRT_VOLT": 0.0}, 2),
     "BATT_FS_CRT_ACT": (battery_sags_in_auto, {}, 2),
+    "RTL_TARGET": (rtl_with_a_rally_point_30_m_away, {}, 2),
 }
 
 

@@ -115,4 +115,4 @@ def test_every_other_parameter_is_in_force_when_param_set_is_answered(d: ParamDe
         assert vehicle.estimator_config == estimator_config_from(new) != before_estimator
         assert vehicle.estimator is not None and vehicle.estimator.config == vehicle.estimator_config
     if d.name == "NAV_FOLLOWER":
-        assert type(vehicle.follower).__name__ == "PaperFollower"  # the leg restarted with the other follower
+        assert type(vehicle.follower).__name__ == "L1Follower"  # the leg restarted with the other follower (3)

@@ -102,7 +102,7 @@ def test_bench_nav_pools_followers_side_by_side(tmp_path) -> None:
         capture_output=True, text=True, timeout=300, check=True,
     )
     result = json.loads(out.read_text())
-    for follower in ("companion", "paper", "oracle"):
+    for follower in ("companion", "paper", "pure-pursuit", "l1", "oracle"):  # the same keys for each
         s = result[follower]
         assert s["runs"] == 2
         for key in ("final_stop_error_m", "control_stop_error_m", "xtrack_rms_m", "control_xtrack_rms_m",

@@ -8,7 +8,9 @@ so the turn, when one side saturates: the surplus is taken off both sides.
 This is the one mixer. Modes emit setpoints (``Setpoint``): a follower in AUTO, RTL or GUIDED a
 ``Drive`` (base duty and compensation, with the mixing rule its method publishes) or a ``Pivot``,
 MANUAL a ``Teleop`` (throttle and steering), anything else ``STOP``; the vehicle turns the one it
-has into left/right duty with ``to_duty`` and the motor limits from the parameters.
+has into left/right duty with ``to_duty`` and the motor limits from the parameters. Followers whose
+method outputs a yaw rate (PX4's pure pursuit, ArduPilot's L1: a lateral acceleration over the speed)
+turn it into a setpoint with ``turn_rate_drive`` / ``turn_rate_pivot`` (differential-drive kinematics).
 """
 
 from __future__ import annotations
@@ -121,6 +123,20 @@ class Teleop:
 
 Setpoint = Stop | Drive | Pivot | Teleop
 STOP = Stop()
+
+
+def turn_rate_drive(speed_mps: float, turn_rate_rps: float, full_speed_mps: float,
+                    duty_per_rps: float) -> Drive:
+    """A speed and a yaw rate (clockwise positive, rad/s) as a ``Drive``: the wheels go at
+    v +/- r x track / 2, so each side's duty moves by ``duty_per_rps`` x r (track / (2 x full speed),
+    the rover's calibration); a clockwise turn speeds the left side up."""
+    return Drive(speed_mps / full_speed_mps, -duty_per_rps * turn_rate_rps)
+
+
+def turn_rate_pivot(turn_rate_rps: float, duty_per_rps: float) -> Pivot:
+    """A yaw rate on the spot (clockwise positive, rad/s) as a ``Pivot`` (the mixer applies the motors'
+    minimum duty)."""
+    return Pivot(duty_per_rps * turn_rate_rps)
 
 
 def to_duty(setpoint: Setpoint, limits: MixerLimits) -> MotorCommand:

@@ -1,0 +1,90 @@
+"""Tune the peer followers for this rover: a small grid of two parameters each, on tuning seeds.
+
+The procedure (docs/benchmarks.md, Peer followers): every bundled course, seeds 200-201 with the
+NEO-6M and seed 200 with RTK (the benchmark uses seeds 0..24: none is shared), one run per
+course, seed and setting, through the rover's own program in the lockstep simulator, exactly as
+``bench nav`` runs it. A setting qualifies when every run completes; among those the one with the
+lowest score wins, the score being the mean over the two receivers of the median own-estimate
+cross-track RMS (``control_xtrack_rms_m``, what a follower controls), plus the same of the
+own-estimate stop error (``control_stop_error_m``) divided by 10 (a tie-break: a follower's stop
+is set mostly by its arrival rule, NAV_ACC_RAD or WP_RADIUS, which the grid does not vary).
+
+    .venv/bin/python tools/tune_peers.py --json docs/bench/peer-sweep.json
+
+Keep it small: 9 settings x 15 runs per follower, about ten minutes on two shared cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+from pathlib import Path
+
+from companion.cli import bundled_courses
+from sitl.bench import run_bench
+
+GRIDS: dict[str, dict[str, tuple[float, ...]]] = {
+    "pure-pursuit": {"PP_LOOKAHD_MIN": (0.5, 1.0, 2.0), "RO_YAW_P": (1.0, 2.0, 4.0)},
+    "l1": {"NAVL1_PERIOD": (4.0, 6.0, 8.0), "NAVL1_DAMPING": (0.65, 0.75, 0.85)},
+}
+RUNS = (("neo6m", 2), ("rtk", 1))  # (receiver, seeds from FIRST_SEED)
+FIRST_SEED = 200
+STOP_WEIGHT = 0.1
+
+
+def sweep(follower: str, workers: int) -> list[dict]:
+    grid = GRIDS[follower]
+    names = list(grid)
+    rows = []
+    plans = [str(p) for p in bundled_courses()]
+    for values in itertools.product(*(grid[n] for n in names)):
+        setting = dict(zip(names, values, strict=True))
+        row: dict = {"follower": follower, "setting": setting, "runs": 0, "reached": 0}
+        score = 0.0
+        for gps, seeds in RUNS:
+            result = run_bench(plans, seeds, gps_model=gps, followers=[follower], workers=workers,
+                               param_values=setting, first_seed=FIRST_SEED)
+            s = result[follower]
+            row["runs"] += s["runs"]
+            row["reached"] += s["reached"]
+            xt = s["control_xtrack_rms_m"]["median"]
+            stop = s["control_stop_error_m"]["median"]
+            row[gps] = {"control_xtrack_rms_m": xt, "control_stop_error_m": stop,
+                        "xtrack_rms_m": s["xtrack_rms_m"]["median"],
+                        "final_stop_error_m": s["final_stop_error_m"]["median"],
+                        "end_reasons": result["end_reasons"][follower]}
+            score += (xt + STOP_WEIGHT * stop) / len(RUNS)
+        row["score"] = round(score, 4)
+        rows.append(row)
+        sys.stderr.write(f"{follower} {setting}: {row['reached']}/{row['runs']} reached, score {row['score']}\n")
+    return rows
+
+
+def best(rows: list[dict]) -> dict | None:
+    complete = [r for r in rows if r["reached"] == r["runs"]]
+    return min(complete, key=lambda r: r["score"]) if complete else None
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", required=True, help="where to write every setting's figures")
+    parser.add_argument("--follower", action="append", choices=sorted(GRIDS), help="default: both")
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    out: dict = {"first_seed": FIRST_SEED, "runs": [list(r) for r in RUNS], "grids": GRIDS}
+    for follower in args.follower or sorted(GRIDS):
+        rows = sweep(follower, args.workers)
+        out[follower] = {"settings": rows, "best": best(rows)}
+        print(f"{follower}: best {out[follower]['best']['setting'] if out[follower]['best'] else None}")
+        for r in rows:
+            print(f"  {r['setting']}  {r['reached']}/{r['runs']}  score {r['score']:.4f}  "
+                  f"neo6m xt {r['neo6m']['control_xtrack_rms_m']:.3f} stop {r['neo6m']['control_stop_error_m']:.3f}  "
+                  f"rtk xt {r['rtk']['control_xtrack_rms_m']:.3f} stop {r['rtk']['control_stop_error_m']:.3f}")
+    Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
