@@ -204,7 +204,31 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
             "refused while the base's hardware e-stop input is active, even with 0 or a force-arm; an accepted "
             "arm clears the base's kill latch (docs/safety.md). Bits other than 'all' are not supported.",
             values="0:Disabled,1:All"),
+    _direct("RTL_TARGET", INT8, 0, 0, 3, "", "failsafe", "companion.vehicle",
+            "Where RTL drives (the mode, and every failsafe whose action is RTL): 0 the nearest of home and the "
+            "rally points (ArduPilot Rover's RTL with RALLY_INCL_HOME 1), 1 home only, 2 the nearest rally point "
+            "(home when none is stored: ArduPilot's RALLY_INCL_HOME 0), 3 the previous goal, the mission waypoint "
+            "or go-to point the rover reached last (the URC abort; home before any). Read when RTL starts.",
+            values="0:Nearest rally point or home,1:Home,2:Nearest rally point,3:Previous goal"),
 )
+
+
+def _aux_servo_params(channel: int, pin: str) -> tuple[ParamDef, ...]:
+    """SERVOn_MIN / _MAX / _TRIM of one of the base's auxiliary servo outputs (ArduPilot's names and defaults)."""
+    return (
+        _direct(f"SERVO{channel}_MIN", INT16, 1100, 500, 2500, "PWM", "outputs", "companion.outputs",
+                f"Lowest pulse width DO_SET_SERVO and DO_REPEAT_SERVO may set on servo {channel} (the base's {pin}); "
+                "a request below it is refused, not clamped."),
+        _direct(f"SERVO{channel}_MAX", INT16, 1900, 500, 2500, "PWM", "outputs", "companion.outputs",
+                f"Highest pulse width DO_SET_SERVO and DO_REPEAT_SERVO may set on servo {channel}; a request above "
+                "it is refused."),
+        _direct(f"SERVO{channel}_TRIM", INT16, 1500, 500, 2500, "PWM", "outputs", "companion.outputs",
+                f"Servo {channel}'s rest position: DO_REPEAT_SERVO cycles between its PWM and this, and ends here. "
+                "The servo has no pulses at all until a command sets one, and none after a kill."),
+    )
+
+
+DIRECT_PARAMS += _aux_servo_params(5, "D46") + _aux_servo_params(6, "D45") + _aux_servo_params(7, "D44")
 
 #: The configs the vehicle builds from parameters, and the parameters each one's fields declare.
 CONFIG_TYPES: tuple[type, ...] = (FollowerConfig, EstimatorConfig, PurePursuitConfig, L1Config)
@@ -230,6 +254,9 @@ _INDEX_ORDER = (
     "FS_ACTION", "FS_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FENCE_ENABLE", "FENCE_ACTION",
     "FS_DR_TIMEOUT", "FS_GPS_RESUME", "FS_GPS_HDOP", "FS_GPS_GLITCH", "FS_EST_SIGMA", "GPS_HDOP_GOOD",
     "BATT_LOW_VOLT", "BATT_CRT_VOLT", "BATT_LOW_TIMER", "BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT", "ARMING_CHECK",
+    "RTL_TARGET",
+    "SERVO5_MIN", "SERVO5_MAX", "SERVO5_TRIM", "SERVO6_MIN", "SERVO6_MAX", "SERVO6_TRIM",
+    "SERVO7_MIN", "SERVO7_MAX", "SERVO7_TRIM",
 )
 
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 from companion.commander import ACCEPTED, FlightMode, Guard
 from companion.nav.fence_legs import LegCrossing
+from companion.outputs import OutputRefusal
 
 __all__ = ["BadPosition", "EstopEngaged", "GuardFailed", "InvalidParam", "MessageNotStreamed", "MissionCrossesFence",
            "MissionStartRefused", "NoPosition",
@@ -117,7 +118,7 @@ class InvalidParam:
 
 Refusal = (EstopEngaged | PrearmRefused | UnsupportedMode | GuardFailed | MissionStartRefused | NoSuchItem
            | BadPosition | NoPosition | SpeedImpossible | MessageNotStreamed | TerminationNotCleared
-           | MissionCrossesFence | InvalidParam)
+           | MissionCrossesFence | InvalidParam | OutputRefusal)
 
 
 @dataclass(frozen=True, slots=True)

@@ -57,6 +57,7 @@ from companion.nav.follower import Follower, FollowerConfig, FollowerOutput
 from companion.nav.followers import FollowerKind, make_follower, retune
 from companion.nav.geo import LocalFrame, haversine_m
 from companion.nav.mixer import STOP, MotorCommand, Setpoint, Teleop, to_duty
+from companion.outputs import ALL_OFF, AuxOutputs, AuxOutputState, OutputRefusal
 from companion.refusals import (
     BadPosition,
     EstopEngaged,
@@ -72,6 +73,7 @@ from companion.refusals import (
     UnsupportedMode,
 )
 from companion.safety import BaseAction, BaseKillSource, KillRequest
+from companion.status_light import GoalState
 
 __all__ = ["ACCEPTED", "DENIED", "DRIVING_MODES", "FAILED", "TEMPORARILY_REJECTED", "UNSUPPORTED", "FlightMode",
            "ModeReason", "Result", "Vehicle"]  # the MAV_RESULT codes and modes are the commander's, re-exported
@@ -144,16 +146,49 @@ class LegsCrossFence:
 
 @dataclass(frozen=True, slots=True)
 class RtlTarget:
-    """RTL drives to this rally point (from 1), nearer than home."""
+    """RTL drives to this rally point (from 1), nearer than home, or (RTL_TARGET 3) back to the previous
+    goal: the mission item ``goal_seq`` reached last, or the last go-to point (``rally_index`` and ``goal_seq``
+    None)."""
 
-    rally_index: int
+    rally_index: int | None
+    goal_seq: int | None = None
+    previous_goal: bool = False
 
 
 @dataclass(frozen=True, slots=True)
 class RtlArrived:
-    """RTL arrived: home (None) or the rally point (from 1)."""
+    """RTL arrived: home (None), the rally point (from 1), or the previous goal (``previous_goal``)."""
 
     rally_index: int | None
+    goal_seq: int | None = None
+    previous_goal: bool = False
+
+
+class RtlDestination(enum.IntEnum):
+    """RTL_TARGET: where RTL drives."""
+
+    NEAREST_RALLY_OR_HOME = 0  # ArduPilot Rover's RTL (RALLY_INCL_HOME 1): the nearest of home and the rally points
+    HOME = 1  # home only, whatever rally points are stored
+    NEAREST_RALLY = 2  # the nearest rally point, home only when there is none (ArduPilot's RALLY_INCL_HOME 0)
+    PREVIOUS_GOAL = 3  # back to the last goal reached (URC's abort), home before any
+
+
+@dataclass(frozen=True, slots=True)
+class PreviousGoal:
+    """The last goal the rover arrived at: a mission item (``seq``) or a go-to point (``seq`` None)."""
+
+    lat_deg: float
+    lon_deg: float
+    seq: int | None
+
+
+@dataclass(frozen=True, slots=True)
+class GoalArrived:
+    """The rover is at a goal and the light flashes green: arrived (``state`` ARRIVED: the mission's last
+    item or a go-to point, ``seq`` None) or held there by a waiting item (WAITING)."""
+
+    state: GoalState
+    seq: int | None
 
 
 @dataclass(frozen=True, slots=True)
@@ -231,6 +266,7 @@ class BaseKillCleared:
 
 
 VehicleEvent = (Armed | Disarmed | PrearmFailed | BaseLinkUp | EstopPressed | MissionComplete | RtlTarget | RtlArrived
+                | GoalArrived
                 | GotoReached | ItemReached | CurrentChanged | ModeChanged | FailsafeTriggered | FailsafeCleared
                 | GpsDegraded | GpsRecovered
                 | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared | LegsCrossFence)
@@ -252,6 +288,7 @@ class StepOutput:
     events: tuple[VehicleEvent, ...]
     nav: FollowerOutput | None
     base_action: BaseAction = BaseAction.NONE  # carried out by the runtime on this cycle
+    aux: AuxOutputs = ALL_OFF  # the servo and relay outputs the base must show (companion.outputs)
 
 
 class Vehicle:
@@ -291,10 +328,15 @@ class Vehicle:
         self._last_gcs_s: float | None = None
         self._gcs_failsafe = False
         self.battery = BatteryMonitor(params)  # low and critical voltage from BASE_STATUS
+        self.outputs = AuxOutputState(params)  # the servo and relay outputs (DO_SET_SERVO ... DO_REPEAT_RELAY)
         self._battery_level_at_arm = BatteryLevel.OK  # the level reached before the last accepted arm
         self.fence = Fence()
         self.rally_points: tuple[tuple[float, float], ...] = ()  # RTL goes to the nearest of these and home
         self._rtl_rally: int | None = None  # the rally point (from 1) the current RTL drives to; None: home
+        self._rtl_goal: PreviousGoal | None = None  # the previous goal the current RTL drives to (RTL_TARGET 3)
+        self.previous_goal: PreviousGoal | None = None  # the last goal reached: RTL_TARGET 3 drives back to it
+        self._waiting_at: int | None = None  # the mission item holding the rover at its goal (set_waiting_at_goal)
+        self._goto_arrived = False  # GUIDED stopped at its go-to point, until the next one or a mode change
         self._now_s = 0.0  # the latest time the vehicle was told of (GPS fix or step)
         self.fence_breach: FenceBreach | None = None  # what is wrong while the rover is outside the fence
         self._last_nav: FollowerOutput | None = None
@@ -313,6 +355,26 @@ class Vehicle:
     @property
     def mission_finished(self) -> bool:
         return self.runner.finished
+
+    @property
+    def goal_state(self) -> GoalState:
+        """At a goal (companion.status_light): WAITING while a waiting item holds the rover there in AUTO,
+        ARRIVED after a completed mission (in HOLD, until the next mode change) or at a reached go-to point."""
+        if self._waiting_at is not None and self.armed and self.mode == FlightMode.AUTO:
+            return GoalState.WAITING
+        if self.mission_finished and self.mode == FlightMode.HOLD:
+            return GoalState.ARRIVED
+        if self._goto_arrived and self.mode == FlightMode.GUIDED:
+            return GoalState.ARRIVED
+        return GoalState.NONE
+
+    def set_waiting_at_goal(self, seq: int | None) -> None:
+        """A mission item that waits at its goal (NAV_LOITER_TIME, NAV_DELAY) holds the rover now (``seq``), or
+        no longer (None): the light flashes green while it waits (GoalArrived is told once per wait). Cleared by
+        any mode change."""
+        if seq is not None and seq != self._waiting_at:
+            self._events.append(GoalArrived(GoalState.WAITING, seq))
+        self._waiting_at = seq
 
     def use_cursor(self, cursor: Cursor) -> None:
         """Drive by this cursor (the mission store's), the only one: MISSION_CURRENT reports it."""
@@ -368,6 +430,7 @@ class Vehicle:
             self._events.append(EstopPressed())
         if state.killed and not was.killed:
             self._events.append(BaseKillLatched(state.kill_source, self.kill_request))
+            self.outputs.all_off()  # the base turned them off: they stay off until set again
             if self.armed:
                 self._arm_transition(ArmTrigger.BASE_KILLED)
                 self.follower = None
@@ -394,6 +457,7 @@ class Vehicle:
         self.params = params
         self.battery.params = params
         self.gps_health.params = params
+        self.outputs.params = params
         self.follower_config = follower_config
         if estimator_config != self.estimator_config:
             self.estimator_config = estimator_config
@@ -410,12 +474,27 @@ class Vehicle:
         """New stored rally points (lat, lon): RTL drives to the nearest of them and home, as ArduPilot."""
         self.rally_points = tuple(points)
 
+    @property
+    def rtl_destination(self) -> RtlDestination:
+        """What RTL_TARGET asks RTL to drive to (an unknown value: ArduPilot's, the nearest of home and rally)."""
+        try:
+            return RtlDestination(int(self.params.get("RTL_TARGET", 0.0)))
+        except ValueError:
+            return RtlDestination.NEAREST_RALLY_OR_HOME
+
     def _choose_rtl_target(self, now_s: float) -> MissionItem:
+        """RTL's one leg, by RTL_TARGET: home, the nearest rally point (with or without home), or the previous goal."""
         home = self._home_item()
         best, rally = (home.lat_deg, home.lon_deg), None
+        self._rtl_goal = None
+        destination = self.rtl_destination
         here = self.position_ll(now_s)
-        if here is not None:
-            best_m = haversine_m(*here, *best)
+        if destination is RtlDestination.PREVIOUS_GOAL:
+            if self.previous_goal is not None:
+                self._rtl_goal = self.previous_goal
+                best = (self.previous_goal.lat_deg, self.previous_goal.lon_deg)
+        elif destination is not RtlDestination.HOME and here is not None and self.rally_points:
+            best_m = haversine_m(*here, *best) if destination is RtlDestination.NEAREST_RALLY_OR_HOME else math.inf
             for i, point in enumerate(self.rally_points, start=1):
                 dist_m = haversine_m(*here, *point)
                 if dist_m < best_m:
@@ -528,10 +607,33 @@ class Vehicle:
         self._arm_transition(ArmTrigger.KILL)
         self.follower = None
         self._base_action = BaseAction.KILL
+        self.outputs.all_off()  # a drill or beacon stops with the motors, and stays off after the re-arm
         if not repeat:
             self.kill_request = request
             self._events.append(KillRequested(request))
         return Result(ACCEPTED)
+
+    # ----- the auxiliary servo and relay outputs (companion.outputs) -----------------------------
+    def set_servo(self, channel: int, pwm_us: int, now_s: float) -> Result:
+        """DO_SET_SERVO: servo ``channel`` (5-7) to ``pwm_us`` (within SERVOn_MIN..MAX), armed or not; the base
+        shows it within a control cycle. Also the entry point for the mission item."""
+        return self._output_result(self.outputs.set_servo(channel, pwm_us))
+
+    def repeat_servo(self, channel: int, pwm_us: int, count: int, period_s: float, now_s: float) -> Result:
+        """DO_REPEAT_SERVO: ``pwm_us`` and the trim in turn, ``count`` cycles of ``period_s`` (-1: forever)."""
+        return self._output_result(self.outputs.repeat_servo(channel, pwm_us, count, period_s, now_s))
+
+    def set_relay(self, instance: int, state: int, now_s: float) -> Result:
+        """DO_SET_RELAY: relay ``instance`` (0-3) off (0), on (1) or toggled (any other whole number)."""
+        return self._output_result(self.outputs.set_relay(instance, state))
+
+    def repeat_relay(self, instance: int, count: int, period_s: float, now_s: float) -> Result:
+        """DO_REPEAT_RELAY: toggle ``count`` cycles of ``period_s`` (-1: forever), ending where it started."""
+        return self._output_result(self.outputs.repeat_relay(instance, count, period_s, now_s))
+
+    @staticmethod
+    def _output_result(refusal: OutputRefusal | None) -> Result:
+        return Result(ACCEPTED) if refusal is None else Result(DENIED, refusal)
 
     def take_base_action(self) -> BaseAction:
         """What the base must do since the last call (the runtime's, once after a command and each step)."""
@@ -589,6 +691,7 @@ class Vehicle:
         if not decision.ok:
             return Result(decision.code, NoPosition(Request.GO_TO))
         self.guided_target = (lat_deg, lon_deg)
+        self._goto_arrived = False
         if self.mode != FlightMode.GUIDED:
             self._fire(ModeTrigger.GO_TO)
         else:
@@ -642,7 +745,9 @@ class Vehicle:
         self._last_nav = nav
         command = to_duty(setpoint, self.follower_config.limits)  # the one mixer, every mode's setpoint
         self._lag_commanded_speed(command, now_s)
-        return StepOutput(command, self.armed, self.take_events(), nav, self.take_base_action())
+        self.outputs.update(now_s)
+        return StepOutput(command, self.armed, self.take_events(), nav, self.take_base_action(),
+                          self.outputs.outputs)
 
     def take_events(self) -> tuple[VehicleEvent, ...]:
         """Events since the last call (a request's consequences are delivered right after it)."""
@@ -738,6 +843,8 @@ class Vehicle:
         self.mode = mode
         self.mode_reason = decision.reason
         self.follower = None
+        self._waiting_at = None
+        self._goto_arrived = False
         self._events.append(ModeChanged(mode, decision.reason))
         if mode in DRIVING_MODES and self.armed:
             self._start_follower(mode)
@@ -773,8 +880,9 @@ class Vehicle:
             mission = dataclasses.replace(self.mission, home=home_item, items=items)
         elif mode == FlightMode.RTL:
             target = self._choose_rtl_target(self._now_s)
-            if self._rtl_rally is not None:
-                self._events.append(RtlTarget(self._rtl_rally))
+            if self._rtl_rally is not None or self._rtl_goal is not None:
+                goal = self._rtl_goal
+                self._events.append(RtlTarget(self._rtl_rally, goal.seq if goal else None, goal is not None))
             mission = Mission(home=home_item, items=(target,))
         else:
             if self.guided_target is None:
@@ -804,6 +912,7 @@ class Vehicle:
     def _on_nav(self, nav: FollowerOutput, now_s: float) -> None:
         if self.mode == FlightMode.AUTO:
             if nav.reached_seq is not None:
+                self._goal_reached(nav.reached_seq)
                 self.runner.reached(nav.reached_seq)  # verified
             assert self.follower is not None
             # The next leg is current at once past a drive-through corner, and only once the pivot
@@ -814,14 +923,29 @@ class Vehicle:
             if self.mode == FlightMode.AUTO:
                 self.runner.complete()
                 self._events.append(MissionComplete())
+                last = self.previous_goal.seq if self.previous_goal is not None else None
                 self._fire(ModeTrigger.MISSION_COMPLETE)
+                if self.goal_state is GoalState.ARRIVED:
+                    self._events.append(GoalArrived(GoalState.ARRIVED, last))
             elif self.mode == FlightMode.RTL:
-                self._events.append(RtlArrived(self._rtl_rally))
+                goal = self._rtl_goal
+                self._events.append(RtlArrived(self._rtl_rally, goal.seq if goal else None, goal is not None))
                 self._fire(ModeTrigger.HOME_REACHED)
             elif self.mode == FlightMode.GUIDED:
                 self._events.append(GotoReached())
+                if self.guided_target is not None:
+                    self.previous_goal = PreviousGoal(*self.guided_target, None)
                 self.guided_target = None
                 self.follower = None
+                self._goto_arrived = True
+                self._events.append(GoalArrived(GoalState.ARRIVED, None))
+
+    def _goal_reached(self, seq: int) -> None:
+        """A mission item with a position was reached: the goal RTL_TARGET 3 drives back to."""
+        item = next((i for i in self.mission.items if i.seq == seq), None) if self.mission is not None else None
+        if item is not None and item.is_nav and math.isfinite(item.lat_deg) and math.isfinite(item.lon_deg) \
+                and (item.lat_deg, item.lon_deg) != (0.0, 0.0):
+            self.previous_goal = PreviousGoal(item.lat_deg, item.lon_deg, seq)
 
     def _manual_setpoint(self, now_s: float) -> Setpoint:
         if self._manual_s is None or now_s - self._manual_s > MANUAL_TIMEOUT_S:

@@ -119,5 +119,12 @@
       <field type="uint8_t" name="target_component">Component ID of the base (or 0 for any).</field>
       <field type="uint8_t" name="pattern" enum="BASE_LED_PATTERN">Pattern to show.</field>
     </message>
+    <message id="51205" name="BASE_OUTPUTS">
+      <description>Companion to base: the auxiliary servo and relay outputs, the whole state in one frame (sent on change and once a second). Refused as a whole (counted in rejected_cmds) if a pulse width is neither 0 nor 500..2500 us, or if anything would be on while the kill latch is set or the command watchdog has tripped; all off is always accepted. The base turns every output off by itself on a kill and on a watchdog trip, and they stay off until the next BASE_OUTPUTS.</description>
+      <field type="uint8_t" name="target_system">System ID of the base.</field>
+      <field type="uint8_t" name="target_component">Component ID of the base (or 0 for any).</field>
+      <field type="uint16_t[3]" name="servo_pwm_us" units="us">Pulse width of each servo output (50 Hz); 0: no pulses (the pin held low).</field>
+      <field type="uint8_t" name="relay_mask" display="bitmask">Relay outputs: bit i on (pin high) for relay i, 0..3.</field>
+    </message>
   </messages>
 </mavlink>

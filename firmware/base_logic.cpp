@@ -46,6 +46,41 @@ void BaseLogic::reset(uint32_t now_ms)
     watchdog_trips_ = 0;
     rejected_ = 0;
     led_pattern_ = LED_OFF;
+    outputs_off();
+}
+
+void BaseLogic::outputs_off()
+{
+    for (uint8_t i = 0; i < SERVO_COUNT; ++i) {
+        servo_us_[i] = 0;
+    }
+    relay_mask_ = 0;
+}
+
+OutputsResult BaseLogic::set_outputs(const uint16_t servo_pwm_us[SERVO_COUNT], uint8_t relay_mask)
+{
+    bool any_on = relay_mask != 0;
+    for (uint8_t i = 0; i < SERVO_COUNT; ++i) {
+        const uint16_t us = servo_pwm_us[i];
+        if (us != 0 && (us < SERVO_PWM_MIN_US || us > SERVO_PWM_MAX_US)) {
+            ++rejected_;
+            return OUTPUTS_OUT_OF_RANGE;
+        }
+        any_on = any_on || us != 0;
+    }
+    if (relay_mask >> RELAY_COUNT) {
+        ++rejected_;
+        return OUTPUTS_OUT_OF_RANGE;
+    }
+    if (any_on && (killed_ || stale_)) {
+        ++rejected_;
+        return OUTPUTS_HELD_OFF;
+    }
+    for (uint8_t i = 0; i < SERVO_COUNT; ++i) {
+        servo_us_[i] = servo_pwm_us[i];
+    }
+    relay_mask_ = relay_mask;
+    return OUTPUTS_APPLIED;
 }
 
 void BaseLogic::go_neutral()
@@ -97,6 +132,7 @@ void BaseLogic::kill(uint32_t now_ms, KillSource source)
         kill_source_ = source;
     }
     go_neutral();
+    outputs_off();
 }
 
 bool BaseLogic::clear_kill(uint32_t now_ms)
@@ -147,6 +183,7 @@ void BaseLogic::update(uint32_t now_ms)
             ++watchdog_trips_;
         }
         go_neutral();
+        outputs_off();
     }
     uint32_t dt_ms = now_ms - last_update_ms_;
     last_update_ms_ = now_ms;

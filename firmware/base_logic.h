@@ -11,6 +11,8 @@
  *    is disarmed. Otherwise outputs move toward the command at most RAMP_PERMILLE_PER_MS per ms.
  *  - The kill latch holds against any motor command until clear_kill(); clear_kill() is refused
  *    while the e-stop input is active. After a clear, outputs stay neutral until the next command.
+ *  - The auxiliary servo and relay outputs go off (no pulses, relays open) on a kill and on a watchdog trip, not
+ *    on a disarm, and stay off until the next BASE_OUTPUTS; nothing may be turned on while killed or tripped.
  *  - A command refreshes the watchdog only if it is valid: |value| <= 1000, armed in {0, 1} and a
  *    seq newer than the last accepted one (16-bit wrap-around); any seq is accepted at boot, after
  *    a watchdog trip and after a clear-kill, so a restarted companion resynchronises.
@@ -34,6 +36,12 @@ const uint16_t WATCHDOG_TIMEOUT_MS = 500;
 const int16_t RAMP_PERMILLE_PER_MS = 4; /* 0 -> full in 250 ms */
 const uint16_t LED_FLASH_HALF_PERIOD_MS = 500;
 
+/* Auxiliary outputs (BASE_OUTPUTS): servo pulse widths (0 = no pulses) and relays. */
+const uint8_t SERVO_COUNT = 3;
+const uint8_t RELAY_COUNT = 4;
+const uint16_t SERVO_PWM_MIN_US = 500;
+const uint16_t SERVO_PWM_MAX_US = 2500;
+
 /* Bits of BASE_STATUS.flags (BASE_STATUS_FLAGS in the dialect). */
 const uint16_t FLAG_ARMED = 1;
 const uint16_t FLAG_KILLED = 2;
@@ -51,6 +59,12 @@ enum CommandResult {
     CMD_HELD_KILLED = 1,  /* valid and tracked, but the kill latch holds outputs neutral */
     CMD_OUT_OF_RANGE = 2, /* refused: |value| > 1000 or armed not 0/1 */
     CMD_STALE_SEQ = 3     /* refused: seq not newer than the last accepted one */
+};
+
+enum OutputsResult {
+    OUTPUTS_APPLIED = 0,
+    OUTPUTS_OUT_OF_RANGE = 1, /* refused: a pulse width neither 0 nor 500..2500 us, or a relay bit above 3 */
+    OUTPUTS_HELD_OFF = 2      /* refused: something on while killed or with the watchdog tripped */
 };
 
 struct LedState {
@@ -80,6 +94,9 @@ public:
     /* Level of the hardware e-stop input; active latches the kill. Call every loop. */
     void set_estop_input(uint32_t now_ms, bool active);
     void set_led_pattern(uint8_t pattern);
+    /* The auxiliary outputs as a whole (BASE_OUTPUTS). All off is always accepted; anything on is refused
+     * while killed or while the watchdog has tripped. A kill and a watchdog trip turn them all off. */
+    OutputsResult set_outputs(const uint16_t servo_pwm_us[SERVO_COUNT], uint8_t relay_mask);
     /* Advance the watchdog and the ramp to now_ms. Call every loop. */
     void update(uint32_t now_ms);
 
@@ -97,9 +114,12 @@ public:
     void count_rejected() { ++rejected_; }
     uint8_t led_pattern() const { return led_pattern_; }
     LedState led(uint32_t now_ms) const;
+    uint16_t servo_pwm_us(uint8_t index) const { return index < SERVO_COUNT ? servo_us_[index] : 0; }
+    uint8_t relay_mask() const { return relay_mask_; }
 
 private:
     void go_neutral();
+    void outputs_off();
     static int16_t step_toward(int16_t current, int16_t target, int32_t max_step);
 
     int16_t left_out_, right_out_;       /* applied now */
@@ -117,6 +137,8 @@ private:
     uint16_t watchdog_trips_;
     uint16_t rejected_;
     uint8_t led_pattern_;
+    uint16_t servo_us_[SERVO_COUNT];
+    uint8_t relay_mask_;
 };
 
 } /* namespace rover_base */

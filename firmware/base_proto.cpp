@@ -90,6 +90,16 @@ void BaseProto::dispatch(uint32_t now_ms)
         logic_.set_led_pattern(led.pattern);
         return;
     }
+    case MAVLINK_MSG_ID_BASE_OUTPUTS: {
+        mavlink_base_outputs_t outputs;
+        mavlink_msg_base_outputs_decode(&frame_, &outputs);
+        if (!frame_is_for_us(frame_.sysid, outputs.target_system, outputs.target_component)) {
+            logic_.count_rejected();
+            return;
+        }
+        logic_.set_outputs(outputs.servo_pwm_us, outputs.relay_mask); /* counts its own refusals */
+        return;
+    }
     default:
         /* Known to the dialect (it passed the CRC) but not for the base, e.g. its own status. */
         logic_.count_rejected();

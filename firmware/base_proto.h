@@ -3,7 +3,7 @@
  *
  * Owns: framing (the generated MAVLink C parser, one channel), addressing (frames from another
  * system or for another component are refused), dispatch of BASE_MOTOR_COMMAND / BASE_KILL /
- * BASE_CLEAR_KILL / BASE_LED to BaseLogic, and the transmit schedule: HEARTBEAT at 1 Hz and
+ * BASE_CLEAR_KILL / BASE_LED / BASE_OUTPUTS to BaseLogic, and the transmit schedule: HEARTBEAT at 1 Hz and
  * BASE_STATUS at 10 Hz on a fixed grid. No Arduino dependency (no Serial, no millis): the sketch
  * moves bytes, the host unit tests call it directly.
  */

@@ -4,7 +4,7 @@
  * The headers are generated at build time from dialect/rover_base.xml into the build directory
  * (the Makefiles put it on the include path). One channel, payloads capped at 64 bytes (the
  * dialect's largest message is 33), no signing: this keeps the parser to a few hundred bytes of
- * SRAM. The message CRC table of a minimal-based dialect is six entries, so it stays in SRAM.
+ * SRAM. The message CRC table of a minimal-based dialect is seven entries, so it stays in SRAM.
  */
 #ifndef ROVER_BASE_MAVLINK_CONFIG_H
 #define ROVER_BASE_MAVLINK_CONFIG_H

@@ -52,6 +52,28 @@
 #define PIN_LED_BLUE_PORT 'C'
 #define PIN_LED_BLUE_BIT 5
 
+/* Auxiliary servo outputs (BASE_OUTPUTS; the companion's SERVO5..SERVO7): Timer/Counter 5 in fast PWM with
+ * TOP = ICR5 = 39999 and clock / 8 (0.5 us a count, 20 ms = 50 Hz), OCR5x = pulse width in us x 2. Pulse width 0:
+ * compare output off and the pin low (no pulses). */
+#define PIN_SERVO1 46 /* OC5A, PL3 */
+#define PIN_SERVO1_PORT 'L'
+#define PIN_SERVO1_BIT 3
+#define PIN_SERVO2 45 /* OC5B, PL4 */
+#define PIN_SERVO2_PORT 'L'
+#define PIN_SERVO2_BIT 4
+#define PIN_SERVO3 44 /* OC5C, PL5 */
+#define PIN_SERVO3_PORT 'L'
+#define PIN_SERVO3_BIT 5
+
+/* Relay outputs (BASE_OUTPUTS relay_mask; the companion's relays 0..3): high = on, each through a relay driver
+ * (transistor or MOSFET with a flyback diode), never a relay coil straight on the pin. */
+#define PIN_RELAY0 26 /* PA4 */
+#define PIN_RELAY1 27 /* PA5 */
+#define PIN_RELAY2 28 /* PA6 */
+#define PIN_RELAY3 29 /* PA7 */
+#define PIN_RELAY_PORT 'A'
+#define PIN_RELAY0_BIT 4 /* relay i is bit PIN_RELAY0_BIT + i of PORTA */
+
 /* Analog inputs (AVCC = 5 V reference, 10-bit). */
 #define PIN_BATTERY_ADC 0 /* A0, PF0: battery through a 47k/10k divider */
 #define PIN_LEFT_CURRENT_ADC 1 /* A1, PF1: left current sensor (ACS758-050B style) */

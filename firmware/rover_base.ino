@@ -22,9 +22,12 @@ using namespace rover_base;
 static const uint32_t LINK_BAUD = 115200;
 static const uint16_t PWM_TOP = 999; /* 16 MHz / (999 + 1) = 16 kHz; OCR4x = per mille */
 static const uint16_t ANALOG_PERIOD_MS = 100;
+static const uint16_t SERVO_PWM_TOP = 39999; /* 16 MHz / 8 / (39999 + 1) = 50 Hz; 2 counts per us */
 
 static_assert(PIN_LEFT_PWM == 6 && PIN_RIGHT_PWM == 7, "PWM is wired to OC4A (D6) and OC4B (D7)");
 static_assert(PWM_TOP + 1 == OUTPUT_MAX_PERMILLE, "one PWM count per mille");
+static_assert(PIN_SERVO1 == 46 && PIN_SERVO2 == 45 && PIN_SERVO3 == 44, "servos are wired to OC5A..OC5C (D46..D44)");
+static_assert(SERVO_COUNT == 3 && RELAY_COUNT == 4, "three servo pins, four relay pins");
 
 static BaseLogic logic;
 static BaseProto proto(logic);
@@ -33,6 +36,9 @@ static volatile bool estop_edge = false;
 static int16_t applied_left = 1; /* differs from any first output so the first apply writes pins */
 static int16_t applied_right = 1;
 static bool applied_enable = false; /* setup() drives the enable pin low */
+static uint16_t applied_servo_us[SERVO_COUNT] = {0, 0, 0}; /* servo_init() leaves every servo off */
+static uint8_t applied_relays = 0;
+static const uint8_t RELAY_PORT_MASK = 0x0F << PIN_RELAY0_BIT;
 static uint32_t next_analog_ms = 0;
 
 /* MCUSR survives only until someone clears it; capture it before main() and disable the watchdog,
@@ -69,7 +75,9 @@ static void outputs_off_now(void)
 {
     TCCR4A &= ~(_BV(COM4A1) | _BV(COM4A0) | _BV(COM4B1) | _BV(COM4B0));
     PORTH &= ~(_BV(PIN_LEFT_PWM_BIT) | _BV(PIN_RIGHT_PWM_BIT));
-    PORTA &= ~_BV(PIN_MOTOR_ENABLE_BIT);
+    PORTA &= ~(_BV(PIN_MOTOR_ENABLE_BIT) | RELAY_PORT_MASK);
+    TCCR5A &= ~(_BV(COM5A1) | _BV(COM5A0) | _BV(COM5B1) | _BV(COM5B0) | _BV(COM5C1) | _BV(COM5C0));
+    PORTL &= ~(_BV(PIN_SERVO1_BIT) | _BV(PIN_SERVO2_BIT) | _BV(PIN_SERVO3_BIT));
 }
 
 static void estop_isr(void)
@@ -118,6 +126,65 @@ static void pwm_write_right(uint16_t duty)
     }
 }
 
+static void servo_init(void)
+{
+    TCCR5A = 0;
+    TCCR5B = 0;
+    TCNT5 = 0;
+    ICR5 = SERVO_PWM_TOP;
+    OCR5A = OCR5B = OCR5C = 0;
+    /* Fast PWM with TOP = ICR5 (mode 14), clock / 8; compare outputs connected per servo when it has a pulse. */
+    TCCR5A = _BV(WGM51);
+    TCCR5B = _BV(WGM53) | _BV(WGM52) | _BV(CS51);
+    PORTL &= ~(_BV(PIN_SERVO1_BIT) | _BV(PIN_SERVO2_BIT) | _BV(PIN_SERVO3_BIT));
+    DDRL |= _BV(PIN_SERVO1_BIT) | _BV(PIN_SERVO2_BIT) | _BV(PIN_SERVO3_BIT);
+    PORTA &= ~RELAY_PORT_MASK;
+    DDRA |= RELAY_PORT_MASK;
+}
+
+/* Pulse width 0: compare output disconnected and the pin low (no pulses); else OCR5x = 2 counts per us. */
+static void servo_write(uint8_t index, uint16_t pwm_us)
+{
+    static const uint8_t com_bit[SERVO_COUNT] = {COM5A1, COM5B1, COM5C1};
+    static const uint8_t pin_bit[SERVO_COUNT] = {PIN_SERVO1_BIT, PIN_SERVO2_BIT, PIN_SERVO3_BIT};
+    /* The e-stop ISR clears the same registers: read-modify-write them with interrupts off, or a write
+     * could undo its cut. */
+    noInterrupts();
+    if (pwm_us == 0) {
+        TCCR5A &= ~_BV(com_bit[index]);
+        PORTL &= ~_BV(pin_bit[index]);
+    } else {
+        const uint16_t counts = static_cast<uint16_t>(pwm_us * 2U);
+        if (index == 0) {
+            OCR5A = counts;
+        } else if (index == 1) {
+            OCR5B = counts;
+        } else {
+            OCR5C = counts;
+        }
+        TCCR5A |= _BV(com_bit[index]);
+    }
+    interrupts();
+}
+
+static void apply_aux_outputs(void)
+{
+    for (uint8_t i = 0; i < SERVO_COUNT; ++i) {
+        const uint16_t us = logic.servo_pwm_us(i);
+        if (us != applied_servo_us[i]) {
+            servo_write(i, us);
+            applied_servo_us[i] = us;
+        }
+    }
+    const uint8_t relays = logic.relay_mask();
+    if (relays != applied_relays) {
+        noInterrupts(); /* PORTA also holds the motor enable, which the e-stop ISR clears */
+        PORTA = static_cast<uint8_t>((PORTA & ~RELAY_PORT_MASK) | ((relays << PIN_RELAY0_BIT) & RELAY_PORT_MASK));
+        interrupts();
+        applied_relays = relays;
+    }
+}
+
 static void apply_outputs(uint32_t now_ms)
 {
     const int16_t left = logic.left_permille();
@@ -141,6 +208,7 @@ static void apply_outputs(uint32_t now_ms)
     digitalWrite(PIN_LED_RED, led.red ? HIGH : LOW);
     digitalWrite(PIN_LED_GREEN, led.green ? HIGH : LOW);
     digitalWrite(PIN_LED_BLUE, led.blue ? HIGH : LOW);
+    apply_aux_outputs();
 }
 
 static int32_t adc_to_pin_mv(int raw)
@@ -183,6 +251,7 @@ void setup()
     pinMode(PIN_LED_BLUE, OUTPUT);
     pinMode(PIN_ESTOP, INPUT_PULLUP);
     pwm_init();
+    servo_init();
 
     logic.reset(millis());
     proto.set_reset_cause(reset_cause_bits(mcusr_at_boot));

@@ -9,7 +9,8 @@ that SITL without simavr behaves as the real board does; when the two differ, th
   clear-kill), the kill latch (command or e-stop input; held until clear-kill, which is refused
   while the input is asserted; outputs neutral after a clear until the next command), the
   500 ms watchdog (neutral at once, counted), the ramp (4 per mille per ms, neutral at once
-  for kill, watchdog and disarm), the status light. Integer milliseconds, as ``millis()``.
+  for kill, watchdog and disarm), the status light, the auxiliary servo and relay outputs (BASE_OUTPUTS: off on a
+  kill and a watchdog trip, nothing on while killed or tripped). Integer milliseconds, as ``millis()``.
 * ``BaseStandin`` is ``base_proto.cpp`` plus the sketch's loop: MAVLink 2 frames in through the
   generated pymavlink dialect (bad CRC and unknown ids counted in ``rx_errors``; frames from
   another system or for another component refused and counted in ``rejected_cmds``), HEARTBEAT
@@ -61,6 +62,10 @@ LED_ARRIVED = dialect.BASE_LED_PATTERN_ARRIVED
 
 _U16 = 0xFFFF
 _U32 = 0xFFFFFFFF
+SERVO_COUNT = 3  # BASE_OUTPUTS (firmware/base_logic.h)
+RELAY_COUNT = 4
+SERVO_PWM_MIN_US = 500
+SERVO_PWM_MAX_US = 2500
 
 
 class CommandResult:
@@ -110,6 +115,23 @@ class BaseLogic:
         self.watchdog_trips = 0
         self.rejected_cmds = 0
         self.led_pattern = LED_OFF
+        self._outputs_off()
+
+    def _outputs_off(self) -> None:
+        self.servo_pwm_us: tuple[int, ...] = (0,) * SERVO_COUNT
+        self.relay_mask = 0
+
+    def set_outputs(self, servo_pwm_us: tuple[int, ...], relay_mask: int) -> bool:
+        """BASE_OUTPUTS as a whole: False (refused, counted) for a bad pulse width or relay bit, or anything on
+        while killed or with the watchdog tripped."""
+        bad_pwm = any(us != 0 and not SERVO_PWM_MIN_US <= us <= SERVO_PWM_MAX_US for us in servo_pwm_us)
+        any_on = relay_mask != 0 or any(us != 0 for us in servo_pwm_us)
+        if bad_pwm or relay_mask >> RELAY_COUNT or (any_on and (self.killed or self.watchdog_tripped)):
+            self.rejected_cmds = _count(self.rejected_cmds)
+            return False
+        self.servo_pwm_us = tuple(servo_pwm_us)
+        self.relay_mask = relay_mask
+        return True
 
     def _go_neutral(self) -> None:
         self.left_permille = self.right_permille = 0
@@ -153,6 +175,7 @@ class BaseLogic:
             self.killed = True
             self.kill_source = source
         self._go_neutral()
+        self._outputs_off()
 
     def clear_kill(self, now_ms: int) -> bool:
         """Clear the latch; False (still killed) while the e-stop input is asserted."""
@@ -180,6 +203,7 @@ class BaseLogic:
             self._accept_any_seq = True
             self.watchdog_trips = _count(self.watchdog_trips)
             self._go_neutral()
+            self._outputs_off()
         dt_ms = max(0, now_ms - self._last_update_ms)  # millis() never runs backwards
         self._last_update_ms = max(now_ms, self._last_update_ms)
         if self.killed or self.watchdog_tripped or not self._armed:
@@ -313,6 +337,11 @@ class BaseStandin:
                 logic.rejected_cmds = _count(logic.rejected_cmds)
                 return
             logic.set_led_pattern(msg.pattern)
+        elif kind == "BASE_OUTPUTS":
+            if not self._for_us(msg):
+                logic.rejected_cmds = _count(logic.rejected_cmds)
+                return
+            logic.set_outputs(tuple(msg.servo_pwm_us), msg.relay_mask)  # counts its own refusals
         else:  # known to the dialect but not for the base (its own BASE_STATUS, say)
             logic.rejected_cmds = _count(logic.rejected_cmds)
 
@@ -407,6 +436,11 @@ class BaseStandin:
     def led(self, now_s: float) -> tuple[bool, bool, bool]:
         """(red, green, blue) status lights at ``now_s``."""
         return self.logic.led(self._ms(now_s))
+
+    @property
+    def aux_outputs(self) -> tuple[tuple[int, ...], int]:
+        """(servo pulse widths in us, 0: no pulses; relay bit mask) the pins show now."""
+        return self.logic.servo_pwm_us, self.logic.relay_mask
 
 
 def _next_due(deadline_ms: int, period_ms: int, now_ms: int) -> int:

@@ -154,6 +154,8 @@ class Out:
     ldir: int
     rpwm: int
     rdir: int
+    servo_us: tuple[int, int, int] = (0, 0, 0)  # pulse width of each servo pin (Timer 5); 0: no pulses
+    relay: str = "0000"  # relay pins 0..3
 
     @property
     def neutral(self) -> bool:
@@ -179,7 +181,14 @@ class Out:
             int(f["ldir"]),
             int(f["rpwm"]),
             int(f["rdir"]),
+            _servo_field(f.get("servo", "0,0,0")),
+            f.get("relay", "0000"),
         )
+
+
+def _servo_field(text: str) -> tuple[int, int, int]:
+    a, b, c = (int(v) for v in text.split(","))
+    return a, b, c
 
 
 def parse_fields(line: str) -> dict[str, str]:

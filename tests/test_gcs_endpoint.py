@@ -280,7 +280,7 @@ def test_with_every_stream_stopped_a_download_still_retries_its_count() -> None:
 
 def test_a_command_not_in_the_table_is_unsupported_counted_and_not_said() -> None:
     ep = build_endpoint()
-    out = command(ep, mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500)
+    out = command(ep, mavlink.MAV_CMD_DO_DIGICAM_CONTROL, 1, 0)
     assert _ack(out) == [mavlink.MAV_RESULT_UNSUPPORTED] and texts(out) == []
     assert ep.commands_unsupported == 1
 

@@ -3,9 +3,10 @@
 :class:`BaseLink` owns the protocol: it is fed received bytes and the time, and says which bytes to
 send. It sends BASE_MOTOR_COMMAND at a fixed rate (25 Hz by default, never below 20 Hz, well inside
 the base's 500 ms watchdog) with a sequence number, neutral and disarmed until told otherwise;
-repeats BASE_KILL / BASE_CLEAR_KILL until BASE_STATUS confirms them; sends BASE_LED on change and
-once a second; sends its own HEARTBEAT at 1 Hz. :meth:`BaseLink.send_now` sends the kill and the
-command at once, off the grid (a kill on receipt of the E-stop, the neutral command at shutdown).
+repeats BASE_KILL / BASE_CLEAR_KILL until BASE_STATUS confirms them; sends BASE_LED and BASE_OUTPUTS
+(the auxiliary servos and relays) on change and once a second; sends its own HEARTBEAT at 1 Hz.
+:meth:`BaseLink.send_now` sends the kill and the command at once, off the grid (a kill on receipt of
+the E-stop, the neutral command at shutdown).
 It decodes BASE_STATUS and HEARTBEAT from the base and reports link health (age of the last
 status, connected). No sockets, threads or sleeps here.
 
@@ -57,6 +58,10 @@ DEFAULT_SEND_RATE_HZ = 25.0
 DEFAULT_STATUS_TIMEOUT_S = 0.5
 HEARTBEAT_PERIOD_S = 1.0
 LED_REFRESH_PERIOD_S = 1.0
+OUTPUTS_REFRESH_PERIOD_S = 1.0
+SERVO_OUTPUT_COUNT = 3  # BASE_OUTPUTS.servo_pwm_us
+RELAY_OUTPUT_COUNT = 4  # BASE_OUTPUTS.relay_mask bits
+SERVO_PULSE_MIN_US, SERVO_PULSE_MAX_US = 500, 2500  # what the base accepts besides 0 (no pulses)
 
 
 class BasePortEvent(Enum):
@@ -229,6 +234,9 @@ class BaseLink:
         self._led_pattern: int | None = None
         self._led_dirty = False
         self._next_led_s: float | None = None
+        self._outputs: tuple[tuple[int, ...], int] | None = None  # None: never set, the base's boot state (all off)
+        self._outputs_dirty = False
+        self._next_outputs_s = 0.0
         self._status: BaseStatus | None = None
         self._heartbeat: BaseHeartbeat | None = None
         self._statuses = 0
@@ -275,6 +283,22 @@ class BaseLink:
         if pattern != self._led_pattern:
             self._led_dirty = True
         self._led_pattern = pattern
+
+    def set_outputs(self, servo_pwm_us: tuple[int, ...], relay_mask: int) -> None:
+        """The auxiliary servo pulse widths (0: no pulses) and relays (bit i: relay i on): sent on change, after
+        the motor command, and then once a second (nothing is sent while they were never set: all off)."""
+        if len(servo_pwm_us) != SERVO_OUTPUT_COUNT or any(
+                us != 0 and not SERVO_PULSE_MIN_US <= us <= SERVO_PULSE_MAX_US for us in servo_pwm_us):
+            raise ValueError(f"servo pulse widths {servo_pwm_us}: {SERVO_OUTPUT_COUNT} of 0 or "
+                             f"{SERVO_PULSE_MIN_US}..{SERVO_PULSE_MAX_US} us")
+        if not 0 <= relay_mask < 1 << RELAY_OUTPUT_COUNT:
+            raise ValueError(f"relay mask {relay_mask} outside 0..{(1 << RELAY_OUTPUT_COUNT) - 1}")
+        state = (tuple(servo_pwm_us), relay_mask)
+        if self._outputs is None and not relay_mask and not any(servo_pwm_us):
+            return
+        if state != self._outputs:
+            self._outputs_dirty = True
+        self._outputs = state
 
     # ---- input ----
     def receive_data(self, data: bytes, now_s: float) -> list[BaseStatus | BaseHeartbeat]:
@@ -344,6 +368,13 @@ class BaseLink:
             self._next_led_s = now_s + LED_REFRESH_PERIOD_S
             out += self._pack(
                 dialect.MAVLink_base_led_message(self.system_id, self.base_component_id, self._led_pattern)
+            )
+        if self._outputs is not None and (self._outputs_dirty or now_s >= self._next_outputs_s):
+            self._outputs_dirty = False
+            self._next_outputs_s = now_s + OUTPUTS_REFRESH_PERIOD_S
+            servos, relays = self._outputs
+            out += self._pack(
+                dialect.MAVLink_base_outputs_message(self.system_id, self.base_component_id, list(servos), relays)
             )
         return bytes(out)
 

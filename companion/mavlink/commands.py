@@ -202,6 +202,45 @@ def _reposition(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
     return CommandReply(host.vehicle.goto(cmd.x_deg, cmd.y_deg, now_s))
 
 
+def _whole_params(cmd: Command, *ranges: tuple[int, int]) -> tuple[list[int], CommandReply | None]:
+    """Params 1.. as whole numbers within their ranges, or the refusal of the first that is not."""
+    values = []
+    for index, (low, high) in enumerate(ranges, start=1):
+        value = whole_number(cmd.params[index - 1], low, high)
+        if value is None:
+            return [0] * len(ranges), _denied(cmd.command, index, cmd.params[index - 1], ParamExpected.WHOLE_NUMBER)
+        values.append(value)
+    return values, None
+
+
+def _set_servo(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
+    (channel, pwm_us), refused = _whole_params(cmd, (0, 255), (0, 0xFFFF))
+    return refused or CommandReply(host.vehicle.set_servo(channel, pwm_us, now_s))
+
+
+def _repeat_servo(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
+    (channel, pwm_us, count), refused = _whole_params(cmd, (0, 255), (0, 0xFFFF), (-1, 0xFFFF))
+    if refused is not None:
+        return refused
+    if not math.isfinite(cmd.params[3]):
+        return _denied(cmd.command, 4, cmd.params[3], ParamExpected.FINITE)
+    return CommandReply(host.vehicle.repeat_servo(channel, pwm_us, count, cmd.params[3], now_s))
+
+
+def _set_relay(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
+    (instance, state), refused = _whole_params(cmd, (0, 255), (0, 255))
+    return refused or CommandReply(host.vehicle.set_relay(instance, state, now_s))
+
+
+def _repeat_relay(host: CommandHost, cmd: Command, now_s: float) -> CommandReply:
+    (instance, count), refused = _whole_params(cmd, (0, 255), (-1, 0xFFFF))
+    if refused is not None:
+        return refused
+    if not math.isfinite(cmd.params[2]):
+        return _denied(cmd.command, 3, cmd.params[2], ParamExpected.FINITE)
+    return CommandReply(host.vehicle.repeat_relay(instance, count, cmd.params[2], now_s))
+
+
 COMMAND_HANDLERS: dict[int, Handler] = {
     mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _arm_disarm,
     mavlink.MAV_CMD_DO_FLIGHTTERMINATION: _flight_termination,
@@ -215,6 +254,10 @@ COMMAND_HANDLERS: dict[int, Handler] = {
     mavlink.MAV_CMD_DO_CHANGE_SPEED: _change_speed,
     mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: _set_mission_current,
     mavlink.MAV_CMD_DO_REPOSITION: _reposition,
+    mavlink.MAV_CMD_DO_SET_SERVO: _set_servo,
+    mavlink.MAV_CMD_DO_REPEAT_SERVO: _repeat_servo,
+    mavlink.MAV_CMD_DO_SET_RELAY: _set_relay,
+    mavlink.MAV_CMD_DO_REPEAT_RELAY: _repeat_relay,
 }
 
 

@@ -110,6 +110,7 @@ class VehicleSnapshot:
     battery_healthy: bool = False  # a voltage known, above BATT_LOW_VOLT, no battery failsafe (companion.battery)
     failsafe_active: bool = False  # a failsafe in effect (GCS lost, battery low or critical): MAV_STATE_CRITICAL
     battery_level: BatteryLevel = BatteryLevel.OK  # the battery failsafe reached (BATTERY_STATUS charge_state)
+    aux_servo_pwm_us: tuple[int, ...] = (0, 0, 0)  # SERVO5..SERVO7 (companion.outputs), 0: no pulses
 
     @classmethod
     def take(cls, vehicle: Vehicle, store: MissionStore, now_s: float, *, boot_s: float, last_fix: RawFix | None,
@@ -131,7 +132,7 @@ class VehicleSnapshot:
             mission_current_seq=store.current_seq, mission_item_count=store.item_count, last_fix=last_fix,
             motor_duty=motor_duty, base_voltage_v=base_voltage_v, base_currents_a=base_currents_a,
             battery_healthy=vehicle.battery.healthy, failsafe_active=bool(vehicle.active_failsafes),
-            battery_level=vehicle.battery.level)
+            battery_level=vehicle.battery.level, aux_servo_pwm_us=vehicle.outputs.outputs.servo_pwm_us)
 
 
 def boot_ms(snap: VehicleSnapshot) -> int:
@@ -257,8 +258,9 @@ def mission_current(snap: VehicleSnapshot) -> Any:
 
 def servo_output_raw(snap: VehicleSnapshot) -> Any:
     left, right = snap.motor_duty
-    # ArduPilot skid steering: SERVO1 = throttle left, SERVO3 = throttle right, 1500 us neutral.
-    pwm = [1500, 0, 1500, 0, 0, 0, 0, 0]
+    # ArduPilot skid steering: SERVO1 = throttle left, SERVO3 = throttle right, 1500 us neutral; SERVO5..7 the
+    # base's auxiliary servos as commanded (DO_SET_SERVO, DO_REPEAT_SERVO; 0 while they have no pulses).
+    pwm = [1500, 0, 1500, 0, *snap.aux_servo_pwm_us, 0]
     pwm[0] = int(round(1500 + 500 * left))
     pwm[2] = int(round(1500 + 500 * right))
     return mavlink.MAVLink_servo_output_raw_message(int(snap.now_s * 1e6) & 0xFFFFFFFF, 0, *pwm)

@@ -18,6 +18,7 @@ from companion.mavlink.base import BasePortEvent
 from companion.mavlink.signing import SetupOutcome, SetupResult, SigningCounts
 from companion.nav.fence import BreachKind, FenceBreach
 from companion.nav.fence_legs import LegCrossing
+from companion.outputs import OutputKind, OutputProblem, OutputRefusal
 from companion.refusals import (
     BadPosition,
     EstopEngaged,
@@ -36,6 +37,7 @@ from companion.refusals import (
     UnsupportedMode,
 )
 from companion.safety import BaseKillSource, KillRequest
+from companion.status_light import GoalState
 from companion.vehicle import (
     Armed,
     BaseKillCleared,
@@ -45,6 +47,7 @@ from companion.vehicle import (
     EstopPressed,
     FailsafeCleared,
     FailsafeTriggered,
+    GoalArrived,
     GotoReached,
     GpsDegraded,
     GpsRecovered,
@@ -182,10 +185,16 @@ def event_text(event: VehicleEvent) -> tuple[int, str] | None:
     if isinstance(event, PrearmFailed):
         return mavlink.MAV_SEVERITY_CRITICAL, prearm_text(event.problems, event.breach)
     if isinstance(event, RtlTarget):
+        if event.previous_goal:
+            return mavlink.MAV_SEVERITY_INFO, f"RTL back to the previous goal, {_goal_words(event.goal_seq)}"
         return mavlink.MAV_SEVERITY_INFO, f"RTL to rally point {event.rally_index}, nearer than home"
     if isinstance(event, RtlArrived):
+        if event.previous_goal:
+            return mavlink.MAV_SEVERITY_INFO, f"Back at the previous goal, {_goal_words(event.goal_seq)}"
         where = "Home reached" if event.rally_index is None else f"Reached rally point {event.rally_index}"
         return mavlink.MAV_SEVERITY_INFO, where
+    if isinstance(event, GoalArrived):
+        return mavlink.MAV_SEVERITY_INFO, _GOAL_WORDS[event.state].format(goal=_goal_words(event.seq))
     if isinstance(event, KillRequested | BaseKillLatched | BaseKillCleared):
         return kill_text(event)
     if isinstance(event, FailsafeTriggered):
@@ -197,6 +206,14 @@ def event_text(event: VehicleEvent) -> tuple[int, str] | None:
     if isinstance(event, GpsDegraded | GpsRecovered):
         return gps_text(event)
     return None
+
+
+_GOAL_WORDS = {GoalState.ARRIVED: "Goal reached, {goal}: light flashing green",
+               GoalState.WAITING: "Waiting at goal, {goal}: flashing green"}
+
+
+def _goal_words(seq: int | None) -> str:
+    return "go-to point" if seq is None else f"waypoint {seq}"
 
 
 _GUARD_WORDS = {Guard.POSITION: "{mode} needs a GPS position", Guard.MISSION: "{mode} needs a mission with at least "
@@ -237,6 +254,19 @@ def invalid_param_text(refusal: InvalidParam) -> str:
            f"{_EXPECTED_WORDS[refusal.expected]}"
 
 
+def output_refusal_text(refusal: OutputRefusal) -> str:
+    """'Servo 5: 2500 us outside SERVO5_MIN-MAX 1100-1900', 'Relay 7 does not exist: use 0-3'."""
+    what = "Servo" if refusal.kind is OutputKind.SERVO else "Relay"
+    low, high = f"{refusal.low:g}", f"{refusal.high:g}"
+    if refusal.problem is OutputProblem.NO_SUCH_OUTPUT:
+        return f"{what} {refusal.number} does not exist: use {low}-{high}"
+    if refusal.problem is OutputProblem.PWM_OUT_OF_RANGE:
+        return f"Servo {refusal.number}: {refusal.value:g} us outside SERVO{refusal.number}_MIN-MAX {low}-{high}"
+    if refusal.problem is OutputProblem.BAD_COUNT:
+        return f"{what} {refusal.number} repeat count {refusal.value:g}: use -1 or 0-{high}"
+    return f"{what} {refusal.number} repeat cycle {refusal.value:g} s: use {low}-{high} s"
+
+
 def refusal_text(refusal: Refusal | None) -> str | None:
     """The WARNING a refused request is answered with, or None: no reason, or one already said (PreArm)."""
     if refusal is None or isinstance(refusal, PrearmRefused):
@@ -263,6 +293,8 @@ def refusal_text(refusal: Refusal | None) -> str | None:
         return leg_text(refusal.leg)
     if isinstance(refusal, InvalidParam):
         return invalid_param_text(refusal)
+    if isinstance(refusal, OutputRefusal):
+        return output_refusal_text(refusal)
     return "Flight termination is cleared by arming, not by param1=0"  # TerminationNotCleared
 
 

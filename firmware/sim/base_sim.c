@@ -16,12 +16,15 @@
  *
  * Output (stdout, one event per line; other lines, e.g. simavr's own chatter, must be ignored):
  *   pty PATH                        once, when the pty is ready (before simulation starts)
- *   out t_us=T left=L right=R en=E led=RGB lpwm=P ldir=D rpwm=P rdir=D
- *                                   at start and whenever a motor or light output changes.
+ *   out t_us=T left=L right=R en=E led=RGB lpwm=P ldir=D rpwm=P rdir=D servo=S1,S2,S3 relay=RRRR
+ *                                   at start and whenever a motor, light, servo or relay output changes.
  *                                   L, R: signed per mille of full PWM (sign from the DIR pins);
  *                                   lpwm/rpwm: duty per mille read from Timer 4 (TCCR4A COM bits,
  *                                   OCR4A/B, ICR4) or the pin level when the compare output is
- *                                   off; E: motor enable pin; RGB: three 0/1 digits
+ *                                   off; E: motor enable pin; RGB: three 0/1 digits; S1..S3: servo
+ *                                   pulse widths in us from Timer 5 (TCCR5A COM bits, OCR5A/B/C and
+ *                                   the prescaler), 0 when its compare output is off; RRRR: the
+ *                                   relay pins 0..3 as 0/1 digits
  *   rx t_us=T n=N                   N bytes (from the pty or `rx` commands) handed to UART0's
  *                                   input FIFO starting at time T
  *   tx t_us=T data=HEX              bytes the firmware sent on UART0, the first at time T
@@ -102,6 +105,14 @@
 #define REG_OCR4BL 0xAA
 #define COM4A1_BIT 7
 #define COM4B1_BIT 5
+#define REG_TCCR5A 0x120
+#define REG_TCCR5B 0x121
+#define REG_OCR5AL 0x128
+#define REG_OCR5BL 0x12A
+#define REG_OCR5CL 0x12C
+#define COM5A1_BIT 7
+#define COM5B1_BIT 5
+#define COM5C1_BIT 3
 
 static const uint16_t port_reg[] = {
     /* 'A'..'H' -> PORTx data address */
@@ -110,6 +121,8 @@ static const uint16_t port_reg[] = {
 
 typedef struct {
     int left, right, en, led_r, led_g, led_b, lpwm, ldir, rpwm, rdir;
+    int servo_us[3]; /* pulse width from Timer 5; 0 while the compare output is off */
+    int relay[4];
 } outputs_t;
 
 typedef struct {
@@ -192,9 +205,22 @@ static int duty_permille(int com_connected, uint16_t ocr, int pin_high)
     return (int)(o * 1000 / top);
 }
 
+/* A servo's pulse width in us from Timer 5: OCR5x counts at the prescaled clock (0 when the compare output is off
+ * or the timer is stopped). */
+static int servo_pulse_us(int com_bit, uint16_t ocr_lo_addr)
+{
+    static const int prescale[8] = {0, 1, 8, 64, 256, 1024, 0, 0};
+    int div = prescale[avr->data[REG_TCCR5B] & 7];
+    if (!((avr->data[REG_TCCR5A] >> com_bit) & 1) || div == 0) {
+        return 0;
+    }
+    return (int)(((uint32_t)reg16(ocr_lo_addr) * (uint32_t)div + 8) / 16); /* 16 MHz: 16 cycles per us */
+}
+
 static outputs_t read_outputs(void)
 {
     outputs_t o;
+    memset(&o, 0, sizeof o); /* compared with memcmp: no padding garbage */
     uint8_t tccr4a = avr->data[REG_TCCR4A];
     o.lpwm = duty_permille((tccr4a >> COM4A1_BIT) & 1, reg16(REG_OCR4AL),
                            pin_level(PIN_LEFT_PWM_PORT, PIN_LEFT_PWM_BIT));
@@ -208,6 +234,12 @@ static outputs_t read_outputs(void)
     o.led_r = pin_level(PIN_LED_RED_PORT, PIN_LED_RED_BIT);
     o.led_g = pin_level(PIN_LED_GREEN_PORT, PIN_LED_GREEN_BIT);
     o.led_b = pin_level(PIN_LED_BLUE_PORT, PIN_LED_BLUE_BIT);
+    o.servo_us[0] = servo_pulse_us(COM5A1_BIT, REG_OCR5AL);
+    o.servo_us[1] = servo_pulse_us(COM5B1_BIT, REG_OCR5BL);
+    o.servo_us[2] = servo_pulse_us(COM5C1_BIT, REG_OCR5CL);
+    for (int i = 0; i < 4; ++i) {
+        o.relay[i] = pin_level(PIN_RELAY_PORT, PIN_RELAY0_BIT + i);
+    }
     return o;
 }
 
@@ -219,8 +251,10 @@ static void report_outputs(void)
     }
     last_out = o;
     have_last_out = 1;
-    printf("out t_us=%" PRIu64 " left=%d right=%d en=%d led=%d%d%d lpwm=%d ldir=%d rpwm=%d rdir=%d\n",
-           sim_us(), o.left, o.right, o.en, o.led_r, o.led_g, o.led_b, o.lpwm, o.ldir, o.rpwm, o.rdir);
+    printf("out t_us=%" PRIu64 " left=%d right=%d en=%d led=%d%d%d lpwm=%d ldir=%d rpwm=%d rdir=%d"
+           " servo=%d,%d,%d relay=%d%d%d%d\n",
+           sim_us(), o.left, o.right, o.en, o.led_r, o.led_g, o.led_b, o.lpwm, o.ldir, o.rpwm, o.rdir,
+           o.servo_us[0], o.servo_us[1], o.servo_us[2], o.relay[0], o.relay[1], o.relay[2], o.relay[3]);
 }
 
 static void set_estop(int active)

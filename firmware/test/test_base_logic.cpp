@@ -257,3 +257,99 @@ TEST(clamp)
     CHECK_EQ(clamp_permille(-5000, 1000), -1000);
     CHECK_EQ(clamp_permille(-3, 1000), -3);
 }
+
+/* ---- auxiliary servo and relay outputs (BASE_OUTPUTS) ---- */
+
+static const uint16_t SERVOS_OFF[SERVO_COUNT] = {0, 0, 0};
+
+TEST(outputs_follow_a_valid_request_and_ignore_disarm)
+{
+    BaseLogic logic;
+    logic.reset(0);
+    logic.motor_command(0, 0, 0, 1, 0); /* the companion's neutral, disarmed stream feeds the watchdog */
+    const uint16_t servos[SERVO_COUNT] = {1100, 0, 1900};
+    CHECK_EQ(logic.set_outputs(servos, 0x5), OUTPUTS_APPLIED);
+    CHECK_EQ(logic.servo_pwm_us(0), 1100);
+    CHECK_EQ(logic.servo_pwm_us(1), 0);
+    CHECK_EQ(logic.servo_pwm_us(2), 1900);
+    CHECK_EQ(logic.servo_pwm_us(3), 0); /* no such servo */
+    CHECK_EQ(logic.relay_mask(), 0x5);
+    logic.motor_command(10, 300, 300, 2, 1);
+    logic.motor_command(20, 0, 0, 3, 0); /* arming and disarming leave them alone */
+    run(logic, 20, 100);
+    CHECK_EQ(logic.servo_pwm_us(0), 1100);
+    CHECK_EQ(logic.relay_mask(), 0x5);
+    CHECK_EQ(logic.rejected_cmds(), 0);
+}
+
+TEST(outputs_out_of_range_are_refused_whole)
+{
+    BaseLogic logic;
+    logic.reset(0);
+    logic.motor_command(0, 0, 0, 1, 0);
+    const uint16_t good[SERVO_COUNT] = {1500, 1500, 1500};
+    CHECK_EQ(logic.set_outputs(good, 0x1), OUTPUTS_APPLIED);
+    const uint16_t low[SERVO_COUNT] = {1500, 499, 1500};
+    CHECK_EQ(logic.set_outputs(low, 0x0), OUTPUTS_OUT_OF_RANGE);
+    const uint16_t high[SERVO_COUNT] = {2501, 1500, 1500};
+    CHECK_EQ(logic.set_outputs(high, 0x0), OUTPUTS_OUT_OF_RANGE);
+    CHECK_EQ(logic.set_outputs(good, 0x10), OUTPUTS_OUT_OF_RANGE); /* relay 4 does not exist */
+    CHECK_EQ(logic.servo_pwm_us(1), 1500);                          /* the previous state stands */
+    CHECK_EQ(logic.relay_mask(), 0x1);
+    CHECK_EQ(logic.rejected_cmds(), 3);
+    const uint16_t edges[SERVO_COUNT] = {SERVO_PWM_MIN_US, SERVO_PWM_MAX_US, 0};
+    CHECK_EQ(logic.set_outputs(edges, 0xF), OUTPUTS_APPLIED);
+}
+
+TEST(kill_turns_outputs_off_and_holds_them_off_until_cleared)
+{
+    BaseLogic logic;
+    logic.reset(0);
+    logic.motor_command(0, 0, 0, 1, 0);
+    const uint16_t on[SERVO_COUNT] = {1200, 1300, 1400};
+    CHECK_EQ(logic.set_outputs(on, 0xF), OUTPUTS_APPLIED);
+    logic.kill(5, KILL_COMMAND);
+    CHECK_EQ(logic.servo_pwm_us(0), 0);
+    CHECK_EQ(logic.servo_pwm_us(2), 0);
+    CHECK_EQ(logic.relay_mask(), 0);
+    CHECK_EQ(logic.set_outputs(on, 0x1), OUTPUTS_HELD_OFF);
+    CHECK_EQ(logic.set_outputs(SERVOS_OFF, 0), OUTPUTS_APPLIED); /* all off is always accepted */
+    CHECK_EQ(logic.relay_mask(), 0);
+    CHECK(logic.clear_kill(10));
+    CHECK_EQ(logic.servo_pwm_us(0), 0); /* a clear does not bring them back */
+    logic.motor_command(20, 0, 0, 2, 0);
+    CHECK_EQ(logic.set_outputs(on, 0x2), OUTPUTS_APPLIED);
+    CHECK_EQ(logic.relay_mask(), 0x2);
+}
+
+TEST(estop_input_turns_outputs_off)
+{
+    BaseLogic logic;
+    logic.reset(0);
+    logic.motor_command(0, 0, 0, 1, 0);
+    const uint16_t on[SERVO_COUNT] = {1500, 0, 0};
+    CHECK_EQ(logic.set_outputs(on, 0x8), OUTPUTS_APPLIED);
+    logic.set_estop_input(3, true);
+    CHECK_EQ(logic.servo_pwm_us(0), 0);
+    CHECK_EQ(logic.relay_mask(), 0);
+}
+
+TEST(watchdog_trip_turns_outputs_off_and_refuses_until_commands_resume)
+{
+    BaseLogic logic;
+    logic.reset(0);
+    const uint16_t on[SERVO_COUNT] = {1500, 1500, 0};
+    CHECK_EQ(logic.set_outputs(on, 0x1), OUTPUTS_HELD_OFF); /* boot: no command yet */
+    logic.motor_command(0, 0, 0, 1, 0);
+    CHECK_EQ(logic.set_outputs(on, 0x1), OUTPUTS_APPLIED);
+    run(logic, 0, WATCHDOG_TIMEOUT_MS - 1);
+    CHECK_EQ(logic.servo_pwm_us(0), 1500);
+    run(logic, WATCHDOG_TIMEOUT_MS, WATCHDOG_TIMEOUT_MS);
+    CHECK(logic.watchdog_tripped());
+    CHECK_EQ(logic.servo_pwm_us(0), 0);
+    CHECK_EQ(logic.servo_pwm_us(1), 0);
+    CHECK_EQ(logic.relay_mask(), 0);
+    CHECK_EQ(logic.set_outputs(on, 0x1), OUTPUTS_HELD_OFF);
+    logic.motor_command(600, 0, 0, 9, 0);
+    CHECK_EQ(logic.set_outputs(on, 0x1), OUTPUTS_APPLIED);
+}

@@ -208,3 +208,34 @@ TEST(transmit_schedule_resynchronises_after_stall)
     }
     CHECK_EQ(frames, 2);
 }
+
+static Frame outputs_frame(uint8_t target_comp, uint16_t s1, uint16_t s2, uint16_t s3, uint8_t relays)
+{
+    mavlink_message_t msg;
+    const uint16_t servos[3] = {s1, s2, s3};
+    mavlink_msg_base_outputs_pack_chan(SYSTEM_ID, COMPANION_COMPONENT, MAVLINK_COMM_0, &msg, SYSTEM_ID, target_comp,
+                                       servos, relays);
+    Frame f;
+    f.len = mavlink_msg_to_send_buffer(f.bytes, &msg);
+    return f;
+}
+
+TEST(outputs_frame_sets_servos_and_relays)
+{
+    BaseLogic logic;
+    BaseProto proto(logic);
+    logic.reset(0);
+    feed(proto, motor_frame(SYSTEM_ID, SYSTEM_ID, COMPONENT_ID, 0, 0, 1, 0), 0);
+    feed(proto, outputs_frame(COMPONENT_ID, 1000, 2000, 0, 0x9), 1);
+    CHECK_EQ(logic.servo_pwm_us(0), 1000);
+    CHECK_EQ(logic.servo_pwm_us(1), 2000);
+    CHECK_EQ(logic.servo_pwm_us(2), 0);
+    CHECK_EQ(logic.relay_mask(), 0x9);
+    feed(proto, outputs_frame(99, 1500, 1500, 1500, 0x0), 2); /* another component's: refused */
+    CHECK_EQ(logic.servo_pwm_us(0), 1000);
+    CHECK_EQ(logic.rejected_cmds(), 1);
+    feed(proto, outputs_frame(0, 1500, 1500, 1500, 0x0), 3); /* component 0: any */
+    CHECK_EQ(logic.servo_pwm_us(2), 1500);
+    CHECK_EQ(logic.relay_mask(), 0);
+    CHECK_EQ(proto.rx_errors(), 0);
+}
