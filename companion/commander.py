@@ -65,6 +65,7 @@ class ModeReason(enum.Enum):
     BASE_LINK_LOST = "base_link_lost"
     GCS_LOST = "gcs_lost"
     FENCE_BREACH = "fence_breach"
+    HEADING_LOST = "heading_lost"  # no heading (compass or IMU) while driving
     BATTERY_FAILSAFE = "battery_failsafe"  # BATT_FS_LOW_ACT or BATT_FS_CRT_ACT (ArduPilot's BATTERY_FAILSAFE)
 
 
@@ -87,6 +88,7 @@ class ModeTrigger(enum.Enum):
     GPS_RESUME_RTL = "gps_resume_rtl"
     GPS_RESUME_GUIDED = "gps_resume_guided"
     BASE_LINK_LOST = "base_link_lost"
+    HEADING_LOST = "heading_lost"
     GCS_LOST_HOLD = "gcs_lost_hold"
     GCS_LOST_RTL = "gcs_lost_rtl"
     FENCE_BREACH_HOLD = "fence_breach_hold"
@@ -112,6 +114,7 @@ TRIGGER_REASONS: Mapping[ModeTrigger, ModeReason] = {
     ModeTrigger.GPS_RESUME_RTL: ModeReason.GPS_RECOVERED,
     ModeTrigger.GPS_RESUME_GUIDED: ModeReason.GPS_RECOVERED,
     ModeTrigger.BASE_LINK_LOST: ModeReason.BASE_LINK_LOST,
+    ModeTrigger.HEADING_LOST: ModeReason.HEADING_LOST,
     ModeTrigger.GCS_LOST_HOLD: ModeReason.GCS_LOST,
     ModeTrigger.GCS_LOST_RTL: ModeReason.GCS_LOST,
     ModeTrigger.FENCE_BREACH_HOLD: ModeReason.FENCE_BREACH,
@@ -154,6 +157,7 @@ def _rows() -> dict[FlightMode, dict[ModeTrigger, FlightMode]]:
     for mode in DRIVING_MODES:  # MANUAL is left to the driver, HOLD already stands still
         table[mode][ModeTrigger.GPS_LOST] = _H
         table[mode][ModeTrigger.BASE_LINK_LOST] = _H
+        table[mode][ModeTrigger.HEADING_LOST] = _H  # no heading: no leg can be followed, RTL neither
     # Only from HOLD: the vehicle fires these only while the GPS failsafe's HOLD is still in effect.
     table[_H][ModeTrigger.GPS_RESUME_AUTO] = _A
     table[_H][ModeTrigger.GPS_RESUME_RTL] = _R
@@ -249,6 +253,7 @@ class FailsafeKind(enum.Enum):
 
     GPS_LOST = "gps_lost"  # lost or degraded past FS_DR_TIMEOUT, or the estimate too uncertain (gps_health)
     BASE_LINK_LOST = "base_link_lost"  # BASE_STATUS stopped arriving
+    HEADING_LOST = "heading_lost"  # no compass or IMU heading for HEADING_TIMEOUT_S, or the IMU failed
     GCS_LOST = "gcs_lost"  # no ground-station HEARTBEAT for FS_GCS_TIMEOUT (FS_GCS_ENABLE)
     FENCE_BREACH = "fence_breach"  # outside the fence (FENCE_ENABLE)
     BATTERY_LOW = "battery_low"  # below BATT_LOW_VOLT for BATT_LOW_TIMER (BATT_FS_LOW_ACT)
@@ -266,6 +271,7 @@ class FailsafeAction(enum.IntEnum):
 FAILSAFE_RESPONSES: Mapping[tuple[FailsafeKind, FailsafeAction], ModeTrigger] = {
     (FailsafeKind.GPS_LOST, FailsafeAction.HOLD): ModeTrigger.GPS_LOST,
     (FailsafeKind.BASE_LINK_LOST, FailsafeAction.HOLD): ModeTrigger.BASE_LINK_LOST,
+    (FailsafeKind.HEADING_LOST, FailsafeAction.HOLD): ModeTrigger.HEADING_LOST,
     (FailsafeKind.GCS_LOST, FailsafeAction.HOLD): ModeTrigger.GCS_LOST_HOLD,
     (FailsafeKind.GCS_LOST, FailsafeAction.RTL): ModeTrigger.GCS_LOST_RTL,
     (FailsafeKind.FENCE_BREACH, FailsafeAction.HOLD): ModeTrigger.FENCE_BREACH_HOLD,

@@ -31,6 +31,8 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.clock import Clock, MonotonicClock, ScaledClock, SharedClock
+from companion.io.imu import ImuPort
+from companion.io.mpu9255 import I2CBus, MagCalibration, parse_imu_url
 from companion.io.sensors import HeadingReader
 from companion.io.simclock import SharedSimClock
 from companion.io.storage import StateDir, WriteFailed
@@ -100,6 +102,7 @@ class RuntimeConfig:
     gcs_urls: list[str] = field(default_factory=lambda: [DEFAULT_GCS_URL])
     gps_url: str = "/dev/serial0:9600"  # the Pi's UART, where a NEO-6M module is usually wired
     compass_url: str | None = None
+    imu_url: str | None = None  # the MPU-9255 as the heading source: "i2c:/dev/i2c-1:0x68" (companion.io.imu)
     base_url: str = "/dev/ttyACM0:115200"  # the Arduino Mega's USB port (docs/hardware.md)
     state_dir: Path = field(default_factory=default_state_dir)
     param_defaults: dict[str, float] = field(default_factory=dict)
@@ -116,7 +119,7 @@ class RuntimeConfig:
             doc = tomllib.loads(path.read_text(encoding="utf-8"))
         except tomllib.TOMLDecodeError as exc:
             raise ValueError(f"{path}: not valid TOML: {exc}") from exc
-        known = {"gcs", "gps", "compass", "base", "state_dir", "params", "gcs_link_baud", "tlog", "signing_key",
+        known = {"gcs", "gps", "compass", "imu", "base", "state_dir", "params", "gcs_link_baud", "tlog", "signing_key",
                  "secure_gcs"}
         unknown = set(doc) - known
         if unknown:
@@ -140,6 +143,16 @@ class RuntimeConfig:
                 parse_url(url)
             except ValueError as exc:
                 raise ValueError(f"{path}: {exc}") from exc
+        if "imu" in doc:
+            if not isinstance(doc["imu"], str):
+                raise ValueError(f"{path}: imu must be a string such as \"i2c:/dev/i2c-1:0x68\"")
+            try:
+                parse_imu_url(doc["imu"])
+            except ValueError as exc:
+                raise ValueError(f"{path}: {exc}") from exc
+            if cfg.compass_url:
+                raise ValueError(f"{path}: set compass (an NMEA compass) or imu (an MPU-9255), not both")
+            cfg.imu_url = doc["imu"]
         if "state_dir" in doc:
             cfg.state_dir = Path(os.path.expanduser(str(doc["state_dir"])))
         if "params" in doc:
@@ -173,6 +186,7 @@ class RuntimeLinks:
     gps: Transport
     base: Transport
     compass: Transport | None = None
+    imu: I2CBus | None = None  # the simulated chip's bus (sitl.mpu9255_sim); None: smbus2 on the config's device
 
 
 @dataclass
@@ -246,6 +260,12 @@ class Runtime:
             self.transports.append(self.compass_transport)
         self.gnss = GnssReader()  # NMEA, UBX, or both interleaved
         self.heading = HeadingReader(declination_deg=compass_declination_deg(self.params))
+        self.imu: ImuPort | None = None
+        if config.imu_url is not None:  # the start-up's waits are skipped under a simulator's clock
+            self.imu = ImuPort(config.imu_url, compass_declination_deg(self.params),
+                               MagCalibration.from_params(self.params), bus=links.imu,
+                               sleep=None if math.isfinite(self.clock.speedup) else (lambda _s: None))
+            self.vehicle.on_imu_status(False, self.imu.fault)
         self.base_link = BaseLink()  # system BASE_SYSTEM_ID whatever SYSID_THISMAV: the firmware accepts no other
         # A base port that is not there (unplugged, not yet enumerated) is retried by its transport;
         # the companion runs meanwhile and says so, and again when the port fails or comes back.
@@ -325,6 +345,8 @@ class Runtime:
             t.reopen_if_needed(now)
         if self.base_transport.connected != self._base_port_open:
             self._on_base_port(self.base_transport.connected)
+        if self.imu is not None:
+            self._poll_imu(now)
         if now >= self._next_control_s:
             timing.cycle_begins(now, self._next_control_s)
             self._control_cycle(now)
@@ -407,6 +429,19 @@ class Runtime:
                         continue
                     self._send_all(self._handle(msg, id(t), now))
                     self._carry_out(self.vehicle.take_base_action(), now)  # a kill goes out on receipt
+
+    def _poll_imu(self, now: float) -> None:
+        """The IMU's new samples through the AHRS: its heading and yaw rate to the vehicle, and its state."""
+        assert self.imu is not None
+        if self.params.version != self._compass_params_version:  # COMPASS_DEC, _OFS, _DIA, _ODI at once
+            self._compass_params_version = self.params.version
+            self.heading.declination_deg = compass_declination_deg(self.params)
+            self.imu.set_calibration(self.heading.declination_deg, MagCalibration.from_params(self.params))
+        out = self.imu.poll(now)
+        self.vehicle.on_imu_status(self.imu.ready, self.imu.fault)
+        if out is not None and self.imu.ready:
+            self.vehicle.on_yaw_rate(out.yaw_rate_dps, now)
+            self.vehicle.on_compass(out.heading_deg, now)
 
     def _report_unsaved(self) -> None:
         """Home and parameter saves the disk refused after they took effect: said once each."""

@@ -48,6 +48,7 @@ from companion.commander import (
     request_trigger,
 )
 from companion.gps_health import GpsChange, GpsHealth, GpsState, hdop_good_limit
+from companion.io.mpu9255 import ImuFault
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.mission.runner import CurrentChanged, Cursor, ItemReached, MemoryCursor, MissionRunner
 from companion.nav.estimator import EstimatorConfig, Pose, PoseEstimator
@@ -79,6 +80,7 @@ __all__ = ["ACCEPTED", "DENIED", "DRIVING_MODES", "FAILED", "TEMPORARILY_REJECTE
            "ModeReason", "Result", "Vehicle"]  # the MAV_RESULT codes and modes are the commander's, re-exported
 
 GPS_TIMEOUT_S = 2.0  # GPS healthy (pre-arm, SYS_STATUS): the latest fix valid and this fresh
+HEADING_TIMEOUT_S = 2.0  # no heading (compass or IMU) for this long while driving: the heading failsafe holds
 BASE_TIMEOUT_S = 1.0
 MANUAL_TIMEOUT_S = 0.5  # teleoperation goes neutral when MANUAL_CONTROL stops arriving
 GCS_FS_CONTINUE_IN_AUTO = 2  # FS_GCS_ENABLE: the GCS failsafe is only reported while AUTO drives
@@ -92,6 +94,8 @@ class PrearmProblem(enum.Enum):
     GPS_HDOP_HIGH = "gps_hdop_high"  # the last fix's HDOP over GPS_HDOP_GOOD
     POSITION_NOT_SETTLED = "position_not_settled"
     NO_COMPASS = "no_compass"
+    IMU_FAILED = "imu_failed"  # the configured IMU is missing, another part, or silent (PrearmFailed.imu_fault)
+    IMU_STARTING = "imu_starting"  # measuring the gyro's offset at rest / the AHRS converging
     BASE_LINK_DOWN = "base_link_down"
     ESTOP_ENGAGED = "estop_engaged"  # the base's hardware e-stop input
     NO_MISSION = "no_mission"  # AUTO with no mission that has a waypoint
@@ -118,6 +122,7 @@ class PrearmFailed:
 
     problems: tuple[PrearmProblem, ...]
     breach: FenceBreach | None = None
+    imu_fault: ImuFault | None = None  # for IMU_FAILED: what is wrong
 
 
 @dataclass(frozen=True, slots=True)
@@ -341,6 +346,11 @@ class Vehicle:
         self.fence_breach: FenceBreach | None = None  # what is wrong while the rover is outside the fence
         self._last_nav: FollowerOutput | None = None
         self._heading_deg: float | None = None
+        self._heading_s: float | None = None  # when the last heading arrived
+        self._heading_failsafe = False
+        self.imu_configured = False  # an IMU is the heading source (the runtime says so, and how it is)
+        self.imu_ready = False
+        self.imu_fault: ImuFault | None = None
 
     # ----- the mission runner's state ------------------------------------------------------
     @property
@@ -404,11 +414,24 @@ class Vehicle:
             self.follower.on_fix(lat_deg, lon_deg, valid, now_s)
 
     def on_compass(self, heading_deg: float, now_s: float) -> None:
+        """A true heading: the NMEA compass's, or the IMU's AHRS."""
         self._heading_deg = heading_deg
+        self._heading_s = now_s
         if self.estimator is not None:
             self.estimator.on_compass(heading_deg, now_s)
         if self.follower is not None:
             self.follower.on_heading(heading_deg, now_s)
+
+    def on_yaw_rate(self, yaw_rate_dps: float, now_s: float) -> None:
+        """The IMU's gyro turn rate (clockwise positive), for the estimator."""
+        if self.estimator is not None:
+            self.estimator.on_yaw_rate(yaw_rate_dps, now_s)
+
+    def on_imu_status(self, ready: bool, fault: ImuFault | None) -> None:
+        """The configured IMU's state: ``fault`` while it is missing or failed; not ``ready`` while starting."""
+        self.imu_configured = True
+        self.imu_ready = ready and fault is None
+        self.imu_fault = fault
 
     @property
     def follower_kind(self) -> FollowerKind:
@@ -541,7 +564,11 @@ class Vehicle:
             problems.append(PrearmProblem.GPS_HDOP_HIGH)
         elif not self._position_settled(now_s):
             problems.append(PrearmProblem.POSITION_NOT_SETTLED)
-        if self._heading_deg is None:
+        if self.imu_configured and self.imu_fault is not None:
+            problems.append(PrearmProblem.IMU_FAILED)
+        elif self.imu_configured and not self.imu_ready:
+            problems.append(PrearmProblem.IMU_STARTING)
+        elif self._heading_deg is None:
             problems.append(PrearmProblem.NO_COMPASS)
         if not self.base.connected:
             problems.append(PrearmProblem.BASE_LINK_DOWN)
@@ -569,7 +596,7 @@ class Vehicle:
         if failed is ArmGuard.ESTOP_RELEASED:
             return Result(DENIED, EstopEngaged())
         if failed is ArmGuard.PREARM_CHECKS:
-            self._events.append(PrearmFailed(tuple(problems), self.fence_breach))
+            self._events.append(PrearmFailed(tuple(problems), self.fence_breach, self.imu_fault))
             return Result(DENIED, PrearmRefused())
         if failed is ArmGuard.MISSION_CLEAR_OF_FENCE:
             return Result(DENIED, MissionCrossesFence(crossing))
@@ -954,6 +981,7 @@ class Vehicle:
 
     def _check_failsafes(self, now_s: float) -> None:
         self._check_gps(now_s)
+        self._check_heading(now_s)
         gcs_enable = int(self.params.get("FS_GCS_ENABLE", 0.0))
         timeout = self.params.get("FS_GCS_TIMEOUT", 5.0)
         if (gcs_enable and self.armed and not self._gcs_failsafe and self._last_gcs_s is not None
@@ -965,6 +993,20 @@ class Vehicle:
             self._failsafe(FailsafeKind.GCS_LOST, action)
         self._check_battery(now_s)
         self._check_fence(now_s)
+
+    def _check_heading(self, now_s: float) -> None:
+        """The heading failsafe: no compass or IMU heading for HEADING_TIMEOUT_S, or the IMU failed, while
+        driving: hold (no leg can be followed without a heading, RTL neither). Cleared when it is back."""
+        lost = (self._heading_s is None or now_s - self._heading_s > HEADING_TIMEOUT_S
+                or (self.imu_configured and self.imu_fault is not None))
+        if not lost:
+            if self._heading_failsafe:
+                self._heading_failsafe = False
+                self._events.append(FailsafeCleared(FailsafeKind.HEADING_LOST))
+            return
+        if self.armed and self.mode in DRIVING_MODES:  # also when a driving mode is selected again meanwhile
+            self._heading_failsafe = True
+            self._failsafe(FailsafeKind.HEADING_LOST, FailsafeAction.HOLD)
 
     def _check_battery(self, now_s: float) -> None:
         """ArduPilot's battery failsafe (companion.battery): BATT_FS_LOW_ACT, then BATT_FS_CRT_ACT."""
@@ -987,6 +1029,8 @@ class Vehicle:
         active = set()
         if self._gcs_failsafe:
             active.add(FailsafeKind.GCS_LOST)
+        if self._heading_failsafe:
+            active.add(FailsafeKind.HEADING_LOST)
         if self.armed and self.gps_health.state is GpsState.LOST:
             active.add(FailsafeKind.GPS_LOST)
         if self.battery.level > self._battery_level_at_arm:

@@ -46,6 +46,7 @@ from sitl.compass import Compass
 from sitl.gps import GPS_MODELS, gps_error_stats
 from sitl.lockstep_gcs import LockstepGcs, Phase
 from sitl.memline import MemoryLine
+from sitl.mpu9255_sim import SimMpu9255
 from sitl.physics import RoverParams
 from sitl.world import World
 
@@ -55,6 +56,8 @@ FOLLOWER_KINDS = {"companion": FollowerKind.COMPANION, "paper": FollowerKind.PAP
                   "pure-pursuit": FollowerKind.PURE_PURSUIT, "l1": FollowerKind.L1, "oracle": FollowerKind.COMPANION}
 BASES = BASE_CHOICES
 GPS_MODEL_NAMES = ("neo6m", "neo6m-sbas", "rtk", "perfect")
+HEADINGS = ("nmea-compass", "mpu9255")  # the heading source: an NMEA compass, or the MPU-9255 on I2C (its AHRS)
+IMU_URL = "i2c:/dev/i2c-1:0x68"  # the config's imu; the bus is the simulated chip's
 STEP_S = 0.05
 SAMPLE_EVERY = 4  # score and record at 5 Hz
 REST_WAIT_S = 10.0  # after the end, how long to wait for the rover to stand still
@@ -190,6 +193,7 @@ def run_sim(
     base_kill_at_s: float | None = None,
     base_outage_s: tuple[float, float] | None = None,
     gps_dropouts_s: tuple[tuple[float, float], ...] = (),
+    heading: str = "nmea-compass",
     param_sets: Mapping[str, float] | None = None,
 ) -> SimResult:
     """Run one mission on the rover's program until it ends (or a time limit) and score it.
@@ -206,11 +210,17 @@ def run_sim(
         the base is lost (a pulled cable).
     :param gps_dropouts_s: (start, end) sim times at which the receiver loses its fix, besides its
         model's random dropouts (``GpsModelSpec.scheduled_dropouts_s``).
+    :param heading: ``nmea-compass`` ($HCHDT at 20 Hz, ``sitl.compass``) or ``mpu9255`` (the register-level
+        chip, ``sitl.mpu9255_sim``, read by the companion's driver and AHRS; its per-seed hard and soft iron
+        are removed by COMPASS_OFS/DIA/ODI set to the known calibration, and COMPASS_DEC to the site's
+        declination, as a user who calibrated would have them; ``param_values`` may override them).
     :param param_sets: parameters the ground station sets by PARAM_SET before the upload (as a user does
         in QGC; ``param_values`` are the vehicle's stored values at start).
     """
     if base not in BASES:
         raise ValueError(f"unknown base {base!r}: choose one of {', '.join(BASES)}")
+    if heading not in HEADINGS:
+        raise ValueError(f"unknown heading source {heading!r}: choose one of {', '.join(HEADINGS)}")
     values = sim_param_values(follower, gps_model, param_values)
     if follower == "oracle":
         gps_model = "perfect"
@@ -224,9 +234,13 @@ def run_sim(
     rng = random.Random(f"start-{seed}")
     start_heading = (plan_legs[0].geometry.bearing_deg + rng.uniform(-25.0, 25.0)) % 360.0
     compass = Compass(seed, noise_deg=0.0, bias_deg=0.0) if follower == "oracle" else Compass(seed)
+    imu = SimMpu9255(seed, perfect=follower == "oracle", start_heading_deg=start_heading) \
+        if heading == "mpu9255" else None
+    if imu is not None:  # the stand-in for a user's calibration (issue 9, item 2, not built yet)
+        values = {**imu.calibration_params(), "COMPASS_DEC": math.radians(imu.field.declination_deg), **values}
     gps_spec = dataclasses.replace(GPS_MODELS[gps_model], scheduled_dropouts_s=tuple(gps_dropouts_s))
     world = World(home.lat_deg, home.lon_deg, seed=seed, gps_model=gps_spec, gps_rate_hz=gps_rate_hz,
-                  start_heading_deg=start_heading, params=params, compass=compass,
+                  start_heading_deg=start_heading, params=params, compass=compass, imu=imu,
                   base=SimavrBase() if base == "simavr" else BaseStandin())
     gps_line, compass_line, base_line, gcs_line = (MemoryLine(n) for n in ("gps", "compass", "base", "gcs"))
     gcs = LockstepGcs(mission, fence=zones.fence, rally=zones.rally, kill_at_s=base_kill_at_s,
@@ -256,9 +270,11 @@ def run_sim(
     runtime = None
     wall0 = time.perf_counter()
     try:
-        config = RuntimeConfig(gcs_urls=[], state_dir=state_dir.name, param_defaults=values, tlog=False)
+        config = RuntimeConfig(gcs_urls=[], state_dir=state_dir.name, param_defaults=values, tlog=False,
+                               imu_url=IMU_URL if imu is not None else None)
         runtime = Runtime(config, clock=clock,
-                          links=RuntimeLinks(gcs=[gcs_line], gps=gps_line, base=base_line, compass=compass_line))
+                          links=RuntimeLinks(gcs=[gcs_line], gps=gps_line, base=base_line,
+                                             compass=compass_line if imu is None else None, imu=imu))
         runtime.start()
         vehicle = runtime.vehicle
         while t < max_time_s:
@@ -349,6 +365,7 @@ def run_sim(
         "plan": plan_name,
         "follower": follower,
         "gps": gps_model,
+        "heading": heading,
         "seed": seed,
         "reached": reached,
         "end_reason": end_reason,

@@ -125,8 +125,10 @@ class SimMpu9255:
         self._t_s = 0.0
         self._heading_deg = start_heading_deg % 360.0
         self._speed_mps = 0.0
-        self._next_sample_k = 1
-        self._next_mag_k = 1
+        self._next_sample_k: int | None = None  # the next sample's index at the current rate; None: off
+        self._next_mag_k: int | None = None
+        self._sample_rate_hz = 0.0
+        self._mag_rate_hz = 0.0
         self._reset_registers()
         self.samples_made = 0
 
@@ -240,6 +242,9 @@ class SimMpu9255:
         accel_fwd_mps2 = (speed_mps - self._speed_mps) / dt
         rate = self.rate_hz
         if self._fifo_on and rate > 0.0:
+            if self._next_sample_k is None or self._sample_rate_hz != rate:
+                self._next_sample_k = math.floor(self._t_s * rate + 1e-9) + 1
+                self._sample_rate_hz = rate
             while self._next_sample_k / rate <= t_s + 1e-9:
                 ts = self._next_sample_k / rate
                 self._next_sample_k += 1
@@ -248,10 +253,13 @@ class SimMpu9255:
                 frac = (ts - self._t_s) / dt
                 self._sample(rate, rate_dps, accel_fwd_mps2, self._speed_mps + frac * (speed_mps - self._speed_mps))
         else:
-            self._next_sample_k = math.floor(t_s * rate) + 1 if rate > 0.0 else 1
+            self._next_sample_k = None
         mode = self.ak[0x0A] & 0x0F
         mag_rate = {0x02: 8.0, 0x06: 100.0}.get(mode)
         if mag_rate is not None:
+            if self._next_mag_k is None or self._mag_rate_hz != mag_rate:
+                self._next_mag_k = math.floor(self._t_s * mag_rate + 1e-9) + 1
+                self._mag_rate_hz = mag_rate
             while self._next_mag_k / mag_rate <= t_s + 1e-9:
                 tm = self._next_mag_k / mag_rate
                 self._next_mag_k += 1
@@ -260,7 +268,7 @@ class SimMpu9255:
                 frac = (tm - self._t_s) / dt
                 self._measure_field(h0 + frac * rate_dps * dt, duty)
         else:
-            self._next_mag_k = math.floor(t_s * 100.0) + 1
+            self._next_mag_k = None
         self._t_s = t_s
         self._heading_deg = heading_deg % 360.0
         self._speed_mps = speed_mps

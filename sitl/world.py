@@ -41,6 +41,7 @@ from sitl.base_standin import BaseStandin
 from sitl.battery import PackModel
 from sitl.compass import Compass
 from sitl.gps import GpsModelSpec, GpsReceiver, nmea_sentence
+from sitl.mpu9255_sim import SimMpu9255
 from sitl.physics import RoverParams, RoverPhysics, RoverState
 
 __all__ = [
@@ -143,6 +144,7 @@ class World:
         base: SteppedBase | None = None,
         max_buffer_bytes: int = MAX_BUFFER_BYTES,
         battery: PackModel | None = None,
+        imu: SimMpu9255 | None = None,
     ) -> None:
         self.frame = LocalFrame(origin_lat_deg, origin_lon_deg)
         self.physics = RoverPhysics(
@@ -158,6 +160,7 @@ class World:
             protocol=gps_protocol,
         )
         self.compass = compass if compass is not None else Compass(seed)
+        self.imu = imu  # the simulated MPU-9255 on the companion's I2C bus, fed the truth each step
         self.base: SteppedBase = base if base is not None else BaseStandin()
         self.alt_m = alt_m
         # What the base's ADC reads of the pack (the firmware under simavr on its ADC pin, through the
@@ -196,6 +199,8 @@ class World:
             self.last_compass_deg = heading_deg
             self._compass_out.put(format_hdt(heading_deg))
         left, right = base.outputs
+        if self.imu is not None:  # the duty the motors ran at this step: their current's field
+            self.imu.advance(t_s, state.heading_deg, state.speed_mps, (left, right))
         left_ca, right_ca = _current_ca(left), _current_ca(right)
         if self.battery is not None:
             self.battery_mv = self.battery.step((abs(left_ca) + abs(right_ca)) / 100.0, dt_us / 1e6)

@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.commander import ArmTrigger, FailsafeKind, FlightMode, Guard
 from companion.gps_health import GpsChange, GpsProblem
+from companion.io.mpu9255 import ImuFault
 from companion.io.storage import WriteFailed
 from companion.mavlink.base import BasePortEvent
 from companion.mavlink.signing import SetupOutcome, SetupResult, SigningCounts
@@ -72,12 +73,14 @@ _KILL_SOURCE_WORDS = {BaseKillSource.NONE: "unknown source", BaseKillSource.COMM
 
 _FAILSAFE_WORDS = {FailsafeKind.GPS_LOST: "GPS lost", FailsafeKind.BASE_LINK_LOST: "Base link lost",
                    FailsafeKind.GCS_LOST: "Ground station lost", FailsafeKind.FENCE_BREACH: "Fence breach",
-                   FailsafeKind.BATTERY_LOW: "Battery low", FailsafeKind.BATTERY_CRITICAL: "Battery critical"}
+                   FailsafeKind.BATTERY_LOW: "Battery low", FailsafeKind.BATTERY_CRITICAL: "Battery critical",
+                   FailsafeKind.HEADING_LOST: "Heading lost"}
 _RESPONSE_WORDS = {FlightMode.HOLD: "holding", FlightMode.RTL: "returning home"}
 _CLEARED_WORDS = {FailsafeKind.GCS_LOST: "Ground station link regained", FailsafeKind.GPS_LOST: "GPS regained",
                   FailsafeKind.BASE_LINK_LOST: "Base link up", FailsafeKind.FENCE_BREACH: "Back inside the fence",
                   FailsafeKind.BATTERY_LOW: "Battery no longer low",
-                  FailsafeKind.BATTERY_CRITICAL: "Battery no longer critical"}
+                  FailsafeKind.BATTERY_CRITICAL: "Battery no longer critical",
+                  FailsafeKind.HEADING_LOST: "Heading regained"}
 
 _PREARM_WORDS = {PrearmProblem.NO_GPS_FIX: "no GPS fix", PrearmProblem.POSITION_NOT_SETTLED: "position estimate not "
                  "settled", PrearmProblem.NO_COMPASS: "no compass", PrearmProblem.BASE_LINK_DOWN: "base link down",
@@ -86,12 +89,18 @@ _PREARM_WORDS = {PrearmProblem.NO_GPS_FIX: "no GPS fix", PrearmProblem.POSITION_
                  PrearmProblem.GPS_DEGRADED: "GPS degraded", PrearmProblem.GPS_HDOP_HIGH: "GPS HDOP over "
                  "GPS_HDOP_GOOD",
                  PrearmProblem.BATTERY_LOW: "battery below BATT_LOW_VOLT",
-                 PrearmProblem.BATTERY_CRITICAL: "battery below BATT_CRT_VOLT"}
+                 PrearmProblem.BATTERY_CRITICAL: "battery below BATT_CRT_VOLT",
+                 PrearmProblem.IMU_STARTING: "IMU starting, keep still"}
+_IMU_FAULT_WORDS = {ImuFault.NO_DEVICE: "IMU not found on I2C", ImuFault.WRONG_DEVICE: "IMU not an MPU-9250/9255",
+                    ImuFault.NO_MAGNETOMETER: "IMU compass (AK8963) missing", ImuFault.SILENT: "IMU silent"}
 
 
-def prearm_text(problems: tuple[PrearmProblem, ...], breach: FenceBreach | None = None) -> str:
-    """"PreArm: <problem>, <problem>": the fence problem says which zone ("fence: outside ...")."""
-    words = [_PREARM_WORDS[p] + (f": {breach}" if p is PrearmProblem.FENCE_BREACH and breach else "")
+def prearm_text(problems: tuple[PrearmProblem, ...], breach: FenceBreach | None = None,
+                imu_fault: ImuFault | None = None) -> str:
+    """"PreArm: <problem>, <problem>": the fence problem says which zone ("fence: outside ..."), the IMU's
+    what is wrong with it ("IMU not found on I2C")."""
+    words = [_IMU_FAULT_WORDS[imu_fault or ImuFault.NO_DEVICE] if p is PrearmProblem.IMU_FAILED else
+             _PREARM_WORDS[p] + (f": {breach}" if p is PrearmProblem.FENCE_BREACH and breach else "")
              for p in problems]
     return "PreArm: " + ", ".join(words)
 
@@ -183,7 +192,7 @@ def event_text(event: VehicleEvent) -> tuple[int, str] | None:
     if isinstance(event, Disarmed):
         return _DISARMED_TEXTS[event.trigger]
     if isinstance(event, PrearmFailed):
-        return mavlink.MAV_SEVERITY_CRITICAL, prearm_text(event.problems, event.breach)
+        return mavlink.MAV_SEVERITY_CRITICAL, prearm_text(event.problems, event.breach, event.imu_fault)
     if isinstance(event, RtlTarget):
         if event.previous_goal:
             return mavlink.MAV_SEVERITY_INFO, f"RTL back to the previous goal, {_goal_words(event.goal_seq)}"

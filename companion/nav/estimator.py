@@ -19,6 +19,10 @@ receiver has genuinely moved on (re-acquisition with a new bias): the filter re-
 
 Heading: the compass, corrected by a calibration bias that is learnt slowly from the GPS course
 over ground while the rover drives straight and fast enough for the course to mean something.
+With an IMU (``companion.nav.ahrs``) the heading is the AHRS's and ``on_yaw_rate`` gives the gyro's
+turn rate: it replaces the rate differenced from compass readings (which decides when the bias may be
+learnt), carries the heading forward from its reading to the pose's time, and is given in the pose
+(``Pose.yaw_rate_dps``) for the follower's pivots. A rate older than ``GYRO_RATE_FRESH_S`` is not used.
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ import numpy as np
 from companion.nav.geo import LocalFrame, wrap_180_deg, wrap_360_deg
 from companion.nav.kalman import KalmanFilter
 from companion.param_decl import FLAG, INT8, REAL32, param
+
+GYRO_RATE_FRESH_S = 0.5  # a gyro rate older than this is not used (the IMU stopped)
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,6 +110,8 @@ class Pose:
     heading_deg: float
     pos_sigma_m: float
     valid: bool
+    yaw_rate_dps: float | None = None
+    """The gyro's turn rate (clockwise positive), when an IMU gives one; None with a compass alone."""
 
     @property
     def speed_mps(self) -> float:
@@ -136,6 +144,8 @@ class PoseEstimator:
         self._compass_heading_deg: float | None = None
         self._compass_t_s = 0.0
         self._yaw_rate_dps = 0.0
+        self._gyro_rate_dps: float | None = None
+        self._gyro_t_s = -math.inf
         self.compass_bias_deg = 0.0
         self._last_gps_t_s: float | None = None
         self._heading_sum_sin = 0.0
@@ -223,8 +233,18 @@ class PoseEstimator:
         _update(self._kf, z, np.diag([c.dr_speed_sigma_mps**2] * 2), np.array([_H_VE, _H_VN]))
         return True
 
+    def on_yaw_rate(self, yaw_rate_dps: float, now_s: float) -> None:
+        """The gyro's turn rate about the vertical (clockwise positive), from the AHRS."""
+        self._gyro_rate_dps = yaw_rate_dps
+        self._gyro_t_s = now_s
+        self._yaw_rate_dps = yaw_rate_dps
+
+    def _gyro_rate(self, now_s: float) -> float | None:
+        fresh = self._gyro_rate_dps is not None and now_s - self._gyro_t_s <= GYRO_RATE_FRESH_S
+        return self._gyro_rate_dps if fresh else None
+
     def on_compass(self, heading_deg: float, now_s: float) -> None:
-        if self._compass_heading_deg is not None:
+        if self._compass_heading_deg is not None and self._gyro_rate(now_s) is None:
             dt = now_s - self._compass_t_s
             if dt > 0.0:
                 rate = wrap_180_deg(heading_deg - self._compass_heading_deg) / dt
@@ -251,8 +271,12 @@ class PoseEstimator:
 
     def pose(self, now_s: float) -> Pose:
         heading = self.heading_deg
+        rate = self._gyro_rate(now_s)
+        if heading is not None and rate is not None:
+            # The reading is carried to now along the gyro (at most GYRO_RATE_FRESH_S of it).
+            heading = wrap_360_deg(heading + rate * max(0.0, min(now_s - self._compass_t_s, GYRO_RATE_FRESH_S)))
         if self._kf is None:
-            return Pose(now_s, 0.0, 0.0, 0.0, 0.0, heading if heading is not None else 0.0, math.inf, False)
+            return Pose(now_s, 0.0, 0.0, 0.0, 0.0, heading if heading is not None else 0.0, math.inf, False, rate)
         # As Python floats in one call each (numpy's element access is the slow part of a pose);
         # float64 and float arithmetic give the same bits.
         e, n, ve, vn = self._kf.x[:, 0].tolist()
@@ -260,7 +284,7 @@ class PoseEstimator:
         p00, p11, p22, p33 = self._kf.P.diagonal().tolist()
         sigma = math.sqrt(max(0.0, p00 + p11 + (p22 + p33) * dt * dt))
         return Pose(now_s, e + ve * dt, n + vn * dt, ve, vn,
-                    heading if heading is not None else 0.0, sigma, heading is not None)
+                    heading if heading is not None else 0.0, sigma, heading is not None, rate)
 
     # ----- internals ----------------------------------------------------------------------
     def _init_filter(self, e_m: float, n_m: float, vel: tuple[float, float] | None, now_s: float) -> None:

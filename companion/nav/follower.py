@@ -289,6 +289,8 @@ class LegFollower:
         dt = 0.0 if self._last_t_s is None else max(0.0, now_s - self._last_t_s)
         self._last_t_s = now_s
         self._track_heading_rate(pose.heading_deg, dt)
+        if pose.yaw_rate_dps is not None:  # the gyro's rate, when an IMU gives the heading
+            self._heading_rate_dps = pose.yaw_rate_dps
         leg = self.leg
         along, cross = leg.geometry.project(pose.e_m, pose.n_m)
         remaining = leg.geometry.length_m - along

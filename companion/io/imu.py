@@ -1,0 +1,128 @@
+"""The IMU as the runtime sees it: opening the I2C bus, starting the driver, retrying, and the AHRS behind it.
+
+Owns the IMU's life in the running companion: the bus (``smbus2.SMBus`` on the config's device, or a bus
+the simulator gives), ``companion.io.mpu9255.Mpu9255`` started and restarted, health (a fault typed as
+``ImuFault``), and ``companion.nav.ahrs.Ahrs`` fed with every FIFO batch. ``poll(now_s)`` is called on every
+pass of the loop and never raises: it returns the AHRS's output when there is a new one, and the state for
+the vehicle's pre-arm checks and heading failsafe in ``ready`` / ``fault``.
+
+A device that is missing at start, or fails later, is tried again every ``RETRY_S``; one that answers but
+gives no sample for ``SILENT_AFTER_S`` counts as silent (a FIFO that stopped, a reset chip).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+from companion.io.mpu9255 import I2CBus, ImuError, ImuFault, MagCalibration, Mpu9255, parse_imu_url
+from companion.nav.ahrs import Ahrs, AhrsConfig, AhrsOutput
+
+__all__ = ["ImuPort", "open_smbus"]
+
+log = logging.getLogger(__name__)
+
+RETRY_S = 2.0
+SILENT_AFTER_S = 0.5
+
+
+def open_smbus(device: str) -> I2CBus:
+    """smbus2's SMBus on a device path (/dev/i2c-1). OSError when it is not there (I2C not enabled)."""
+    from smbus2 import SMBus  # on the rover only; the simulator brings its own bus
+
+    return SMBus(device)
+
+
+class ImuPort:
+    """:param url: the config's ``imu`` (``i2c:/dev/i2c-1:0x68``).
+    :param bus: a bus to use instead of opening the device (the simulated chip).
+    :param sleep: the driver's start-up waits (a no-op under a simulated clock).
+    """
+
+    def __init__(self, url: str, declination_deg: float, calibration: MagCalibration, *,
+                 bus: I2CBus | None = None, sleep: Callable[[float], None] | None = None,
+                 opener: Callable[[str], I2CBus] = open_smbus) -> None:
+        self.url = url
+        self.device, self.address = parse_imu_url(url)
+        self._bus = bus
+        self._opener = opener
+        self._sleep = sleep
+        self._declination_deg = declination_deg
+        self._calibration = calibration
+        self.driver: Mpu9255 | None = None
+        self.ahrs: Ahrs | None = None
+        self.fault: ImuFault | None = ImuFault.NO_DEVICE
+        self.detail = "not started"
+        self._retry_at_s = -1.0
+        self._last_sample_s: float | None = None
+        self.starts = 0
+        self.failures = 0
+
+    @property
+    def ready(self) -> bool:
+        return self.fault is None and self.ahrs is not None and self.ahrs.ready
+
+    def set_calibration(self, declination_deg: float, calibration: MagCalibration) -> None:
+        """COMPASS_DEC and COMPASS_OFS/DIA/ODI changed: they apply from the next reading."""
+        self._declination_deg = declination_deg
+        self._calibration = calibration
+        if self.ahrs is not None:
+            self.ahrs.declination_deg = declination_deg
+            self.ahrs.calibration = calibration
+
+    def poll(self, now_s: float) -> AhrsOutput | None:
+        if self.driver is None:
+            if now_s < self._retry_at_s:
+                return None
+            self._start(now_s)
+            return None
+        assert self.ahrs is not None
+        try:
+            samples = self.driver.read_fifo()
+            mag = self.driver.read_mag()
+        except ImuError as exc:
+            self._fail(exc.fault, exc.detail, now_s)
+            return None
+        if samples:
+            self._last_sample_s = now_s
+        elif self._last_sample_s is not None and now_s - self._last_sample_s > SILENT_AFTER_S:
+            self._fail(ImuFault.SILENT, f"no sample for {now_s - self._last_sample_s:.1f} s", now_s)
+            return None
+        if not samples:
+            return None
+        return self.ahrs.update(samples, mag)
+
+    def _start(self, now_s: float) -> None:
+        self._retry_at_s = now_s + RETRY_S
+        try:
+            if self._bus is None:
+                self._bus = self._opener(self.device)
+        except OSError as exc:
+            self._note(ImuFault.NO_DEVICE, f"{self.device}: {exc.strerror or exc}")
+            return
+        driver = Mpu9255(self._bus, self.address, **({"sleep": self._sleep} if self._sleep is not None else {}))
+        try:
+            model = driver.start()
+        except ImuError as exc:
+            self._note(exc.fault, exc.detail)
+            return
+        self.driver = driver
+        self.ahrs = Ahrs(AhrsConfig(rate_hz=driver.rate_hz), self._declination_deg, self._calibration)
+        self.fault = None
+        self.detail = model
+        self._last_sample_s = now_s
+        self.starts += 1
+        log.info("IMU %s at %s: started (ASA %s)", model, self.url, driver.asa)
+
+    def _fail(self, fault: ImuFault, detail: str, now_s: float) -> None:
+        self.failures += 1
+        self.driver = None
+        self.ahrs = None
+        self._retry_at_s = now_s + RETRY_S
+        self._note(fault, detail)
+
+    def _note(self, fault: ImuFault, detail: str) -> None:
+        if (fault, detail) != (self.fault, self.detail):
+            log.error("IMU at %s: %s (%s); retrying every %.0f s", self.url, fault.value, detail, RETRY_S)
+        self.fault = fault
+        self.detail = detail
