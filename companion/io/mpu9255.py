@@ -169,10 +169,15 @@ class MagCalibration:
     def from_params(cls, params: Mapping[str, float]) -> MagCalibration:
         """COMPASS_OFS_X/Y/Z (milligauss, 10 mGauss = 1 uT), COMPASS_DIA_X/Y/Z, COMPASS_ODI_X/Y/Z. A diagonal
         of 0 reads as 1 (ArduPilot's: a soft-iron matrix never set)."""
-        ofs = tuple(params.get(f"COMPASS_OFS_{a}", 0.0) / 10.0 for a in "XYZ")
-        dx, dy, dz = (params.get(f"COMPASS_DIA_{a}", 1.0) or 1.0 for a in "XYZ")
-        ox, oy, oz = (params.get(f"COMPASS_ODI_{a}", 0.0) for a in "XYZ")
-        return cls(ofs, ((dx, ox, oy), (ox, dy, oz), (oy, oz, dz)))  # type: ignore[arg-type]
+        ofs = (params.get("COMPASS_OFS_X", 0.0) / 10.0, params.get("COMPASS_OFS_Y", 0.0) / 10.0,
+               params.get("COMPASS_OFS_Z", 0.0) / 10.0)
+        dx = params.get("COMPASS_DIA_X", 1.0) or 1.0
+        dy = params.get("COMPASS_DIA_Y", 1.0) or 1.0
+        dz = params.get("COMPASS_DIA_Z", 1.0) or 1.0
+        ox = params.get("COMPASS_ODI_X", 0.0)
+        oy = params.get("COMPASS_ODI_Y", 0.0)
+        oz = params.get("COMPASS_ODI_Z", 0.0)
+        return cls(ofs, ((dx, ox, oy), (ox, dy, oz), (oy, oz, dz)))
 
     def apply(self, raw_ut: tuple[float, float, float]) -> tuple[float, float, float]:
         v = [raw_ut[i] + self.offsets_ut[i] for i in range(3)]
