@@ -153,6 +153,18 @@ def cmd_bench_nav(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_zones(args: argparse.Namespace) -> int:
+    from sitl.bench import print_progress
+    from sitl.zone_bench import SETUPS, format_table, run_zone_bench, zone_courses
+
+    plans = args.plan or [str(p) for p in zone_courses()]
+    result = run_zone_bench(plans, args.seeds, setups=args.setup or list(SETUPS), margin_m=args.margin,
+                            workers=args.workers, progress=None if args.quiet else print_progress)
+    write_json_atomic(args.json, result)
+    print(format_table(result))
+    return 0
+
+
 def cmd_bench_link(args: argparse.Namespace) -> int:
     from sitl.link_bench import run_link_bench, summary_line
 
@@ -315,6 +327,18 @@ def build_parser() -> argparse.ArgumentParser:
     nav.add_argument("--param", action="append", type=parse_param_assignment, metavar="NAME=VALUE",
                      help="set a vehicle parameter for every run (repeatable)")
     nav.set_defaults(func=cmd_bench_nav)
+    zones = bench_sub.add_parser("zones", help="planning around zones (OA_TYPE 2): RTK and NEO-6M beside the straight "
+                                               "legs, on the bundled zone courses")
+    zones.add_argument("--plan", action="append", help="a plan with a geoFence (repeatable; default: the bundled "
+                                                       "zone courses)")
+    zones.add_argument("--seeds", type=int, default=8)
+    zones.add_argument("--setup", action="append", choices=("rtk", "neo6m", "straight"),
+                       help="which set-ups to run (repeatable; default all three)")
+    zones.add_argument("--margin", type=float, default=5.0, help="OA_MARGIN_MAX for every run (default 5 m)")
+    zones.add_argument("--workers", type=int, default=None)
+    zones.add_argument("--json", default="bench-zones.json")
+    zones.add_argument("--quiet", action="store_true")
+    zones.set_defaults(func=cmd_bench_zones)
     link = bench_sub.add_parser("link", help="QGC-style mission upload and download through the SiK radio model")
     link.add_argument("--items", type=int, required=True, help="mission items to transfer (seq 0 is home)")
     link.add_argument("--baud", type=int, default=57600, help="radio serial and air rate, bits per second")

@@ -153,6 +153,8 @@ def _rows() -> dict[FlightMode, dict[ModeTrigger, FlightMode]]:
     table[_A][ModeTrigger.MISSION_COMPLETE] = _H
     table[_A][ModeTrigger.MISSION_CLEARED] = _H
     table[_A][ModeTrigger.LEGS_CROSS_FENCE] = _H
+    table[_R][ModeTrigger.LEGS_CROSS_FENCE] = _H  # planning around zones (OA_TYPE 2) found no path home
+    table[_G][ModeTrigger.LEGS_CROSS_FENCE] = _H  # ... or to the go-to point
     table[_R][ModeTrigger.HOME_REACHED] = _H
     for mode in DRIVING_MODES:  # MANUAL is left to the driver, HOLD already stands still
         table[mode][ModeTrigger.GPS_LOST] = _H

@@ -203,6 +203,16 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
             "What the rover does when it leaves the fence in AUTO or GUIDED (MANUAL is left to the driver). "
             "Hold is the default: RTL drives a straight leg home, which may cross an exclusion area.",
             values="0:Report only,1:RTL,2:Hold"),
+    _direct("OA_TYPE", INT8, 0, 0, 2, "", "fence", "companion.vehicle",
+            "Planning around zones: 2 (Dijkstra, ArduPilot's name) replaces a leg of AUTO, RTL or GUIDED that would "
+            "enter an exclusion zone or leave the inclusion fence by the shortest path around the zones inflated "
+            "by OA_MARGIN_MAX (FENCE_ENABLE must be 1); a leg with no such path is refused at arming, or holds "
+            "the rover when the fence changes while driving. 0 drives straight legs and refuses a mission whose "
+            "legs cross the fence. ArduPilot's 1 (BendyRuler) is not offered and acts as 0.",
+            values="0:Disabled,2:Dijkstra"),
+    _direct("OA_MARGIN_MAX", REAL32, 5.0, 0.0, 100.0, "m", "fence", "companion.vehicle",
+            "With OA_TYPE 2: how far the planned path keeps from every zone's edge (the zones are inflated by "
+            "this much). A waypoint inside the margin is still reached, straight from or to the path."),
     _direct("BATT_LOW_VOLT", REAL32, 0.0, 0.0, 100.0, "V", "battery", "companion.battery",
             "Battery voltage (BASE_STATUS) below which, for BATT_LOW_TIMER while armed, the low-battery failsafe "
             "takes BATT_FS_LOW_ACT; arming is refused below it. 0 disables it (ArduPilot Rover's default). "
@@ -274,6 +284,7 @@ _INDEX_ORDER = (
     "COMPASS_DEC", "COMPASS_OFS_X", "COMPASS_OFS_Y", "COMPASS_OFS_Z", "COMPASS_DIA_X", "COMPASS_DIA_Y",
     "COMPASS_DIA_Z", "COMPASS_ODI_X", "COMPASS_ODI_Y", "COMPASS_ODI_Z",
     "FS_ACTION", "FS_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FENCE_ENABLE", "FENCE_ACTION",
+    "OA_TYPE", "OA_MARGIN_MAX",
     "FS_DR_TIMEOUT", "FS_GPS_RESUME", "FS_GPS_HDOP", "FS_GPS_GLITCH", "FS_EST_SIGMA", "GPS_HDOP_GOOD",
     "BATT_LOW_VOLT", "BATT_CRT_VOLT", "BATT_LOW_TIMER", "BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT", "ARMING_CHECK",
     "RTL_TARGET",

@@ -102,6 +102,8 @@ class TlogData:
     mission_complete: bool  # False: no transfer completed, ``mission`` is every item seen
     home: tuple[float, float] | None
     stopped_early: str | None = None  # why reading stopped before the end of the file, if it did
+    # (t, lat, lon) from POSITION_TARGET_GLOBAL_INT: where the vehicle drove to (a detour's corners too)
+    targets: list[tuple[float, float, float]] = field(default_factory=list)
 
     @property
     def duration_s(self) -> float:
@@ -272,6 +274,7 @@ def read_tlog(path: str | Path) -> TlogData:
     positions: list[tuple[float, float, float]] = []
     fixes: list[tuple[float, float, float]] = []
     xtrack: list[tuple[float, float]] = []
+    targets: list[tuple[float, float, float]] = []
     modes: list[tuple[float, int | None, bool]] = []
     home: tuple[float, float] | None = None
     for t, src, msg in decoded:
@@ -290,6 +293,10 @@ def read_tlog(path: str | Path) -> TlogData:
         elif mtype == "NAV_CONTROLLER_OUTPUT":
             if math.isfinite(msg.xtrack_error):
                 xtrack.append((t, float(msg.xtrack_error)))
+        elif mtype == "POSITION_TARGET_GLOBAL_INT":
+            if (msg.lat_int != 0 or msg.lon_int != 0) and (not targets or targets[-1][1:] != (
+                    msg.lat_int * 1e-7, msg.lon_int * 1e-7)):
+                targets.append((t, msg.lat_int * 1e-7, msg.lon_int * 1e-7))
         elif mtype == "HOME_POSITION":
             if msg.latitude != 0 or msg.longitude != 0:
                 home = (msg.latitude * 1e-7, msg.longitude * 1e-7)
@@ -302,7 +309,7 @@ def read_tlog(path: str | Path) -> TlogData:
     return TlogData(path=path, start_unix_s=start, end_unix_s=end, records=records, undecoded=undecoded,
                     counts=dict(counts), vehicle=vehicle, positions=positions, fixes=fixes, xtrack=xtrack,
                     modes=modes, mission=mission, mission_complete=complete, home=home,
-                    stopped_early=stopped_early)
+                    stopped_early=stopped_early, targets=targets)
 
 
 # ----- drawing ------------------------------------------------------------------------------
@@ -362,6 +369,10 @@ def _draw_track(ax: Any, data: TlogData) -> None:
                 label="waypoints" if data.mission_complete else "waypoints (transfer incomplete)")
         for p, e, n in zip(waypoints, we, wn, strict=True):
             ax.annotate(str(p.seq), (e, n), textcoords="offset points", xytext=(5, 5), fontsize=8)
+    if data.targets:  # the detours around zones show here as corners off the planned legs
+        te, tn = en([(lat, lon) for _, lat, lon in data.targets])
+        ax.plot(te, tn, ls="none", marker="x", color="tab:purple", ms=6,
+                label="targets driven to (POSITION_TARGET_GLOBAL_INT)")
     if data.fixes:
         fe, fn = en([(lat, lon) for _, lat, lon in data.fixes])
         ax.scatter(fe, fn, s=4, color="tab:orange", alpha=0.5, label="GPS fixes (GPS_RAW_INT)", linewidths=0)

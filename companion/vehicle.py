@@ -58,6 +58,7 @@ from companion.nav.follower import Follower, FollowerConfig, FollowerOutput
 from companion.nav.followers import FollowerKind, make_follower, retune
 from companion.nav.geo import LocalFrame, haversine_m
 from companion.nav.mixer import STOP, MotorCommand, Setpoint, Teleop, to_duty
+from companion.nav.planner import OA_TYPE_DIJKSTRA, PlannedRoute, ZoneMap, plan_route
 from companion.outputs import ALL_OFF, AuxOutputs, AuxOutputState, OutputRefusal
 from companion.refusals import (
     BadPosition,
@@ -344,6 +345,9 @@ class Vehicle:
         self._goto_arrived = False  # GUIDED stopped at its go-to point, until the next one or a mode change
         self._now_s = 0.0  # the latest time the vehicle was told of (GPS fix or step)
         self.fence_breach: FenceBreach | None = None  # what is wrong while the rover is outside the fence
+        self._zone_map: ZoneMap | None = None  # the fence's free space with OA_MARGIN_MAX (planning around zones)
+        self.route: PlannedRoute | None = None  # the route the follower drives (its detours), while planning is on
+        self._zone_map_used: ZoneMap | None = None  # the zones the follower's legs were planned around
         self._last_nav: FollowerOutput | None = None
         self._heading_deg: float | None = None
         self._heading_s: float | None = None  # when the last heading arrived
@@ -487,6 +491,8 @@ class Vehicle:
             if self.estimator is not None:
                 self.estimator.config = estimator_config
         kind_changed = self.follower is not None and self._follower_kind != self.follower_kind
+        # Planning around zones switched, or its margin changed: the legs are planned again.
+        kind_changed = kind_changed or (self.follower is not None and self.zone_map != self._zone_map_used)
         if self.follower is not None:
             self.follower.set_config(follower_config)
             retune(self.follower, params)  # the peers' own parameters (PX4's, ArduPilot's names)
@@ -526,9 +532,16 @@ class Vehicle:
         return dataclasses.replace(home, seq=1, lat_deg=best[0], lon_deg=best[1])
 
     def set_fence(self, fence: Fence) -> None:
-        """A new stored fence (after an upload completed and validated, or at start)."""
+        """A new stored fence (after an upload completed and validated, or at start).
+
+        While driving with OA_TYPE 2 the legs are planned again around the new zones, from where the
+        rover is; a leg with no path around them holds the rover (LegsCrossFence names it)."""
+        changed = fence != self.fence
         self.fence = fence
         self.fence_breach = None
+        if changed and self.armed and self.mode in DRIVING_MODES and self.zone_map is not None:
+            self._start_follower(self.mode)
+
 
     @property
     def fence_enabled(self) -> bool:
@@ -809,6 +822,16 @@ class Vehicle:
     def last_nav(self) -> FollowerOutput | None:
         return self._last_nav
 
+    @property
+    def nav_target_ll(self) -> tuple[float, float] | None:
+        """The end of the leg the follower drove on the last cycle: a waypoint, or a detour's corner."""
+        nav, follower = self._last_nav, self.follower
+        if nav is None or follower is None or not 0 <= nav.leg_index < len(follower.legs):
+            return None
+        leg = follower.legs[nav.leg_index]
+        return leg.lat_deg, leg.lon_deg
+
+
     def gps_ok(self, now_s: float) -> bool:
         """A fresh valid fix and the GPS health OK (SYS_STATUS's GPS bit)."""
         return self._gps_ok(now_s) and self.gps_health.healthy
@@ -846,8 +869,28 @@ class Vehicle:
         home = self.home[:2] if self.home is not None else (self.mission.home.lat_deg, self.mission.home.lon_deg)
         here = self.position_ll(now_s)
         items = [item for item in self.mission.items if item.seq >= from_seq]
+        zones = self.zone_map
+        if zones is not None:  # OA_TYPE 2: only a leg with no path around the zones is refused
+            route = plan_route(zones, here if here is not None else home, None if here is not None else 0,
+                               items, home)
+            return route if isinstance(route, LegCrossing) else None
         return first_leg_crossing(self.fence, here if here is not None else home, None if here is not None else 0,
                                   items, home)
+
+    @property
+    def zone_map(self) -> ZoneMap | None:
+        """With OA_TYPE 2 and FENCE_ENABLE: the zones inflated by OA_MARGIN_MAX that legs are planned around."""
+        if not self.fence_enabled or int(self.params.get("OA_TYPE", 0.0)) != OA_TYPE_DIJKSTRA:
+            return None
+        margin_m = float(self.params.get("OA_MARGIN_MAX", 5.0))
+        if self._zone_map is None or self._zone_map.fence != self.fence or self._zone_map.margin_m != margin_m:
+            self._zone_map = ZoneMap.build(self.fence, margin_m)
+        return self._zone_map
+
+    def mission_seq(self, seq: int) -> int:
+        """The mission item a follower's leg belongs to: a detour's corner is on the leg to its item."""
+        return self.route.corner_of.get(seq, seq) if self.route is not None else seq
+
 
     def _fire(self, trigger: ModeTrigger, conditions: Conditions | None = None) -> ModeDecision:
         """Ask the commander's table; enter the mode it gives (the only place the mode changes)."""
@@ -917,6 +960,18 @@ class Vehicle:
             lat, lon = self.guided_target
             target = MissionItem(seq=1, command=MAV_CMD_NAV_WAYPOINT, lat_deg=lat, lon_deg=lon)
             mission = Mission(home=home_item, items=(target,))
+        self.route = None
+        zones = self._zone_map_used = self.zone_map
+        if zones is not None:
+            here = self.position_ll(self._now_s)
+            start = here if here is not None else (home_item.lat_deg, home_item.lon_deg)
+            route = plan_route(zones, start, None, mission.items, (home_item.lat_deg, home_item.lon_deg))
+            if isinstance(route, LegCrossing):  # a fence changed, or RTL or GUIDED has no way round
+                self._events.append(LegsCrossFence(route))
+                self._fire(ModeTrigger.LEGS_CROSS_FENCE)
+                return
+            self.route = route
+            mission = dataclasses.replace(mission, items=route.items)
         self._follower_kind = self.follower_kind
         self.follower = make_follower(self._follower_kind, mission, self.frame, self.follower_config, self.params)
         if self.follower is None:
@@ -924,7 +979,7 @@ class Vehicle:
         legs = self.follower.legs
         self.follower.speed_override_mps = self.speed_override_mps
         if mode == FlightMode.AUTO:
-            self.runner.leg_started(legs[0].seq, first=True)
+            self.runner.leg_started(self.mission_seq(legs[0].seq), first=True)
 
     def _home_item(self) -> MissionItem:
         if self.home is not None:
@@ -938,14 +993,15 @@ class Vehicle:
 
     def _on_nav(self, nav: FollowerOutput, now_s: float) -> None:
         if self.mode == FlightMode.AUTO:
-            if nav.reached_seq is not None:
+            if nav.reached_seq is not None and self.mission_seq(nav.reached_seq) == nav.reached_seq:
+                # (a detour's corner is no mission item: nothing is reported for it)
                 self._goal_reached(nav.reached_seq)
                 self.runner.reached(nav.reached_seq)  # verified
             assert self.follower is not None
             # The next leg is current at once past a drive-through corner, and only once the pivot
             # (or hold) is done at a stop waypoint: the follower moves on then, with no reached_seq.
             if not nav.finished:
-                self.runner.leg_started(self.follower.legs[nav.leg_index].seq)
+                self.runner.leg_started(self.mission_seq(self.follower.legs[nav.leg_index].seq))
         if nav.finished:
             if self.mode == FlightMode.AUTO:
                 self.runner.complete()

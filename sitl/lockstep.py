@@ -49,6 +49,7 @@ from sitl.memline import MemoryLine
 from sitl.mpu9255_sim import SimMpu9255
 from sitl.physics import RoverParams
 from sitl.world import World
+from sitl.zone_score import ZoneScore
 
 FOLLOWERS = ("companion", "paper", "pure-pursuit", "l1", "oracle")
 #: NAV_FOLLOWER for each follower a run can ask for (the oracle is ours with perfect sensors).
@@ -81,6 +82,10 @@ class Track:
     """(left, right) duty the base applied to the physics."""
     led_pattern: list[int | None] = field(default_factory=list)
     """The status light the base reports (BASE_STATUS led_pattern: BASE_LED_PATTERN values)."""
+    zones_en: list[tuple[bool, list[tuple[float, float]]]] = field(default_factory=list)
+    """The plan's zones as outlines (inclusion?, points), circles drawn as polygons."""
+    route_en: list[tuple[float, float]] = field(default_factory=list)
+    """The route the vehicle planned around the zones (OA_TYPE 2), start to end, when it made a detour."""
 
 
 @dataclass(slots=True)
@@ -248,6 +253,10 @@ def run_sim(
 
     waypoints_ll = [(home.lat_deg, home.lon_deg)] + [(leg.lat_deg, leg.lon_deg) for leg in plan_legs]
     path_m = planned_path_m(waypoints_ll)
+    zone_score = ZoneScore(zones.fence, (home.lat_deg, home.lon_deg))
+    fence_breaches = 0
+    true_track_ll: list[tuple[float, float]] = []  # every control cycle while driving (the clearance)
+    route = None  # the last route the vehicle drove around zones
     if max_time_s is None:
         max_time_s = 300.0 + path_m / 0.15
     arrivals: dict[int, float] = {}
@@ -299,6 +308,14 @@ def run_sim(
                 active = vehicle.follower
             nav = vehicle.last_nav if in_auto else None
             state = world.state
+            if in_auto and active is not None and zone_score.present:
+                true_track_ll.append(world.position_ll())
+                believed = _believed_en(vehicle, active, t)
+                if believed is not None and vehicle.frame is not None \
+                        and zone_score.breached(*vehicle.frame.to_ll(*believed)):
+                    fence_breaches += 1
+                if vehicle.route is not None and vehicle.route.detoured:
+                    route = vehicle.route
             if nav is not None and nav.reached_seq is not None and nav.reached_seq in leg_by_seq:
                 leg = leg_by_seq[nav.reached_seq]
                 arrivals[leg.seq] = haversine_m(*world.position_ll(), leg.lat_deg, leg.lon_deg)
@@ -316,9 +333,13 @@ def run_sim(
             if scored:
                 lat, lon = world.position_ll()
                 ctrl = active.control_position_en()
+                if ctrl is not None and vehicle.route is not None and vehicle.route.detoured:
+                    # Around zones: the offset from the route the vehicle planned, not the straight legs.
+                    xt = path_offset_en_m(active.legs, nav.leg_index, *vehicle.frame.to_en(lat, lon))
+                elif ctrl is not None:
+                    xt = path_offset_true_m(waypoints_ll, _plan_leg_index(plan_legs, active, nav.leg_index,
+                                                                          vehicle), lat, lon)
                 if ctrl is not None:
-                    xt = path_offset_true_m(waypoints_ll, _plan_leg_index(plan_legs, active, nav.leg_index),
-                                            lat, lon)
                     xc = path_offset_en_m(active.legs, nav.leg_index, *ctrl)
                     xt_true.append(xt)
                     xt_ctrl.append(xc)
@@ -357,6 +378,15 @@ def run_sim(
     if reached:
         arrivals[last.seq] = final_stop_m
     gps_rms, gps_cep = gps_error_stats(world.gps.fixes)
+    margin_m = float(values.get("OA_MARGIN_MAX", 5.0))
+    shortest = zone_score.shortest_route(mission, margin_m) if zone_score.present else None
+    shortest_m = shortest.length_m if shortest is not None else path_m
+    clearance_m = zone_score.min_clearance_m(true_track_ll)
+    if record_track and zone_score.present:
+        track.zones_en = _zone_outlines(zone_score, frame)
+        if route is not None:
+            track.route_en = [frame.to_en(*p) for leg in route.legs for p in leg.path_ll[:-1]] + \
+                [frame.to_en(*route.legs[-1].path_ll[-1])]
     if record_track:
         for f in world.gps.fixes:
             if f.valid and f.meas_lat_deg is not None and f.meas_lon_deg is not None:
@@ -393,6 +423,10 @@ def run_sim(
         "gps_outages": gps_outages,
         "gps_holds": gps_holds,
         "distance_driven_m": round(world.distance_m, 2),
+        "fence_breaches": fence_breaches if zone_score.present else None,
+        "fence_min_clearance_m": round(clearance_m, 4) if clearance_m is not None else None,
+        "shortest_path_m": round(shortest_m, 3),
+        "planned_path_ratio": round(world.distance_m / shortest_m, 4) if reached and shortest_m > 0 else None,
         "params": {k: v for k, v in sorted(values.items())},
         "base": base,
         "base_stats": base_stats,
@@ -403,13 +437,27 @@ def run_sim(
     return SimResult(report, track)
 
 
-def _plan_leg_index(plan_legs: list[Leg], follower, leg_index: int) -> int:  # noqa: ANN001
-    """The plan's index of the follower's leg (its legs start at the mission's current item)."""
-    seq = follower.legs[leg_index].seq
+def _plan_leg_index(plan_legs: list[Leg], follower, leg_index: int, vehicle: Vehicle) -> int:  # noqa: ANN001
+    """The plan's index of the follower's leg (its legs start at the mission's current item; a detour's
+    corner is on the leg to its mission item)."""
+    seq = vehicle.mission_seq(follower.legs[leg_index].seq)
     for i, leg in enumerate(plan_legs):
         if leg.seq == seq:
             return i
     return min(leg_index, len(plan_legs) - 1)
+
+
+def _zone_outlines(score: ZoneScore, frame: LocalFrame) -> list[tuple[bool, list[tuple[float, float]]]]:
+    """The plan's zones in the run's frame, for plots: (inclusion, outline), a circle as 72 points."""
+    fence = score.fence
+    out = [(True, [frame.to_en(*p) for p in z]) for z in fence.inclusion_polygons]
+    out += [(False, [frame.to_en(*p) for p in z]) for z in fence.exclusion_polygons]
+    for inclusion, circles in ((True, fence.inclusion_circles), (False, fence.exclusion_circles)):
+        for centre, radius_m in circles:
+            e, n = frame.to_en(*centre)
+            out.append((inclusion, [(e + radius_m * math.sin(math.radians(a)), n + radius_m * math.cos(math.radians(a)))
+                                    for a in range(0, 360, 5)]))
+    return out
 
 
 def _own_position(follower) -> bool:  # noqa: ANN001 - a companion.nav.follower.Follower

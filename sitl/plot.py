@@ -24,6 +24,18 @@ def plot_run(result: SimResult, out_path: str | Path, title: str | None = None) 
     for i, (e0, n0, e1, n1) in enumerate(track.legs_en):
         ax_map.plot([e0, e1], [n0, n1], color="black", lw=1.2, ls="--", label="planned legs" if i == 0 else None)
         ax_map.plot([e1], [n1], marker="o", color="black", ms=5)
+    labelled: set[bool] = set()
+    for inclusion, outline in track.zones_en:
+        ze, zn = zip(*outline, *outline[:1], strict=True)
+        label = None if inclusion in labelled else "inclusion zone" if inclusion else "exclusion zone"
+        labelled.add(inclusion)
+        if inclusion:
+            ax_map.plot(ze, zn, color="tab:blue", lw=1.0, ls=":", label=label)
+        else:
+            ax_map.fill(ze, zn, color="tab:red", alpha=0.25, lw=0.8, label=label)
+    if track.route_en:
+        re_, rn = zip(*track.route_en, strict=True)
+        ax_map.plot(re_, rn, color="tab:purple", lw=1.1, marker=".", ms=4, label="route around zones (OA_TYPE 2)")
     if track.gps_en:
         ge, gn = zip(*track.gps_en, strict=True)
         ax_map.scatter(ge, gn, s=2, color="tab:orange", alpha=0.35, label="raw GPS fixes", linewidths=0)

@@ -75,6 +75,7 @@ class Rig:
         self.battery_status: list[tuple[float, Any]] = []
         self.texts: list[tuple[float, str]] = []
         self.acks: list[Ack] = []
+        self.other: list[tuple[float, Any]] = []  # every other message the vehicle sent, with its time
         self.streams_requested = False
         self.gcs_silent = False  # True: nothing the ground station sends reaches the vehicle
 
@@ -151,6 +152,8 @@ class Rig:
                 self.texts.append((t, msg.text))
             elif kind == "COMMAND_ACK":
                 self.acks.append(Ack(msg.command, msg.result, t))
+            else:
+                self.other.append((t, msg))
 
     def run_for(self, seconds: float) -> None:
         end = self.t_s + seconds

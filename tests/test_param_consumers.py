@@ -324,6 +324,18 @@ def fence_moved_away_in_auto(values: Mapping[str, float]) -> list[FlightMode]:
     return modes
 
 
+def auto_across_an_exclusion_circle(values: Mapping[str, float]) -> tuple[int, list[tuple[float, float]]]:
+    """AUTO with FENCE_ENABLE and a 2 m exclusion circle across leg 1->2 (at 15 m north): the answer, and
+    where the legs end (OA_TYPE 2 adds a detour's corners, OA_MARGIN_MAX moves them)."""
+    v = _vehicle({"FENCE_ENABLE": 1, **values})
+    v.set_fence(Fence(exclusion_circles=((FRAME.to_ll(0.0, 15.0), 2.0),)))
+    t = _sensors(v, 0.0, 3.0, gcs=True)
+    assert v.arm(t).code == ACCEPTED
+    code = v.set_mode(int(FlightMode.AUTO), t).code
+    legs = [] if v.follower is None else [(round(leg.lat_deg, 7), round(leg.lon_deg, 7)) for leg in v.follower.legs]
+    return code, legs
+
+
 def battery_sags_in_auto(values: Mapping[str, float]) -> list[FlightMode]:
     """Armed in AUTO, the base reports 9.8 V for 12 s (below BATT_LOW_VOLT 10.5 and BATT_CRT_VOLT 10.0, unless 0)."""
     v, t = _auto({"BATT_LOW_VOLT": 10.5, "BATT_CRT_VOLT": 10.0, **values})
@@ -372,6 +384,8 @@ BEHAVIOUR = {
     "ARMING_CHECK": (arm_without_sensors, {}, 0),
     "FENCE_ENABLE": (arm_outside_the_fence, {}, 1),
     "FENCE_ACTION": (fence_moved_away_in_auto, {"FENCE_ENABLE": 1}, 1),
+    "OA_TYPE": (auto_across_an_exclusion_circle, {}, 2),
+    "OA_MARGIN_MAX": (auto_across_an_exclusion_circle, {"OA_TYPE": 2}, 1.0),
     "NAV_FOLLOWER": (follower_driving_auto, {}, 1),
     "BATT_FS_LOW_ACT": (battery_sags_in_auto, {"BATT_CRT_VOLT": 0.0}, 2),
     "BATT_FS_CRT_ACT": (battery_sags_in_auto, {}, 2),

@@ -206,6 +206,18 @@ def test_autopilot_version_names_our_system_and_capabilities() -> None:
 
 
 def test_every_streamed_message_has_a_builder_of_that_type() -> None:
-    snap = dataclasses.replace(READY, home=(52.1, 4.3, 2.0), last_fix=FIX)
+    snap = dataclasses.replace(READY, home=(52.1, 4.3, 2.0), last_fix=FIX,
+                               nav=telemetry.NavTelemetry(10.0, 5.0, 0.5, target_ll=(52.1001, 4.3)))
     for name, build in telemetry.BUILDERS.items():
         assert build(snap).get_type() == name
+
+
+def test_position_target_is_the_leg_being_driven_and_absent_while_nothing_is() -> None:
+    """POSITION_TARGET_GLOBAL_INT points where the follower drives (a waypoint or a detour's corner)."""
+    assert telemetry.position_target_global_int(READY) is None
+    msg = telemetry.position_target_global_int(
+        dataclasses.replace(READY, nav=telemetry.NavTelemetry(10.0, 5.0, 0.5, target_ll=(-16.79, -179.9999))))
+    assert (msg.lat_int, msg.lon_int) == (-167_900_000, -1_799_999_000)
+    assert msg.coordinate_frame == mavlink.MAV_FRAME_GLOBAL_INT
+    assert msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE == 0
+    assert msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE

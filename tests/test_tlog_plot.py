@@ -439,3 +439,18 @@ def test_mavlogdump_reads_the_same_log(square_log: tuple[Path, Expected]):
     assert [r["data"]["seq"] for r in items[:6]] == [0, 1, 2, 3, 4, 5]
     nav = [r["data"]["xtrack_error"] for r in rows if r["meta"]["type"] == "NAV_CONTROLLER_OUTPUT"]
     assert max(abs(x) for x in nav) == pytest.approx(want.max_abs_xtrack_m)
+
+
+def test_the_targets_driven_to_are_read_once_each_in_order(tmp_path: Path):
+    """POSITION_TARGET_GLOBAL_INT (a waypoint, or a detour's corner around a zone) is kept as it changes."""
+    path = tmp_path / "targets.tlog"
+    corners = [(38.4066, -110.7920), (38.4068, -110.7921), (38.4070, -110.7919)]
+    with LogBuilder(path) as b:
+        b.put(T0, heartbeat(HOLD, True))
+        for i, (lat, lon) in enumerate([corners[0], corners[0], corners[1], corners[2], corners[2]]):
+            b.put(T0 + 0.5 * (i + 1), mavlink.MAVLink_position_target_global_int_message(
+                0, mavlink.MAV_FRAME_GLOBAL_INT, 0x0DF8, round(lat * 1e7), round(lon * 1e7), 0, 0, 0, 0, 0, 0, 0, 0,
+                0))
+    data = read_tlog(path)
+    assert [(round(lat, 6), round(lon, 6)) for _, lat, lon in data.targets] == corners
+    assert plot_tlog(path, tmp_path / "targets.png").messages == 6

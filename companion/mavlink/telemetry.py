@@ -71,11 +71,13 @@ class RawFix:
 
 @dataclass(frozen=True, slots=True)
 class NavTelemetry:
-    """What NAV_CONTROLLER_OUTPUT shows of the follower's last output."""
+    """What NAV_CONTROLLER_OUTPUT and POSITION_TARGET_GLOBAL_INT show of the follower's last output."""
 
     target_bearing_deg: float
     wp_dist_m: float
     xtrack_m: float
+    # The end of the leg being driven: a waypoint, or a detour's corner (planning around zones).
+    target_ll: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -126,7 +128,8 @@ class VehicleSnapshot:
             fence_present=vehicle.fence.present, fence_enabled=vehicle.fence_enabled,
             fence_breached=vehicle.fence_breach is not None, base_connected=vehicle.base.connected,
             base_killed=vehicle.base.killed,
-            nav=None if nav is None else NavTelemetry(nav.target_bearing_deg, nav.wp_dist_m, nav.xtrack_m),
+            nav=None if nav is None else NavTelemetry(nav.target_bearing_deg, nav.wp_dist_m, nav.xtrack_m,
+                                                      vehicle.nav_target_ll),
             mission_finished=vehicle.mission_finished,
             mission_has_items=vehicle.mission is not None and bool(vehicle.mission.items),
             mission_current_seq=store.current_seq, mission_item_count=store.item_count, last_fix=last_fix,
@@ -241,6 +244,21 @@ def nav_controller_output(snap: VehicleSnapshot) -> Any:
         0.0, 0.0, bearing, bearing, int(min(65535, nav.wp_dist_m)), 0.0, 0.0, float(nav.xtrack_m))
 
 
+#: POSITION_TARGET_GLOBAL_INT's type_mask: only the position is given (velocity, acceleration, yaw ignored).
+POSITION_ONLY_TYPE_MASK = 0x0DF8
+
+
+def position_target_global_int(snap: VehicleSnapshot) -> Any:
+    """POSITION_TARGET_GLOBAL_INT: where the follower drives now (the leg's end: a waypoint, or the current
+    corner of a detour around zones), or None while nothing is driven."""
+    if snap.nav is None or snap.nav.target_ll is None:
+        return None
+    lat, lon = snap.nav.target_ll
+    return mavlink.MAVLink_position_target_global_int_message(
+        boot_ms(snap), mavlink.MAV_FRAME_GLOBAL_INT, POSITION_ONLY_TYPE_MASK, int(round(lat * 1e7)),
+        int(round(lon * 1e7)), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
 def mission_current(snap: VehicleSnapshot) -> Any:
     """MISSION_CURRENT: the store's current seq and item total (65535: none), and whether it runs."""
     if snap.mission_finished:
@@ -314,6 +332,7 @@ BUILDERS: dict[str, Callable[[VehicleSnapshot], Any]] = {
     "ATTITUDE": attitude,
     "VFR_HUD": vfr_hud,
     "NAV_CONTROLLER_OUTPUT": nav_controller_output,
+    "POSITION_TARGET_GLOBAL_INT": position_target_global_int,
     "MISSION_CURRENT": mission_current,
     "SERVO_OUTPUT_RAW": servo_output_raw,
     "BATTERY_STATUS": battery_status,

@@ -241,7 +241,17 @@ _LEG_WORDS = {BreachKind.INSIDE_EXCLUSION_POLYGON: "crosses exclusion polygon",
 def leg_text(leg: LegCrossing) -> str:
     """"Leg 3->4 crosses exclusion polygon 1"; a first leg from where the rover stands is "rover->1"."""
     start = "rover" if leg.from_seq is None else str(leg.from_seq)
+    if leg.no_path:  # planning around zones (OA_TYPE 2) found none keeping OA_MARGIN_MAX
+        return f"Leg {start}->{leg.to_seq}: {_NO_PATH_WORDS[leg.breach.kind]} {leg.breach.zone}"
     return f"Leg {start}->{leg.to_seq} {_LEG_WORDS[leg.breach.kind]} {leg.breach.zone}"
+
+
+_NO_PATH_WORDS = {BreachKind.INSIDE_EXCLUSION_POLYGON: "no path round exclusion polygon",
+                  BreachKind.INSIDE_EXCLUSION_CIRCLE: "no path round exclusion circle",
+                  BreachKind.OUTSIDE_INCLUSION_POLYGON: "no path inside inclusion polygon",
+                  BreachKind.OUTSIDE_INCLUSION_CIRCLE: "no path inside inclusion circle"}
+
+
 
 
 _EXPECTED_WORDS = {ParamExpected.ZERO_OR_ONE: "use 0 or 1", ParamExpected.WHOLE_NUMBER: "use a whole number",

@@ -41,6 +41,7 @@ class LegCrossing:
     from_seq: int | None
     to_seq: int
     breach: FenceBreach  # the zone (INSIDE_EXCLUSION_*: the leg enters it; OUTSIDE_INCLUSION_*: it leaves it)
+    no_path: bool = False  # planning around zones (OA_TYPE 2) found no path around the zones for this leg
 
 
 def _inside(point: EN, polygon: list[EN]) -> bool:
