@@ -31,6 +31,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.clock import Clock, MonotonicClock, ScaledClock, SharedClock
+from companion.gps_rtcm import RtcmInjector
 from companion.io.imu import ImuPort
 from companion.io.mpu9255 import I2CBus, MagCalibration, parse_imu_url
 from companion.io.sensors import HeadingReader
@@ -45,6 +46,7 @@ from companion.mavlink.gcs import COMPONENT_ID, GcsEndpoint, Outbound, RawFix
 from companion.mavlink.signing import DEFAULT_KEY_FILE, SetupOutcome, Signing, kill_request_of, load_key_file
 from companion.mavlink.texts import (
     base_port_text,
+    corrections_text,
     handler_failed_text,
     setup_signing_text,
     signing_counts_text,
@@ -88,6 +90,8 @@ GREETED_PEERS_PER_LINK = 64  # peers that get the start-up texts when first hear
 # card must not keep systemd's stop waiting forever; a write cut short leaves the old file whole).
 CLOSE_WRITES_S = 5.0
 HANDLER_FAILURE_TEXT_EVERY_S = 10.0  # a packet whose handler raised is said at most this often
+RTCM_MESSAGES = frozenset({"GPS_RTCM_DATA", "GPS_INJECT_DATA"})  # corrections for the receiver (companion.gps_rtcm)
+RTCM_AGE_EVERY_S = 1.0  # NAMED_VALUE_FLOAT RTCM_AGE (seconds since corrections last went to the receiver)
 LOOP_TIMING_FILE = "loop-timing.json"  # in STATE_DIR: the last run's control-loop timing (companion.loop_timing)
 
 
@@ -259,6 +263,8 @@ class Runtime:
         if self.compass_transport is not None:
             self.transports.append(self.compass_transport)
         self.gnss = GnssReader()  # NMEA, UBX, or both interleaved
+        self.rtcm = RtcmInjector()  # ground stations' RTK corrections, written to the GPS port
+        self._next_rtcm_age_s = -math.inf
         self.heading = HeadingReader(declination_deg=compass_declination_deg(self.params))
         self.imu: ImuPort | None = None
         if config.imu_url is not None:  # the start-up's waits are skipped under a simulator's clock
@@ -353,6 +359,7 @@ class Runtime:
             timing.cycle_ends()
             self._next_control_s = max(self._next_control_s + 1.0 / CONTROL_HZ, now - 0.5)
         self._send_all(self.gcs.tick(now))
+        self._report_rtcm(now)
         self._report_signing(now)
         self._pump_base(now)
         if self.tlog is not None:
@@ -427,8 +434,44 @@ class Runtime:
                         self.tlog.write_received(msg.get_msgbuf(), self.clock.epoch_s())
                     if not self._admitted(msg, link):  # signing: unsigned, forged or replayed (counted)
                         continue
+                    if msg.get_type() in RTCM_MESSAGES:
+                        self._inject_rtcm(msg, id(t), now)
+                        continue
                     self._send_all(self._handle(msg, id(t), now))
                     self._carry_out(self.vehicle.take_base_action(), now)  # a kill goes out on receipt
+
+    def _inject_rtcm(self, msg: Any, link_id: int, now: float) -> None:
+        """GPS_RTCM_DATA / GPS_INJECT_DATA to the receiver's port. The port's write never blocks:
+        what its bounded queue cannot take is dropped, whole messages, and counted."""
+        data = bytes(msg.data)
+        if msg.get_type() == "GPS_RTCM_DATA":
+            messages = self.rtcm.on_rtcm_data(link_id, int(msg.flags), int(msg.len), data, now)
+        elif msg.target_system in (0, self.system_id):
+            messages = self.rtcm.on_inject_data(link_id, int(msg.len), data, now)
+        else:
+            return
+        port = self.gps_transport
+        for message in messages:
+            dropped = port.dropped_bytes
+            port.write(message)
+            self.rtcm.port_dropped_bytes += port.dropped_bytes - dropped
+
+    def _report_rtcm(self, now: float) -> None:
+        """Once corrections have come: their age at 1 Hz (NAMED_VALUE_FLOAT RTCM_AGE, which QGC's
+        MAVLink Inspector shows and plots), and a STATUSTEXT when they stop and when they resume."""
+        rtcm = self.rtcm
+        if math.isnan(rtcm.last_injected_s):
+            return
+        age_s = rtcm.age_s(now)
+        event = rtcm.check(now)
+        if event is not None:
+            text = _Text(*corrections_text(event, age_s))
+            log.warning("%s", text.text)
+            self._send_all(self.gcs.on_param_texts([text]))
+        if now >= self._next_rtcm_age_s:
+            self._next_rtcm_age_s = max(self._next_rtcm_age_s + RTCM_AGE_EVERY_S, now)
+            boot_ms = int((now - self.gcs.boot_s) * 1000) & 0xFFFFFFFF
+            self._send_all([Outbound(mavlink.MAVLink_named_value_float_message(boot_ms, b"RTCM_AGE", age_s))])
 
     def _poll_imu(self, now: float) -> None:
         """The IMU's new samples through the AHRS: its heading and yaw rate to the vehicle, and its state."""

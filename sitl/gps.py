@@ -24,6 +24,7 @@ bytes, and turning the event rates off does not change the noise sequence.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 from collections import deque
@@ -32,6 +33,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 
 from companion.nav.geo import LocalFrame
+from sitl.rtk import RTK_ERROR_MODELS, CarrierSolution, RtkEngine
 
 __all__ = [
     "CEP_PER_SIGMA",
@@ -59,6 +61,7 @@ _MS_PER_WEEK = 604_800_000
 GPS_EPOCH = datetime(1980, 1, 6, tzinfo=UTC)
 GPS_UTC_LEAP_S = 18
 GPS_PROTOCOLS = ("nmea", "ubx")
+RTK_BASE_STATION_ID = 1  # the simulated base's RTCM station id (sitl.rtcm_base), in GGA field 14
 
 
 @dataclass(frozen=True, slots=True)
@@ -325,13 +328,21 @@ def format_gga(
     alt_m: float,
     geoid_sep_m: float = 0.0,
     talker: str = "GP",
+    diff_age_s: float | None = None,
+    diff_station: int | None = None,
 ) -> bytes:
-    """GGA as a u-blox NEO-6M sends it; ``lat_lon_fields`` None -> quality 0 and empty position."""
+    """GGA as a u-blox NEO-6M sends it; ``lat_lon_fields`` None -> quality 0 and empty position.
+
+    ``diff_age_s`` and ``diff_station`` fill the age of the differential corrections and the base's id
+    (fields 13 and 14), as an RTK receiver does while it uses corrections."""
     if lat_lon_fields is None:
         return nmea_sentence(f"{talker}GGA,{time_hhmmss},,,,,0,{num_sats:02d},99.99,,,,,,")
     lat, lon = lat_lon_fields
+    age = f"{diff_age_s:.1f}" if diff_age_s is not None else ""
+    station = f"{diff_station:04d}" if diff_station is not None else ""
     return nmea_sentence(
-        f"{talker}GGA,{time_hhmmss},{lat},{lon},{quality},{num_sats:02d},{hdop:.2f},{alt_m:.1f},M,{geoid_sep_m:.1f},M,,"
+        f"{talker}GGA,{time_hhmmss},{lat},{lon},{quality},{num_sats:02d},{hdop:.2f},{alt_m:.1f},M,{geoid_sep_m:.1f},M,"
+        f"{age},{station}"
     )
 
 
@@ -370,6 +381,10 @@ class GpsReceiver:
         of 1/rate_hz of sim time.
     :param start_utc: UTC at sim time 0 (naive datetimes are taken as UTC); default 2024-06-01 12:00.
     :param origin_lat_deg: origin of the local frame used to turn metres of error into degrees.
+    :param rtk: the ZED-F9P's RTK engine (``sitl.rtk``): the solution, its error and GGA quality
+        follow the RTCM3 corrections written to the port (``receive``). None: the model's own
+        error and quality at every epoch (for the ``rtk`` model: RTK fixed whatever arrives, the
+        old receiver, kept for rigs that need a steady receiver and have no base station).
     """
 
     def __init__(
@@ -382,6 +397,7 @@ class GpsReceiver:
         origin_lat_deg: float,
         origin_lon_deg: float,
         protocol: str = "nmea",
+        rtk: RtkEngine | None = None,
     ) -> None:
         if protocol not in GPS_PROTOCOLS:
             raise ValueError(f"unknown GPS protocol {protocol!r}; known: {', '.join(GPS_PROTOCOLS)}")
@@ -426,6 +442,19 @@ class GpsReceiver:
         self._mp_n_m = 0.0
         self._drop_next_t_s = math.inf
         self._drop_end_t_s = -math.inf
+        self.rtk = rtk
+        self._solution_errors: dict[CarrierSolution, GpsErrorModel] = {}
+        if rtk is not None:  # FIXED is the model's own error (the rtk figures); the others their own streams
+            for solution in (CarrierSolution.FLOAT, CarrierSolution.NONE):
+                err = RTK_ERROR_MODELS[solution]
+                spec = dataclasses.replace(model, white_sigma_m=err.white_sigma_m, bias_sigma_m=err.bias_sigma_m,
+                                           bias_tau_s=err.bias_tau_s)
+                self._solution_errors[solution] = GpsErrorModel(spec, random.Random(f"gps-{solution.name}-{seed}"))
+
+    def receive(self, data: bytes, t_s: float) -> None:
+        """Bytes written to the receiver's port (RTCM3 corrections), arriving at ``t_s``."""
+        if self.rtk is not None and data:
+            self.rtk.receive(data, t_s)
 
     def step(
         self, t_s: float, lat_deg: float, lon_deg: float, alt_m: float, vel_e_mps: float, vel_n_mps: float
@@ -505,8 +534,20 @@ class GpsReceiver:
         rng = self._rng
         gauss = rng.gauss
         last = self._last_epoch_t_s
-        err_e_m, err_n_m = self.error_model.advance(self.period_s if last is None else epoch_t_s - last)
+        dt_s = self.period_s if last is None else epoch_t_s - last
+        err_e_m, err_n_m = self.error_model.advance(dt_s)
         self._last_epoch_t_s = epoch_t_s
+        quality = spec.fix_quality
+        diff_age_s: float | None = None
+        if self.rtk is not None:
+            other = {solution: model.advance(dt_s) for solution, model in self._solution_errors.items()}
+            gps_tow_ms = (self._start_gps_ms + round(epoch_t_s * 1000.0)) % _MS_PER_WEEK
+            solution = self.rtk.solution(epoch_t_s, gps_tow_ms)
+            quality = solution.gga_quality
+            if solution is not CarrierSolution.FIXED:
+                err_e_m, err_n_m = other[solution]
+            if solution is not CarrierSolution.NONE:
+                diff_age_s = self.rtk.age_s(epoch_t_s, gps_tow_ms)
         multipath, dropped = self._events(epoch_t_s)
         if rng.random() < 0.01:  # a satellite rises or sets now and then
             self._sats = min(spec.sats_max, max(spec.sats_min, self._sats + rng.choice((-1, 1))))
@@ -547,7 +588,7 @@ class GpsReceiver:
             q_e_m, q_n_m = frame.to_en(q_lat, q_lon)
             error_m = math.hypot(q_e_m - true_e_m, q_n_m - true_n_m)
             data = format_ubx_epoch(itow_ms, (q_lat, q_lon), meas_alt_m, vel_e_mps, vel_n_mps, self._sats,
-                                    max(0.5, hdop), diff=spec.fix_quality == 2)
+                                    max(0.5, hdop), diff=quality in (2, 4, 5))
             self.fixes.append(FixRecord(epoch_t_s, True, q_lat, q_lon, lat_deg, lon_deg, error_m, multipath))
             self._queue.append((epoch_t_s + self.latency_s, data))
             return
@@ -560,7 +601,8 @@ class GpsReceiver:
         course_deg = math.degrees(math.atan2(vel_e_mps, vel_n_mps))
         fields = (lat_text, lon_text)
         data = format_rmc(time, date, fields, speed_mps, course_deg) + format_gga(
-            time, fields, spec.fix_quality, self._sats, max(0.5, hdop), meas_alt_m
+            time, fields, quality, self._sats, max(0.5, hdop), meas_alt_m, diff_age_s=diff_age_s,
+            diff_station=None if diff_age_s is None else RTK_BASE_STATION_ID,
         )
         self.fixes.append(FixRecord(epoch_t_s, True, q_lat, q_lon, lat_deg, lon_deg, error_m, multipath))
         self._queue.append((epoch_t_s + self.latency_s, data))

@@ -43,11 +43,14 @@ from companion.vehicle import FlightMode, Vehicle
 from sitl.base_models import BASE_CHOICES, SimavrBase
 from sitl.base_standin import BaseStandin
 from sitl.compass import Compass
-from sitl.gps import GPS_MODELS, gps_error_stats
-from sitl.lockstep_gcs import LockstepGcs, Phase
+from sitl.gps import DEFAULT_START_UTC, GPS_MODELS, gps_error_stats
+from sitl.lockstep_gcs import QGC_STREAM_RATES_HZ, LockstepGcs, Phase
 from sitl.memline import MemoryLine
 from sitl.mpu9255_sim import SimMpu9255
 from sitl.physics import RoverParams
+from sitl.radio import Direction, RadioConfig, RadioLink
+from sitl.rtcm_base import QgcRtcmSender, RtcmBase, RtcmSpec, ecef_of
+from sitl.rtk import CarrierSolution, RtkEngine
 from sitl.world import World
 from sitl.zone_score import ZoneScore
 
@@ -60,6 +63,7 @@ GPS_MODEL_NAMES = ("neo6m", "neo6m-sbas", "rtk", "perfect")
 HEADINGS = ("nmea-compass", "mpu9255")  # the heading source: an NMEA compass, or the MPU-9255 on I2C (its AHRS)
 IMU_URL = "i2c:/dev/i2c-1:0x68"  # the config's imu; the bus is the simulated chip's
 STEP_S = 0.05
+DEFAULT_RTCM = RtcmSpec()  # a u-blox base: 1 Hz, about 500 bytes a second
 SAMPLE_EVERY = 4  # score and record at 5 Hz
 REST_WAIT_S = 10.0  # after the end, how long to wait for the rover to stand still
 SETTLE_REPORT_S = 1.0  # and at least this long, so the base and the ground station have reported the end
@@ -198,6 +202,9 @@ def run_sim(
     base_kill_at_s: float | None = None,
     base_outage_s: tuple[float, float] | None = None,
     gps_dropouts_s: tuple[tuple[float, float], ...] = (),
+    rtcm: RtcmSpec | None = DEFAULT_RTCM,
+    radio: RadioConfig | None = None,
+    qgc_streams: bool = False,
     heading: str = "nmea-compass",
     param_sets: Mapping[str, float] | None = None,
 ) -> SimResult:
@@ -215,6 +222,11 @@ def run_sim(
         the base is lost (a pulled cable).
     :param gps_dropouts_s: (start, end) sim times at which the receiver loses its fix, besides its
         model's random dropouts (``GpsModelSpec.scheduled_dropouts_s``).
+    :param rtcm: with ``gps_model`` "rtk" (a ZED-F9P, RTK fixed only while corrections reach it,
+        ``sitl.rtk``): the base station's corrections (``sitl.rtcm_base``), sent by the ground
+        station as GPS_RTCM_DATA as QGC does; None: no corrections (the receiver degrades).
+    :param radio: the ground-station link through the SiK radio model, both ways; None: direct.
+    :param qgc_streams: the ground station asks for QGC's telemetry streams (else for none).
     :param heading: ``nmea-compass`` ($HCHDT at 20 Hz, ``sitl.compass``) or ``mpu9255`` (the register-level
         chip, ``sitl.mpu9255_sim``, read by the companion's driver and AHRS; its per-seed hard and soft iron
         are removed by COMPASS_OFS/DIA/ODI set to the known calibration, and COMPASS_DEC to the site's
@@ -244,12 +256,18 @@ def run_sim(
     if imu is not None:  # the stand-in for a user's calibration (issue 9, item 2, not built yet)
         values = {**imu.calibration_params(), "COMPASS_DEC": math.radians(imu.field.declination_deg), **values}
     gps_spec = dataclasses.replace(GPS_MODELS[gps_model], scheduled_dropouts_s=tuple(gps_dropouts_s))
+    rtk = RtkEngine(seed) if gps_model == "rtk" else None
     world = World(home.lat_deg, home.lon_deg, seed=seed, gps_model=gps_spec, gps_rate_hz=gps_rate_hz,
                   start_heading_deg=start_heading, params=params, compass=compass, imu=imu,
-                  base=SimavrBase() if base == "simavr" else BaseStandin())
+                  base=SimavrBase() if base == "simavr" else BaseStandin(), rtk=rtk)
     gps_line, compass_line, base_line, gcs_line = (MemoryLine(n) for n in ("gps", "compass", "base", "gcs"))
     gcs = LockstepGcs(mission, fence=zones.fence, rally=zones.rally, kill_at_s=base_kill_at_s,
+                      stream_rates_hz=QGC_STREAM_RATES_HZ if qgc_streams else None,
                       param_sets=dict(param_sets or {}))
+    rtcm_base = RtcmBase(seed, rtcm, ecef_m=ecef_of(home.lat_deg, home.lon_deg),
+                         start_utc=DEFAULT_START_UTC) if rtk is not None and rtcm is not None else None
+    rtcm_sender = QgcRtcmSender(gcs.mav)
+    link = RadioLink.from_config(radio, seed=seed) if radio is not None else None
 
     waypoints_ll = [(home.lat_deg, home.lon_deg)] + [(leg.lat_deg, leg.lon_deg) for leg in plan_legs]
     path_m = planned_path_m(waypoints_ll)
@@ -294,11 +312,22 @@ def run_sim(
             gps_line.feed(world.gps_bytes())
             compass_line.feed(world.compass_bytes())
             base_line.feed(world.base_bytes())
-            gcs_line.feed(gcs.poll(t))
+            uplink = gcs.poll(t)
+            if rtcm_base is not None:
+                uplink += b"".join(rtcm_sender.pack(frame) for frame in rtcm_base.poll(t))
+            if link is not None:
+                link.send(Direction.TO_VEHICLE, uplink, t)
+                uplink = link.receive(Direction.TO_VEHICLE, t)
+            gcs_line.feed(uplink)
             base_line.up = base_outage_s is None or not base_outage_s[0] <= t < base_outage_s[1]
             runtime.service(t)
             world.base_receive(base_line.take())
-            gcs.receive(gcs_line.take(), t)
+            world.gps_receive(gps_line.take())
+            downlink = gcs_line.take()
+            if link is not None:
+                link.send(Direction.TO_GCS, downlink, t)
+                downlink = link.receive(Direction.TO_GCS, t)
+            gcs.receive(downlink, t)
             if gcs.phase == Phase.FAILED:
                 end_reason = "upload_refused"
                 break
@@ -364,6 +393,7 @@ def run_sim(
         final_stop_m = math.hypot(rest_e - last.geometry.end_e_m, rest_n - last.geometry.end_n_m)
         control_stop_m = _control_stop_m(vehicle, active, t)
         glitches = vehicle.estimator.glitches_rejected if vehicle.estimator is not None else 0
+        rtk_stats = _rtk_stats(runtime, rtk, rtcm_base, rtcm, link, gcs, t) if rtk is not None else None
         gps_outages, gps_holds = vehicle.gps_health.outages, vehicle.gps_health.losses
     finally:
         if runtime is not None:
@@ -434,7 +464,51 @@ def run_sim(
         "follower_class": type(active).__name__ if active is not None else None,
         "gcs_param_values": gcs.param_values,
     }
+    if rtk_stats is not None:
+        report["rtk"] = rtk_stats
+    if qgc_streams:
+        report["telemetry_hz"] = _telemetry_hz(gcs, t)
+        report["gcs_gps_fix_types"] = dict(sorted(gcs.gps_fix_types.items()))  # GPS_RAW_INT fix_type -> count
     return SimResult(report, track)
+
+
+def _rtk_stats(runtime: Runtime, rtk: RtkEngine, base: RtcmBase | None, spec: RtcmSpec | None,
+               link: RadioLink | None, gcs: LockstepGcs, t_s: float) -> dict:
+    """The corrections' path and the receiver's solutions over the run."""
+    ages = sorted(rtk.ages_s)
+    n = len(rtk.solutions) or 1
+    counters = runtime.rtcm.counters
+    return {
+        "corrections": None if spec is None else {"rate_hz": spec.rate_hz, "bytes": spec.bytes},
+        "base_bytes_per_s": round(base.bytes_sent / t_s, 1) if base is not None and t_s > 0 else 0.0,
+        "age_median_s": round(_percentile(ages, 50), 3) if ages else None,
+        "age_p95_s": round(_percentile(ages, 95), 3) if ages else None,
+        "fixed_fraction": round(sum(s is CarrierSolution.FIXED for s in rtk.solutions) / n, 4),
+        "float_fraction": round(sum(s is CarrierSolution.FLOAT for s in rtk.solutions) / n, 4),
+        "standalone_fraction": round(sum(s is CarrierSolution.NONE for s in rtk.solutions) / n, 4),
+        "receiver_frames_valid": rtk.frames_valid,
+        "receiver_frames_bad": rtk.framer.bad_frames + rtk.frames_rejected,
+        "companion_messages_injected": counters.messages_injected,
+        "companion_fragments_discarded": counters.fragments_discarded,
+        "companion_port_dropped_bytes": runtime.rtcm.port_dropped_bytes,
+        "radio_uplink_overflowed_bytes": link.stats(Direction.TO_VEHICLE).bytes_overflowed if link else 0,
+        "radio_uplink_lost_bytes": link.stats(Direction.TO_VEHICLE).bytes_lost if link else 0,
+    }
+
+
+def _percentile(xs: list[float], q: float) -> float:
+    pos = (len(xs) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(xs) - 1)
+    return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
+
+
+def _telemetry_hz(gcs: LockstepGcs, t_s: float) -> dict[str, float]:
+    """Messages a second the ground station received, by type, from its first one to the end."""
+    span_s = t_s - gcs.first_rx_s if gcs.first_rx_s is not None else 0.0
+    if span_s <= 0.0:
+        return {}
+    return {name: round(count / span_s, 2) for name, count in sorted(gcs.received.items())}
 
 
 def _plan_leg_index(plan_legs: list[Leg], follower, leg_index: int, vehicle: Vehicle) -> int:  # noqa: ANN001

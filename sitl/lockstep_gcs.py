@@ -4,7 +4,8 @@ Sans-IO and clock-free: ``poll(now_s)`` returns the bytes to send now, ``receive
 takes the vehicle's bytes. It follows a fixed script, as a person would before a run:
 
 1. say HEARTBEAT (MAV_TYPE_GCS) every second, and ask for no telemetry streams
-   (REQUEST_DATA_STREAM all, stop: the run is scored from the truth, not from telemetry);
+   (REQUEST_DATA_STREAM all, stop: the run is scored from the truth, not from telemetry), or,
+   with ``stream_rates_hz``, for those streams at those rates, as QGC does on connecting;
 2. set ``param_sets`` (PARAM_SET, as QGC's parameter editor sends it; every PARAM_VALUE echo is
    kept in ``param_values``), then upload the plan's fence, then its rally points, then the
    mission, each with the MAVLink
@@ -14,6 +15,8 @@ takes the vehicle's bytes. It follows a fixed script, as a person would before a
    when the position has settled), then switch to AUTO (DO_SET_MODE 10): the mission starts;
 4. at ``kill_at_s``, if given, QGC's Emergency Stop (ARM_DISARM p1=0 p2=21196).
 
+Every message received is counted by type from the first one on (``received``, ``first_rx_s``),
+GPS_RAW_INT by fix type (``gps_fix_types``), and the last NAMED_VALUE_FLOAT of each name is kept.
 Every COMMAND_ACK and STATUSTEXT is kept (``acks``, ``texts``) for the report and the tests.
 """
 
@@ -38,6 +41,18 @@ COUNT_RESEND_S = 1.5  # QGC's ack timeout
 ARM_RETRY_S = 1.0
 EMERGENCY_DISARM_MAGIC = 21196
 AUTO_MODE = 10
+# What QGroundControl asks an ArduPilot vehicle for on connecting (its APM stream-rate settings'
+# defaults as we read them: raw sensors, extended status and RC channels 2 Hz, position 3 Hz,
+# extra1 and extra2 10 Hz, extra3 3 Hz).
+QGC_STREAM_RATES_HZ = {
+    mavlink.MAV_DATA_STREAM_RAW_SENSORS: 2,
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: 2,
+    mavlink.MAV_DATA_STREAM_RC_CHANNELS: 2,
+    mavlink.MAV_DATA_STREAM_POSITION: 3,
+    mavlink.MAV_DATA_STREAM_EXTRA1: 10,
+    mavlink.MAV_DATA_STREAM_EXTRA2: 10,
+    mavlink.MAV_DATA_STREAM_EXTRA3: 3,
+}
 
 
 class Phase(enum.Enum):
@@ -63,6 +78,7 @@ class LockstepGcs:
     fence: tuple[MissionItem, ...] = ()
     rally: tuple[MissionItem, ...] = ()
     kill_at_s: float | None = None
+    stream_rates_hz: dict[int, int] | None = None
     param_sets: dict[str, float] = field(default_factory=dict)
     phase: Phase = Phase.UPLOAD
     started_at_s: float | None = None
@@ -71,6 +87,10 @@ class LockstepGcs:
     acks: list[tuple[int, int]] = field(default_factory=list)  # (command, result)
     texts: list[str] = field(default_factory=list)
     param_values: dict[str, float] = field(default_factory=dict)  # PARAM_VALUE echoes, by name
+    received: dict[str, int] = field(default_factory=dict)
+    first_rx_s: float | None = None
+    gps_fix_types: dict[int, int] = field(default_factory=dict)  # GPS_RAW_INT fix_type -> messages
+    named_values: dict[str, float] = field(default_factory=dict)  # NAMED_VALUE_FLOAT: the last of each name
     _mav: Any = None
     _uploads: list[_Upload] = field(default_factory=list)
     _next_heartbeat_s: float = 0.0
@@ -90,6 +110,11 @@ class LockstepGcs:
             if items:
                 self._uploads.append(_Upload(mission_type, items))
 
+    @property
+    def mav(self) -> Any:
+        """The ground station's MAVLink encoder (system 255, component 190), for other senders on its link."""
+        return self._mav
+
     # ----- bytes out --------------------------------------------------------------------------
     def _send(self, msg: Any) -> None:
         self._out.append(msg.pack(self._mav))
@@ -105,8 +130,12 @@ class LockstepGcs:
             self._next_heartbeat_s = now_s + 1.0
             if not self._streams_stopped:
                 self._streams_stopped = True
-                self._send(mavlink.MAVLink_request_data_stream_message(
-                    VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID, mavlink.MAV_DATA_STREAM_ALL, 0, 0))
+                if self.stream_rates_hz is None:
+                    self._send(mavlink.MAVLink_request_data_stream_message(
+                        VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID, mavlink.MAV_DATA_STREAM_ALL, 0, 0))
+                for stream, rate in (self.stream_rates_hz or {}).items():
+                    self._send(mavlink.MAVLink_request_data_stream_message(
+                        VEHICLE_SYSTEM_ID, VEHICLE_COMPONENT_ID, stream, rate, 1))
         if self.param_sets and not self._params_sent:
             self._params_sent = True
             for name, value in self.param_sets.items():
@@ -141,6 +170,9 @@ class LockstepGcs:
             return
         for msg in self._mav.parse_buffer(data) or []:
             mtype = msg.get_type()
+            if self.first_rx_s is None:
+                self.first_rx_s = now_s
+            self.received[mtype] = self.received.get(mtype, 0) + 1
             if mtype in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
                 self._on_request(msg)
             elif mtype == "MISSION_ACK":
@@ -149,6 +181,10 @@ class LockstepGcs:
                 self._on_command_ack(msg, now_s)
             elif mtype == "STATUSTEXT":
                 self.texts.append(msg.text)
+            elif mtype == "GPS_RAW_INT":
+                self.gps_fix_types[msg.fix_type] = self.gps_fix_types.get(msg.fix_type, 0) + 1
+            elif mtype == "NAMED_VALUE_FLOAT":
+                self.named_values[msg.name] = msg.value
             elif mtype == "PARAM_VALUE":
                 self.param_values[msg.param_id] = msg.param_value
 

@@ -43,6 +43,7 @@ from sitl.compass import Compass
 from sitl.gps import GpsModelSpec, GpsReceiver, nmea_sentence
 from sitl.mpu9255_sim import SimMpu9255
 from sitl.physics import RoverParams, RoverPhysics, RoverState
+from sitl.rtk import RtkEngine
 
 __all__ = [
     "PtyLine",
@@ -123,6 +124,8 @@ class World:
     :param max_buffer_bytes: bytes kept per stream when nobody drains it.
     :param battery: a pack the motors drain (``sitl.battery.PackModel``); None: a full pack that only
         ``set_battery_mv`` changes.
+    :param rtk: the ``rtk`` receiver's RTK engine (``sitl.rtk``): RTK fixed only while corrections
+        arrive through ``gps_receive``; None: the receiver model as it is.
     """
 
     def __init__(
@@ -144,6 +147,7 @@ class World:
         base: SteppedBase | None = None,
         max_buffer_bytes: int = MAX_BUFFER_BYTES,
         battery: PackModel | None = None,
+        rtk: RtkEngine | None = None,
         imu: SimMpu9255 | None = None,
     ) -> None:
         self.frame = LocalFrame(origin_lat_deg, origin_lon_deg)
@@ -158,6 +162,7 @@ class World:
             origin_lat_deg=origin_lat_deg,
             origin_lon_deg=origin_lon_deg,
             protocol=gps_protocol,
+            rtk=rtk,
         )
         self.compass = compass if compass is not None else Compass(seed)
         self.imu = imu  # the simulated MPU-9255 on the companion's I2C bus, fed the truth each step
@@ -221,6 +226,11 @@ class World:
     def base_bytes(self) -> bytes:
         """MAVLink the base sent (heartbeat, status) since the last call."""
         return self._base_out.take()
+
+    def gps_receive(self, data: bytes) -> None:
+        """Bytes the companion wrote to the GPS receiver's port (RTCM3 corrections), arriving now."""
+        if data:
+            self.gps.receive(data, self.t_s)
 
     def base_receive(self, data: bytes) -> None:
         """Bytes the companion wrote to the base's serial line, arriving now."""

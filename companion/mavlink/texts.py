@@ -13,6 +13,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.commander import ArmTrigger, FailsafeKind, FlightMode, Guard
 from companion.gps_health import GpsChange, GpsProblem
+from companion.gps_rtcm import CorrectionsEvent
 from companion.io.mpu9255 import ImuFault
 from companion.io.storage import WriteFailed
 from companion.mavlink.base import BasePortEvent
@@ -62,7 +63,8 @@ from companion.vehicle import (
     VehicleEvent,
 )
 
-__all__ = ["base_port_text", "event_text", "failsafe_text", "gps_text", "kill_text", "leg_text", "prearm_text",
+__all__ = ["base_port_text", "corrections_text", "event_text", "failsafe_text", "gps_text", "kill_text",
+           "leg_text", "prearm_text",
            "refusal_text", "setup_signing_text", "signing_counts_text", "signing_not_saved_text", "unsaved_home_text",
            "unsaved_params_text"]
 
@@ -355,3 +357,10 @@ def unsaved_params_text(names: tuple[str, ...], failed: WriteFailed) -> tuple[in
     """A parameter save the disk refused after the values took effect (the write ran off the loop)."""
     what = f"Param {names[0]}" if len(names) == 1 else f"Params {', '.join(names) or '(none changed)'}"
     return mavlink.MAV_SEVERITY_ERROR, f"{what} set but not saved: {failed.reason.value}"[:250]
+
+
+def corrections_text(event: CorrectionsEvent, age_s: float) -> tuple[int, str]:
+    """RTK corrections stopped or came back (companion.gps_rtcm): the receiver falls back to float, then 3D."""
+    if event is CorrectionsEvent.LOST:
+        return mavlink.MAV_SEVERITY_WARNING, f"RTK corrections lost for {age_s:.0f} s: fix will degrade"
+    return mavlink.MAV_SEVERITY_INFO, "RTK corrections resumed"
