@@ -113,6 +113,25 @@ def parse_dropout(text: str) -> tuple[float, float]:
     return interval
 
 
+def _rtk_sim_kwargs(args: argparse.Namespace) -> dict:
+    """``--rtcm``, ``--radio`` and ``--qgc-streams`` of ``sim`` and ``bench nav`` as ``run_sim`` arguments."""
+    from sitl.radio import parse_radio_spec
+    from sitl.rtcm_base import parse_rtcm_spec
+
+    return {"rtcm": parse_rtcm_spec(args.rtcm), "radio": parse_radio_spec(args.radio) if args.radio else None,
+            "qgc_streams": args.qgc_streams}
+
+
+def _add_rtk_sim_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rtcm", default="on", metavar="off|on|rate_hz=R,bytes=B",
+                   help="with --gps rtk: the simulated base's corrections, sent as QGC sends GPS_RTCM_DATA "
+                        "(default on: 1 Hz, about 500 B/s); off: none, the receiver degrades to float, then 3D")
+    p.add_argument("--radio", metavar="baud=57600,latency_ms=L,loss=P",
+                   help="the ground-station link through the SiK radio model (default: direct)")
+    p.add_argument("--qgc-streams", action="store_true",
+                   help="the ground station asks for QGC's telemetry streams (default: none)")
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     from companion.mission.plan_zones import load_plan_zones
     from sitl.lockstep import run_sim
@@ -122,6 +141,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     try:
         result = run_sim(mission, zones=zones, seed=args.seed, follower=args.follower, gps_model=args.gps,
                          plan_name=Path(args.plan).stem, base=args.base, param_values=dict(args.param or []),
+                         **_rtk_sim_kwargs(args),
                          max_time_s=args.max_time)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
@@ -147,9 +167,15 @@ def cmd_bench_nav(args: argparse.Namespace) -> int:
     plans = args.plan or [str(p) for p in bundled_courses()]
     followers = args.follower or FOLLOWERS
     result = run_bench(plans, args.seeds, gps_model=args.gps, followers=followers, workers=args.workers,
-                       progress=None if args.quiet else print_progress, param_values=dict(args.param or []))
+                       progress=None if args.quiet else print_progress, param_values=dict(args.param or []),
+                       sim_kwargs=_rtk_sim_kwargs(args))
     write_json_atomic(args.json, result)
     print(format_table(result, followers))
+    from sitl.rtk_bench import format_rtk_lines
+
+    rtk_lines = format_rtk_lines(result, list(followers))
+    if rtk_lines:
+        print(rtk_lines)
     return 0
 
 
@@ -308,6 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "(about 7-8x real time)")
     sim.add_argument("--param", action="append", type=parse_param_assignment, metavar="NAME=VALUE",
                      help="set a vehicle parameter, as on the rover (repeatable), e.g. --param FENCE_ENABLE=1")
+    _add_rtk_sim_args(sim)
     sim.add_argument("--max-time", type=float, default=None,
                      help="simulated seconds before the run is stopped (default: 300 s + the path at 0.15 m/s)")
     sim.set_defaults(func=cmd_sim)
@@ -318,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
                                            "same seeds")
     nav.add_argument("--plan", action="append", help="plan file (repeatable); default: every bundled course")
     nav.add_argument("--seeds", type=int, default=25)
+    _add_rtk_sim_args(nav)
     nav.add_argument("--gps", choices=GPS_CHOICES, default="neo6m")
     nav.add_argument("--follower", action="append", choices=FOLLOWER_CHOICES,
                      help="follower to run (repeatable); default: all five")

@@ -23,6 +23,7 @@ from pathlib import Path
 from companion.mission.plan_files import load_mission
 from companion.mission.plan_zones import load_plan_zones
 from sitl.lockstep import FOLLOWERS, run_sim
+from sitl.rtk_bench import rtk_summary
 
 POOLED_KEYS = (
     "final_stop_error_m",
@@ -71,10 +72,11 @@ def summarize(reports: list[dict]) -> dict:
 
 
 def _one_run(plan_path: str, seed: int, follower: str, gps_model: str,
-             param_values: dict[str, float] | None = None) -> dict:
+             param_values: dict[str, float] | None = None, sim_kwargs: dict | None = None) -> dict:
     mission = load_mission(plan_path)
     return run_sim(mission, zones=load_plan_zones(plan_path), seed=seed, follower=follower, gps_model=gps_model,
-                   plan_name=Path(plan_path).stem, record_track=False, param_values=param_values).report
+                   plan_name=Path(plan_path).stem, record_track=False, param_values=param_values,
+                   **(sim_kwargs or {})).report
 
 
 def run_bench(
@@ -86,9 +88,11 @@ def run_bench(
     progress: Callable[[int, int, dict], None] | None = None,
     param_values: dict[str, float] | None = None,
     first_seed: int = 0,
+    sim_kwargs: dict | None = None,
 ) -> dict:
     """Every follower on every plan with seeds ``first_seed`` .. ``first_seed + seeds - 1`` (the benchmark's
-    figures use 0..; a tuning sweep takes others)."""
+    figures use 0..; a tuning sweep takes others). ``sim_kwargs``: more arguments of every run
+    (``sitl.lockstep.run_sim``: rtcm, radio, qgc_streams)."""
     plan_paths = [str(p) for p in plans]
     followers = list(followers)
     for p in plan_paths:
@@ -98,7 +102,7 @@ def run_bench(
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(_one_run, p, s, f, gps_model, param_values) for p, s, f in tasks]
+        futures = [pool.submit(_one_run, p, s, f, gps_model, param_values, sim_kwargs) for p, s, f in tasks]
         for done, fut in enumerate(as_completed(futures), start=1):
             report = fut.result()
             reports.append(report)
@@ -116,6 +120,9 @@ def run_bench(
     for f in followers:
         mine = [r for r in reports if r["follower"] == f]
         summary = summarize(mine)
+        rtk = rtk_summary(mine)  # the corrections' path, with --gps rtk
+        if rtk is not None:
+            summary["rtk"] = rtk
         summary["per_plan"] = {Path(p).stem: summarize([r for r in mine if r["plan"] == Path(p).stem])
                                for p in plan_paths}
         result[f] = summary
