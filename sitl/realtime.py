@@ -36,6 +36,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 from companion.io.simclock import SharedSimClock
@@ -44,8 +45,10 @@ from companion.mission.plan_files import load_mission
 from companion.mission.store import MissionStore
 from sitl.base_models import BASE_CHOICES, SimavrBase
 from sitl.battery import PackModel
-from sitl.gps import GPS_MODELS
+from sitl.gps import DEFAULT_START_UTC, GPS_MODELS
 from sitl.radio import RadioLink, parse_radio_spec
+from sitl.rtcm_base import QgcRtcmSender, RtcmBase, ecef_of, parse_rtcm_spec
+from sitl.rtk import RtkEngine
 from sitl.truth import TruthWriter
 from sitl.world import PtyLine, World, make_pty, run_world_realtime
 
@@ -91,8 +94,10 @@ def _signing_toml(signing_key: str | os.PathLike[str] | None, secure_gcs: list[s
     return lines + (f"secure_gcs = {_toml_list(secure_gcs)}\n" if secure_gcs else "")
 
 
-def _relay(radio: RadioLink, vehicle_side_url: str, gcs_urls: list[str], stop: threading.Event) -> None:
-    """Move bytes between the companion's link and the ground stations through the radio model."""
+def _relay(radio: RadioLink, vehicle_side_url: str, gcs_urls: list[str], stop: threading.Event,
+           uplink: deque[bytes] | None = None) -> None:
+    """Move bytes between the companion's link and the ground stations through the radio model;
+    ``uplink``: more bytes for the vehicle, as from a ground station (the simulated base's corrections)."""
     vehicle = open_transport(vehicle_side_url, name="radio-vehicle")
     gcs = [open_transport(u, name=f"radio-gcs{i}") for i, u in enumerate(gcs_urls)]
     t0 = time.monotonic()
@@ -106,6 +111,8 @@ def _relay(radio: RadioLink, vehicle_side_url: str, gcs_urls: list[str], stop: t
                 up = g.read()
                 if up:
                     radio.send("to_vehicle", up, now)
+            while uplink:
+                radio.send("to_vehicle", uplink.popleft(), now)
             down = radio.receive("to_gcs", now)
             if down:
                 for g in gcs:
@@ -118,6 +125,29 @@ def _relay(radio: RadioLink, vehicle_side_url: str, gcs_urls: list[str], stop: t
         vehicle.close()
         for g in gcs:
             g.close()
+
+
+def _rtcm_source(world: World, base: RtcmBase, uplink: deque[bytes] | None, url: str | None,
+                 stop: threading.Event) -> None:
+    """The simulated base's corrections on the world's time, sent as QGC sends them (GPS_RTCM_DATA
+    from system 255, component 190): into the radio model's uplink, or to the companion at ``url``."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    sender = QgcRtcmSender(mavlink.MAVLink(None, srcSystem=255, srcComponent=190))
+    link = open_transport(url, name="rtcm-source") if url is not None else None
+    try:
+        while not stop.is_set():
+            data = b"".join(sender.pack(frame) for frame in base.poll(world.t_s))
+            if data and link is not None:
+                link.write(data)
+            elif data and uplink is not None:
+                uplink.append(data)
+            if link is not None:
+                link.read()  # the companion's telemetry to this peer: taken and dropped
+            stop.wait(0.02)
+    finally:
+        if link is not None:
+            link.close()
 
 
 def terminate(proc: subprocess.Popen, timeout_s: float) -> None:
@@ -148,6 +178,7 @@ def run_sitl(
     secure_gcs: list[str] | None = None,
     battery_ah: float | None = None,
     gps_dropouts_s: tuple[tuple[float, float], ...] = (),
+    rtcm_spec: str | None = None,
 ) -> int:
     """Run the world and the companion until Ctrl-C or SIGTERM (or the companion exits).
 
@@ -160,6 +191,10 @@ def run_sitl(
     model), marked secure: unsigned packets and SETUP_SIGNING are taken there. ``gps_dropouts_s``:
     (start, end) simulated times at which the receiver loses its fix, besides its model's own. SIGUSR1 unplugs
     the base's serial device and SIGUSR2 plugs it back in (``sitl.world.PtyLine``).
+    ``rtcm_spec`` (``--rtcm rate_hz=1,bytes=500``, with ``gps_model`` rtk): a simulated base station's
+    RTCM3 corrections go to the companion as GPS_RTCM_DATA, through the radio model with ``radio_spec``
+    (beside the telemetry), else on a link of their own; the rtk receiver is RTK fixed only while they
+    reach it (``sitl.rtk``), with or without them.
     ``battery_ah``: the base measures a pack of this capacity that the motors drain (``sitl.battery``;
     None: a full pack all along).
     """
@@ -195,7 +230,11 @@ def run_sitl(
     # Started from this thread, which outlives the world's: the harness ends with its thread.
     firmware = SimavrBase() if base == "simavr" else None
     gps_spec = dataclasses.replace(GPS_MODELS[gps_model], scheduled_dropouts_s=tuple(gps_dropouts_s))
+    rtcm = parse_rtcm_spec(rtcm_spec) if rtcm_spec else None
+    if rtcm is not None and gps_model != "rtk":
+        raise ValueError("--rtcm needs --gps rtk (the simulated ZED-F9P): the other receivers take no corrections")
     world = World(home[0], home[1], seed=seed, gps_model=gps_spec, gps_protocol=gps_protocol,
+                  rtk=RtkEngine(seed) if gps_model == "rtk" else None,
                   start_heading_deg=rng.uniform(0.0, 360.0),
                   base=firmware, battery=PackModel(battery_ah) if battery_ah is not None else None)
     gps_fd, gps_path = make_pty()
@@ -213,6 +252,21 @@ def run_sitl(
         relay_thread = threading.Thread(target=_relay, args=(radio, f"udpin:127.0.0.1:{port}", gcs_urls, stop),
                                         daemon=True)
     companion_gcs = companion_gcs + [u for u in secure_gcs or [] if u not in companion_gcs]
+    rtcm_thread = None
+    if rtcm is not None:
+        station = RtcmBase(seed, rtcm, ecef_m=ecef_of(*home), start_utc=DEFAULT_START_UTC)
+        uplink: deque[bytes] | None = None
+        rtcm_url = None
+        if relay_thread is not None:
+            uplink = deque()
+            relay_thread = threading.Thread(target=_relay, args=(radio, f"udpin:127.0.0.1:{port}", gcs_urls, stop,
+                                                                 uplink), daemon=True)
+        else:
+            rtcm_port = _free_udp_port()
+            companion_gcs = companion_gcs + [f"udpin:127.0.0.1:{rtcm_port}"]
+            rtcm_url = f"udpout:127.0.0.1:{rtcm_port}"
+        rtcm_thread = threading.Thread(target=_rtcm_source, args=(world, station, uplink, rtcm_url, stop),
+                                       daemon=True)
     config = state / "sitl-companion.toml"
     config.write_text(
         "# Written by rover-companion sitl for its companion process.\n"
@@ -231,6 +285,8 @@ def run_sitl(
     companion = subprocess.Popen(cmd)
     if relay_thread is not None:
         relay_thread.start()
+    if rtcm_thread is not None:
+        rtcm_thread.start()
 
     def _stop(*_: object) -> None:
         stop.set()
@@ -288,6 +344,8 @@ def run_sitl(
         world_thread.join(timeout=5.0)
         if relay_thread is not None:
             relay_thread.join(timeout=5.0)
+        if rtcm_thread is not None:
+            rtcm_thread.join(timeout=5.0)
         for fd in (gps_fd, compass_fd):
             with contextlib.suppress(OSError):
                 os.close(fd)

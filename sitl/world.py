@@ -457,6 +457,15 @@ def run_world_realtime(
     base_open = True  # False after EIO (no slave open): polled once per step instead of selected
     end_sim_s = math.inf if max_sim_s is None else sim0 + max_sim_s
 
+    def read_gps() -> None:
+        """What the companion wrote to the receiver's port (RTCM3 corrections), to the receiver."""
+        try:
+            data = os.read(gps_fd, 4096)
+        except OSError:  # nothing there (EAGAIN), or no companion has the port open (EIO)
+            return
+        if data:
+            world.gps_receive(data)
+
     def read_base() -> bool:
         if line_fd is None:  # unplugged
             return False
@@ -481,6 +490,7 @@ def run_world_realtime(
             line_fd = base_line.fd
             outputs[base_slot] = ("base", line_fd, world.base_bytes)
             base_open = line_fd is not None
+        read_gps()
         while world.t_s + step_s <= target_sim_s + 1e-9 and n < MAX_CATCH_UP_STEPS:
             if shared_clock is not None and not shared_clock.world_may_step(world.t_s):
                 waiting = True  # the companion is behind (starved of CPU): do not run away from it
