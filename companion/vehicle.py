@@ -49,8 +49,28 @@ from companion.commander import (
 )
 from companion.gps_health import GpsChange, GpsHealth, GpsState, hdop_good_limit
 from companion.io.mpu9255 import ImuFault
-from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
-from companion.mission.runner import CurrentChanged, Cursor, ItemReached, MemoryCursor, MissionRunner
+from companion.mission.items import (
+    MAV_CMD_DO_CHANGE_SPEED,
+    MAV_CMD_NAV_DELAY,
+    MAV_CMD_NAV_WAYPOINT,
+    Mission,
+    MissionItem,
+)
+from companion.mission.runner import (
+    CurrentChanged,
+    Cursor,
+    HomeRequest,
+    ItemReached,
+    MemoryCursor,
+    MissionRunner,
+    Plan,
+    RelayOutput,
+    RunnerEvent,
+    ServoOutput,
+    Visit,
+    wait_s,
+    waits,
+)
 from companion.nav.estimator import EstimatorConfig, Pose, PoseEstimator
 from companion.nav.fence import Fence, FenceBreach
 from companion.nav.fence_legs import LegCrossing, first_leg_crossing
@@ -267,13 +287,22 @@ class BaseKillLatched:
 
 
 @dataclass(frozen=True, slots=True)
+class MissionItemFailed:
+    """A mission's DO_ item could not be carried out when it ran (the mission goes on): its servo or relay
+    output was refused (a pulse width outside SERVOn_MIN..MAX, which can change after the upload)."""
+
+    seq: int
+    refusal: OutputRefusal
+
+
+@dataclass(frozen=True, slots=True)
 class BaseKillCleared:
     """A BASE_STATUS showed the base's latch released."""
 
 
 VehicleEvent = (Armed | Disarmed | PrearmFailed | BaseLinkUp | EstopPressed | MissionComplete | RtlTarget | RtlArrived
-                | GoalArrived
-                | GotoReached | ItemReached | CurrentChanged | ModeChanged | FailsafeTriggered | FailsafeCleared
+                | GotoReached | GoalArrived | ItemReached | CurrentChanged | MissionItemFailed
+                | ModeChanged | FailsafeTriggered | FailsafeCleared
                 | GpsDegraded | GpsRecovered
                 | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared | LegsCrossFence)
 
@@ -309,7 +338,13 @@ class Vehicle:
         self.mode_reason = ModeReason.START  # why the last mode change happened (the commander's reasons)
         self.armed = False
         # The mission runner; its cursor is the mission store's once a GcsEndpoint binds it (use_cursor).
-        self.runner = MissionRunner(mission, MemoryCursor(1), self._events.append)
+        self.runner = MissionRunner(mission, MemoryCursor(1), self._on_runner_event)
+        # AUTO's segment: the visits the follower drives (runner.plan), which one its leg is on, and a wait
+        self._plan = Plan((), ends=True)
+        self._segment: tuple[Visit, ...] = ()
+        self._leg_visits: list[int] = []  # follower leg index -> index in _segment
+        self._visit_index = 0
+        self._wait: _Wait | None = None
         self.home = home  # (lat, lon, alt) or None until set
         self.home_locked = False  # set by a ground station (DO_SET_HOME): arming no longer moves it
         self.frame: LocalFrame | None = None
@@ -776,11 +811,15 @@ class Vehicle:
         if self.armed and self.base.connected and not self.base.killed:
             if self.mode == FlightMode.MANUAL:
                 setpoint = self._manual_setpoint(now_s)
+            elif self.mode == FlightMode.AUTO and self._wait is not None:
+                self._check_wait(now_s)  # held at a goal: the motors stay neutral this cycle
             elif self.mode in DRIVING_MODES and self.follower is not None and self.estimator is not None:
                 if not self.gps_health.healthy:  # riding a dropout through: the motors' speed, the compass
                     self.estimator.on_dead_reckoning(self._commanded_speed_mps, now_s)
                 nav = self.follower.update(self.estimator.pose(now_s), now_s)
                 setpoint = nav.setpoint
+                if self.mode == FlightMode.AUTO:
+                    self.runner.tick(now_s, nav.wp_dist_m)  # the CONDITION_ item holding the DO_ items back
                 self._on_nav(nav, now_s)
         self._last_nav = nav
         command = to_duty(setpoint, self.follower_config.limits)  # the one mixer, every mode's setpoint
@@ -868,7 +907,7 @@ class Vehicle:
             return None
         home = self.home[:2] if self.home is not None else (self.mission.home.lat_deg, self.mission.home.lon_deg)
         here = self.position_ll(now_s)
-        items = [item for item in self.mission.items if item.seq >= from_seq]
+        items = self._legs_from(from_seq)
         zones = self.zone_map
         if zones is not None:  # OA_TYPE 2: only a leg with no path around the zones is refused
             route = plan_route(zones, here if here is not None else home, None if here is not None else 0,
@@ -914,6 +953,7 @@ class Vehicle:
         self.mode_reason = decision.reason
         self.follower = None
         self._waiting_at = None
+        self._wait = None
         self._goto_arrived = False
         self._events.append(ModeChanged(mode, decision.reason))
         if mode in DRIVING_MODES and self.armed:
@@ -937,17 +977,18 @@ class Vehicle:
     def _nav_items(mission: Mission) -> list[MissionItem]:
         return [item for item in mission.items if item.is_nav]
 
-    def _start_follower(self, mode: FlightMode) -> None:
-        """Build legs for a driving mode; the first leg starts where the rover believes it is."""
+    def _start_follower(self, mode: FlightMode, from_seq: int | None = None) -> None:
+        """Build legs for a driving mode; the first leg starts where the rover believes it is.
+        AUTO drives the runner's next segment, from ``from_seq`` (the cursor by default)."""
         assert self.frame is not None
         self.follower = None
         home_item = self._home_item()
         if mode == FlightMode.AUTO:
             assert self.mission is not None
-            items = self.runner.remaining()
-            if not any(item.is_nav for item in items):
+            segment = self._auto_segment(home_item, from_seq)
+            if segment is None:
                 return
-            mission = dataclasses.replace(self.mission, home=home_item, items=items)
+            mission = segment
         elif mode == FlightMode.RTL:
             target = self._choose_rtl_target(self._now_s)
             if self._rtl_rally is not None or self._rtl_goal is not None:
@@ -976,10 +1017,140 @@ class Vehicle:
         self.follower = make_follower(self._follower_kind, mission, self.frame, self.follower_config, self.params)
         if self.follower is None:
             return
-        legs = self.follower.legs
         self.follower.speed_override_mps = self.speed_override_mps
         if mode == FlightMode.AUTO:
-            self.runner.leg_started(self.mission_seq(legs[0].seq), first=True)
+            self._segment_started()
+
+    # ----- AUTO: segments, waits and the DO_ items' effects (companion.mission.runner) --------------
+    def _auto_segment(self, home_item: MissionItem, from_seq: int | None) -> Mission | None:
+        """What the follower drives next: the planned visits up to one that waits or ends the mission, as a
+        mission of waypoints (None when there is nothing to drive: a NAV_DELAY waits where the rover is)."""
+        assert self.mission is not None
+        self._wait = None
+        self.set_waiting_at_goal(None)
+        plan = self._plan = self.runner.plan(from_seq)
+        self._segment, self._leg_visits, self._visit_index = (), [], 0
+        if not plan.visits:
+            return None
+        if plan.visits[0].nav.command == MAV_CMD_NAV_DELAY:
+            self._segment = plan.visits[:1]
+            self.runner.visit_started(plan.visits[0], self._now_s)
+            self._begin_wait(plan.visits[0])
+            return None
+        driven = plan.visits[:-1] if plan.visits[-1].nav.command == MAV_CMD_NAV_DELAY else plan.visits
+        self._segment = driven
+        items: list[MissionItem] = []
+        for visit in driven:
+            items.extend(item for item in visit.dos if item.command == MAV_CMD_DO_CHANGE_SPEED)
+            items.append(_driven_item(visit.nav))
+        speed = self.runner.speed_mps or self.mission.cruise_speed_mps
+        return Mission(home=home_item, items=tuple(items), cruise_speed_mps=speed)
+
+    def _segment_started(self) -> None:
+        """Map the follower's legs to the segment's visits (a detour's corners belong to the visit they lead
+        to; one visit can come back in a lap), and start the first."""
+        assert self.follower is not None
+        index = 0
+        self._leg_visits = []
+        for leg in self.follower.legs:
+            seq = self.mission_seq(leg.seq)
+            while index < len(self._segment) - 1 and self._segment[index].nav.seq != seq:
+                index += 1
+            self._leg_visits.append(index)
+            if leg.seq == seq and index < len(self._segment) - 1:
+                index += 1
+        self._visit_index = 0
+        self.runner.visit_started(self._segment[0], self._now_s)
+
+    def _visit_of_leg(self, leg_index: int) -> int:
+        return self._leg_visits[leg_index] if 0 <= leg_index < len(self._leg_visits) else len(self._segment) - 1
+
+    def _on_auto_leg(self, nav: FollowerOutput, now_s: float) -> None:
+        """AUTO's follower output: visits reached (a waiting one only once its wait is over) and started."""
+        if not self._segment:
+            return
+        if nav.reached_seq is not None and self.mission_seq(nav.reached_seq) == nav.reached_seq:
+            # (a detour's corner is no mission item: nothing is reported for it)
+            self._goal_reached(nav.reached_seq)
+            if not waits(self._segment[self._visit_index].nav):
+                self.runner.reached(nav.reached_seq)  # verified
+        # The next leg is current at once past a drive-through corner, and only once the pivot
+        # is done at a stop waypoint: the follower moves on then, with no reached_seq.
+        if nav.finished:
+            return
+        index = self._visit_of_leg(nav.leg_index)
+        if index != self._visit_index:
+            self._visit_index = index
+            self.runner.visit_started(self._segment[index], now_s)
+            truncated = not self._plan.ends and not waits(self._segment[-1].nav)
+            if truncated and index >= len(self._segment) - 2:
+                self._start_follower(FlightMode.AUTO)  # a long run of visits (a lap forever): plan on from here
+
+    def _segment_done(self, now_s: float) -> None:
+        """The follower stopped at the segment's last visit: wait there, drive the next segment, or end."""
+        last = self._segment[-1] if self._segment else None
+        self.follower = None
+        if last is not None and waits(last.nav):
+            self._begin_wait(last)
+        elif last is None or (self._plan.ends and last == self._plan.visits[-1]):
+            self._mission_done()
+        else:
+            self._advance(last.next_seq)
+
+    def _advance(self, from_seq: int) -> None:
+        """Drive on from ``from_seq``, or end the mission when no navigation item is left there."""
+        if not self.runner.plan(from_seq, max_visits=1).visits:
+            self._plan = self.runner.plan(from_seq)
+            self._mission_done()
+            return
+        self._start_follower(FlightMode.AUTO, from_seq)
+
+    def _begin_wait(self, visit: Visit) -> None:
+        """Hold the rover where it is (motors neutral) for the visit's time, the light flashing green."""
+        self._wait = _Wait(visit)
+        self.set_waiting_at_goal(visit.nav.seq)
+
+    def _check_wait(self, now_s: float) -> None:
+        wait = self._wait
+        assert wait is not None
+        if wait.since_s is None:
+            wait.since_s = now_s  # the first control cycle held
+        self.runner.tick(now_s, 0.0)
+        if now_s - wait.since_s < wait_s(wait.visit.nav):
+            return
+        self._wait = None
+        self.set_waiting_at_goal(None)
+        self.runner.reached(wait.visit.nav.seq)
+        self._advance(wait.visit.next_seq)
+
+    def _legs_from(self, from_seq: int) -> list[MissionItem]:
+        """The items AUTO would drive from ``from_seq``, in the order it drives them (jumps followed, every lap
+        of a finite jump; a lap repeated forever twice): the fence checks their legs."""
+        count = self.runner.count
+        plan = self.runner.plan(from_seq, max_visits=4 * count + 4, through_waits=True)
+        return [_driven_item(visit.nav) for visit in plan.visits if visit.nav.command != MAV_CMD_NAV_DELAY]
+
+    def _on_runner_event(self, event: RunnerEvent) -> None:
+        """The runner's reports, and the DO_ items' effects carried out as a ground station's commands are
+        (DO_SET_HOME, the servo and relay outputs)."""
+        now_s = self._now_s
+        if isinstance(event, HomeRequest):
+            if event.use_current:
+                self.set_home(0.0, 0.0, 0.0, now_s, use_current=True)
+            else:
+                self.set_home(event.lat_deg, event.lon_deg, event.alt_m, now_s)
+            return
+        if isinstance(event, ServoOutput):
+            result = self.set_servo(event.channel, event.pwm_us, now_s) if event.repeat is None else \
+                self.repeat_servo(event.channel, event.pwm_us, event.repeat, event.cycle_s, now_s)
+        elif isinstance(event, RelayOutput):
+            result = self.set_relay(event.relay, event.state, now_s) if event.repeat is None else \
+                self.repeat_relay(event.relay, event.repeat, event.cycle_s, now_s)
+        else:
+            self._events.append(event)
+            return
+        if isinstance(result.refusal, OutputRefusal):
+            self._events.append(MissionItemFailed(event.seq, result.refusal))
 
     def _home_item(self) -> MissionItem:
         if self.home is not None:
@@ -991,25 +1162,20 @@ class Vehicle:
             lat, lon, alt = self.frame.origin_lat_deg, self.frame.origin_lon_deg, 0.0
         return MissionItem(seq=0, command=MAV_CMD_NAV_WAYPOINT, lat_deg=lat, lon_deg=lon, alt_m=alt)
 
+    def _mission_done(self) -> None:
+        self.runner.complete(self._plan.trailing)
+        self._events.append(MissionComplete())
+        last = self.previous_goal.seq if self.previous_goal is not None else None
+        self._fire(ModeTrigger.MISSION_COMPLETE)
+        if self.goal_state is GoalState.ARRIVED:
+            self._events.append(GoalArrived(GoalState.ARRIVED, last))
+
     def _on_nav(self, nav: FollowerOutput, now_s: float) -> None:
         if self.mode == FlightMode.AUTO:
-            if nav.reached_seq is not None and self.mission_seq(nav.reached_seq) == nav.reached_seq:
-                # (a detour's corner is no mission item: nothing is reported for it)
-                self._goal_reached(nav.reached_seq)
-                self.runner.reached(nav.reached_seq)  # verified
-            assert self.follower is not None
-            # The next leg is current at once past a drive-through corner, and only once the pivot
-            # (or hold) is done at a stop waypoint: the follower moves on then, with no reached_seq.
-            if not nav.finished:
-                self.runner.leg_started(self.mission_seq(self.follower.legs[nav.leg_index].seq))
+            self._on_auto_leg(nav, now_s)
         if nav.finished:
             if self.mode == FlightMode.AUTO:
-                self.runner.complete()
-                self._events.append(MissionComplete())
-                last = self.previous_goal.seq if self.previous_goal is not None else None
-                self._fire(ModeTrigger.MISSION_COMPLETE)
-                if self.goal_state is GoalState.ARRIVED:
-                    self._events.append(GoalArrived(GoalState.ARRIVED, last))
+                self._segment_done(now_s)
             elif self.mode == FlightMode.RTL:
                 goal = self._rtl_goal
                 self._events.append(RtlArrived(self._rtl_rally, goal.seq if goal else None, goal is not None))
@@ -1148,6 +1314,25 @@ class Vehicle:
         if breach is None or was is not None or not self.armed:
             return
         self._failsafe(FailsafeKind.FENCE_BREACH, int(self.params.get("FENCE_ACTION", 2.0)), breach)
+
+
+@dataclass(slots=True)
+class _Wait:
+    """AUTO holds the rover at ``visit`` for its wait (runner.wait_s; NAV_LOITER_UNLIM for ever), from the
+    first control cycle it held (``since_s``)."""
+
+    visit: Visit
+    since_s: float | None = None
+
+
+def _driven_item(item: MissionItem) -> MissionItem:
+    """A visit as the followers drive it: to its location and stop there when it waits (the vehicle holds,
+    not the follower: every follower stops on its last leg); RTL as it is."""
+    if item.has_location:
+        return MissionItem(seq=item.seq, command=MAV_CMD_NAV_WAYPOINT, frame=item.frame, param2=item.param2
+                           if item.command == MAV_CMD_NAV_WAYPOINT else 0.0, lat_deg=item.lat_deg,
+                           lon_deg=item.lon_deg, alt_m=item.alt_m, autocontinue=item.autocontinue)
+    return item
 
 
 _GPS_RESUME = {FlightMode.AUTO: ModeTrigger.GPS_RESUME_AUTO, FlightMode.RTL: ModeTrigger.GPS_RESUME_RTL,

@@ -461,6 +461,8 @@ def run_sim(
         "base": base,
         "base_stats": base_stats,
         "gcs_texts": gcs.texts,
+        "gcs_items_reached": gcs.items_reached,
+        "gcs_mission_current": gcs.currents,
         "follower_class": type(active).__name__ if active is not None else None,
         "gcs_param_values": gcs.param_values,
     }

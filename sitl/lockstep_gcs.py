@@ -18,6 +18,8 @@ takes the vehicle's bytes. It follows a fixed script, as a person would before a
 Every message received is counted by type from the first one on (``received``, ``first_rx_s``),
 GPS_RAW_INT by fix type (``gps_fix_types``), and the last NAMED_VALUE_FLOAT of each name is kept.
 Every COMMAND_ACK and STATUSTEXT is kept (``acks``, ``texts``) for the report and the tests.
+MISSION_ITEM_REACHED and each change of MISSION_CURRENT are kept with their times (``items_reached``,
+``currents``), as a ground station's mission progress follows them.
 """
 
 from __future__ import annotations
@@ -86,6 +88,8 @@ class LockstepGcs:
     failure: str = ""
     acks: list[tuple[int, int]] = field(default_factory=list)  # (command, result)
     texts: list[str] = field(default_factory=list)
+    items_reached: list[tuple[float, int]] = field(default_factory=list)  # MISSION_ITEM_REACHED: (time, seq)
+    currents: list[tuple[float, int]] = field(default_factory=list)  # MISSION_CURRENT seq changes: (time, seq)
     param_values: dict[str, float] = field(default_factory=dict)  # PARAM_VALUE echoes, by name
     received: dict[str, int] = field(default_factory=dict)
     first_rx_s: float | None = None
@@ -181,6 +185,10 @@ class LockstepGcs:
                 self._on_command_ack(msg, now_s)
             elif mtype == "STATUSTEXT":
                 self.texts.append(msg.text)
+            elif mtype == "MISSION_ITEM_REACHED":
+                self.items_reached.append((now_s, msg.seq))
+            elif mtype == "MISSION_CURRENT" and (not self.currents or self.currents[-1][1] != msg.seq):
+                self.currents.append((now_s, msg.seq))
             elif mtype == "GPS_RAW_INT":
                 self.gps_fix_types[msg.fix_type] = self.gps_fix_types.get(msg.fix_type, 0) + 1
             elif mtype == "NAMED_VALUE_FLOAT":

@@ -596,7 +596,7 @@ RTL = mi.MAV_CMD_NAV_RETURN_TO_LAUNCH
 
 BAD_ITEMS: list[tuple[str, MissionItem, str, int]] = [
     ("takeoff", MissionItem(seq=1, command=22), "command 22 is not supported", MAV_MISSION_UNSUPPORTED),
-    ("loiter", MissionItem(seq=1, command=17), "command 17 is not supported", MAV_MISSION_UNSUPPORTED),
+    ("land", MissionItem(seq=1, command=21), "command 21 is not supported", MAV_MISSION_UNSUPPORTED),
     ("local frame", wp(1, 1.0, 1.0, frame=1), "frame 1 is not supported", MAV_MISSION_UNSUPPORTED_FRAME),
     ("mission frame wp", wp(1, 1.0, 1.0, frame=2), "frame 2 is not supported", MAV_MISSION_UNSUPPORTED_FRAME),
     (

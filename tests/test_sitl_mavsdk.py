@@ -37,6 +37,7 @@ HOME = (38.40645, -110.79192)  # the SITL's default start (the MDRS course's hom
 FRAME = LocalFrame(*HOME)
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_CMD_DO_JUMP = 177
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_MISSION = 2
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
@@ -231,6 +232,40 @@ def test_mission_raw_start_drives_to_the_last_waypoint_and_holds(client: Client)
     assert currents[0] == 1 and 2 in currents and currents[-1] == 3 and currents == sorted(currents), progress
     assert {total for _, total in progress} == {3}
     assert any("Mission complete" in t for t in c.texts_since(mark))
+
+
+def test_mission_raw_progress_goes_back_through_a_do_jump_and_finishes(client: Client) -> None:
+    """MissionRaw with a DO_JUMP (a lap of two waypoints driven twice): MAVSDK's progress goes back to item 1 at
+    the jump, once, and ends at "5 of 5" with is_mission_finished once the last item is reached."""
+    c = client
+    a, b, end = FRAME.to_ll(0.0, 8.0), FRAME.to_ll(6.0, 8.0), FRAME.to_ll(6.0, 0.0)
+    items = [raw_item(0, *HOME, frame=MAV_FRAME_GLOBAL), raw_item(1, *a, current=1), raw_item(2, *b),
+             raw_item(3, 0.0, 0.0, frame=MAV_FRAME_MISSION, command=MAV_CMD_DO_JUMP, p1=1.0, p2=1.0),
+             raw_item(4, *end)]
+    c.run(c.mission_raw.upload_mission(items), 20)
+    progress: list[tuple[int, int]] = []
+
+    async def record() -> None:
+        async for p in c.mission_raw.subscribe_mission_progress():
+            if not progress or progress[-1] != (p.current, p.total):
+                progress.append((p.current, p.total))
+
+    recorder = c.loop.create_task(record())
+    try:
+        arm(c)
+        c.run(first(c.telemetry.subscribe_armed(), bool), 5)
+        c.run(c.mission_raw.start_mission(), 10)
+        drive_to_the_end(c, c.mission_raw.is_mission_finished, timeout=90.0)
+    finally:
+        recorder.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            c.loop.run_until_complete(recorder)
+    # MAVSDK moves its current to reached + 1 on MISSION_ITEM_REACHED, and to MISSION_CURRENT's seq when that
+    # comes: 1, 2, 3 (2 reached), back to 1 (the jump), 2, 3, 4, then 5 of 5 (finished).
+    currents = [cur for cur, _ in progress]
+    back = [(x, y) for x, y in zip(currents, currents[1:], strict=False) if y < x]
+    assert back == [(3, 1)] and currents[0] == 1 and currents[-1] == 5, progress
+    assert {total for _, total in progress} == {5} and c.run(c.mission_raw.is_mission_finished(), 5)
 
 
 def test_mission_plugin_first_waypoint_becomes_home_and_the_rest_is_driven(client: Client) -> None:

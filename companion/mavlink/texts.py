@@ -56,6 +56,7 @@ from companion.vehicle import (
     KillRequested,
     LegsCrossFence,
     MissionComplete,
+    MissionItemFailed,
     PrearmFailed,
     PrearmProblem,
     RtlArrived,
@@ -206,6 +207,8 @@ def event_text(event: VehicleEvent) -> tuple[int, str] | None:
         return mavlink.MAV_SEVERITY_INFO, where
     if isinstance(event, GoalArrived):
         return mavlink.MAV_SEVERITY_INFO, _GOAL_WORDS[event.state].format(goal=_goal_words(event.seq))
+    if isinstance(event, MissionItemFailed):
+        return mavlink.MAV_SEVERITY_WARNING, f"Mission item {event.seq}: {output_refusal_text(event.refusal)}"
     if isinstance(event, KillRequested | BaseKillLatched | BaseKillCleared):
         return kill_text(event)
     if isinstance(event, FailsafeTriggered):

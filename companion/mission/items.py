@@ -11,8 +11,19 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_NAV_LOITER_UNLIM = 17
+MAV_CMD_NAV_LOITER_TIME = 19
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
+MAV_CMD_NAV_DELAY = 93
+MAV_CMD_CONDITION_DELAY = 112
+MAV_CMD_CONDITION_DISTANCE = 114
+MAV_CMD_DO_JUMP = 177
 MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_CMD_DO_SET_HOME = 179
+MAV_CMD_DO_SET_RELAY = 181
+MAV_CMD_DO_REPEAT_RELAY = 182
+MAV_CMD_DO_SET_SERVO = 183
+MAV_CMD_DO_REPEAT_SERVO = 184
 
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_MISSION = 2
@@ -22,8 +33,16 @@ MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
 MAV_FRAME_GLOBAL_TERRAIN_ALT_INT = 11
 
-NAV_COMMANDS = frozenset({MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_RETURN_TO_LAUNCH})
-SUPPORTED_COMMANDS = frozenset({MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_DO_CHANGE_SPEED})
+# Navigation commands: one is active at a time; the DO_ and CONDITION_ items before one run while it is.
+NAV_COMMANDS = frozenset({MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER_TIME,
+                          MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_NAV_DELAY})
+# Navigation commands that drive to their own latitude and longitude.
+LOCATION_COMMANDS = frozenset({MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_LOITER_UNLIM, MAV_CMD_NAV_LOITER_TIME})
+# CONDITION_ items hold back the DO_ items after them until they are verified (AP_Mission).
+CONDITION_COMMANDS = frozenset({MAV_CMD_CONDITION_DELAY, MAV_CMD_CONDITION_DISTANCE})
+SUPPORTED_COMMANDS = NAV_COMMANDS | CONDITION_COMMANDS | frozenset({
+    MAV_CMD_DO_JUMP, MAV_CMD_DO_CHANGE_SPEED, MAV_CMD_DO_SET_HOME, MAV_CMD_DO_SET_RELAY, MAV_CMD_DO_REPEAT_RELAY,
+    MAV_CMD_DO_SET_SERVO, MAV_CMD_DO_REPEAT_SERVO})
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,6 +62,11 @@ class MissionItem:
     @property
     def is_nav(self) -> bool:
         return self.command in NAV_COMMANDS
+
+    @property
+    def has_location(self) -> bool:
+        """A navigation item that drives to its own latitude and longitude."""
+        return self.command in LOCATION_COMMANDS
 
 
 @dataclass(frozen=True, slots=True)

@@ -188,7 +188,7 @@ def _parse_plan_item(raw: Any, index: int, source: str) -> MissionItem:
         raise MissionError(source, f"params must have 7 entries (p1..p7), not {len(params)}", seq=seq, where=where)
     values: list[float] = []
     for n, (value, name) in enumerate(zip(params, _PLAN_PARAM_NAMES, strict=True), start=1):
-        if value is None and (n <= 4 or command != mi.MAV_CMD_NAV_WAYPOINT):
+        if value is None and (n <= 4 or command not in mi.LOCATION_COMMANDS):
             values.append(0.0)
         elif value is None:
             raise MissionError(

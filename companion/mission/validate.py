@@ -7,16 +7,28 @@ person, its ``result_code`` is the MAV_MISSION_RESULT a mission-protocol endpoin
 
 Rules (MAVLink common.xml semantics; ArduPilot Rover behaviour where MAVLink leaves room):
 
-* Commands: only ``items.SUPPORTED_COMMANDS`` (NAV_WAYPOINT 16, NAV_RETURN_TO_LAUNCH 20,
-  DO_CHANGE_SPEED 178); anything else is MAV_MISSION_UNSUPPORTED.
-* NAV_WAYPOINT: a global frame (0, 3, 5, 6, 10, 11); finite latitude within -90..90, longitude
-  within -180..180 and a finite altitude within +/-``MAX_ALTITUDE_M``; hold time (param1) and
-  acceptance radius (param2) finite and not negative; pass radius (param3) finite; yaw (param4)
-  finite or NaN (MAVLink: NaN keeps the current yaw mode; a rover ignores it). Upper bounds from
-  what ArduPilot can store: a hold time of at most ``MAX_HOLD_S`` (AP_Mission keeps it in 16 bits
-  of seconds), an acceptance and a pass radius of at most ``MAX_RADIUS_M`` (8 bits of metres): a
-  3.4e38 m radius (a float's largest) would "reach" every waypoint at once.
-* NAV_RETURN_TO_LAUNCH and DO_CHANGE_SPEED carry no location: frame MISSION (2), or any of the
+* Commands: only ``items.SUPPORTED_COMMANDS`` (the table in docs/navigation.md); anything else is
+  MAV_MISSION_UNSUPPORTED.
+* NAV_WAYPOINT, NAV_LOITER_TIME and NAV_LOITER_UNLIM: a global frame (0, 3, 5, 6, 10, 11); finite
+  latitude within -90..90, longitude within -180..180 and a finite altitude within
+  +/-``MAX_ALTITUDE_M``. A waypoint's hold time (param1) and acceptance radius (param2) finite and not
+  negative; pass radius (param3) finite; yaw (param4) finite or NaN (MAVLink: NaN keeps the current yaw
+  mode; a rover ignores it). Upper bounds from what ArduPilot can store: a hold time of at most
+  ``MAX_HOLD_S`` (AP_Mission keeps it in 16 bits of seconds), an acceptance and a pass radius of at
+  most ``MAX_RADIUS_M`` (8 bits of metres): a 3.4e38 m radius (a float's largest) would "reach" every
+  waypoint at once. NAV_LOITER_TIME: the time (param1) 0..``MAX_HOLD_S`` s; the rest is ignored, as
+  ArduPilot Rover does.
+* NAV_DELAY and CONDITION_DELAY: a delay (param1) of 0..``MAX_HOLD_S`` s (NAV_DELAY's time of day,
+  param1 -1, is refused); CONDITION_DISTANCE: 0..``MAX_CONDITION_DISTANCE_M`` m (param1).
+* DO_JUMP: the target (param1) a whole seq of this mission other than its own; the repeat count
+  (param2) -1 (forever) or 0..``MAX_JUMP_REPEAT``; a lap repeated forever must hold a navigation item.
+* DO_SET_HOME: param1 1 (the rover's position) or 0 with a valid latitude and longitude (not 0, 0).
+* DO_SET_SERVO / DO_REPEAT_SERVO: one of the base's servo channels (``outputs.SERVO_CHANNELS``; the
+  motors' 1 and 3 named as such), PWM ``MIN_PWM_US``..``MAX_PWM_US`` us (SERVOn_MIN..MAX is checked
+  when the item runs: parameters change), a repeat count -1 or 0..``outputs.REPEAT_COUNT_MAX`` and a
+  cycle time within the outputs' limits; DO_SET_RELAY / DO_REPEAT_RELAY: a relay 0..RELAY_COUNT-1, a
+  whole setting (0 off, 1 on, another toggles), or a repeat count and cycle as for a servo.
+* Items without a location (RTL, NAV_DELAY, DO_ and CONDITION_ items): frame MISSION (2), or any of the
   global frames, because Mission Planner writes every row of a .waypoints file with frame 3 and
   ArduPilot ignores the frame of a command without a location. Their x/y/z are not checked.
 * DO_CHANGE_SPEED: speed type (param1) finite. Speed (param2) is -1 (no change), -2 (back to
@@ -33,6 +45,14 @@ from __future__ import annotations
 import math
 
 from companion.mission import items as mi
+from companion.outputs import (
+    RELAY_COUNT,
+    REPEAT_COUNT_MAX,
+    REPEAT_FOREVER,
+    REPEAT_PERIOD_MAX_S,
+    REPEAT_PERIOD_MIN_S,
+    SERVO_CHANNELS,
+)
 
 MAV_MISSION_ACCEPTED = 0
 MAV_MISSION_ERROR = 1
@@ -55,6 +75,15 @@ MAX_RADIUS_M = 255.0
 MAX_ALTITUDE_M = 21_474_836.47  # ArduPilot's Location: int32 centimetres
 SPEED_NO_CHANGE = -1.0
 SPEED_DEFAULT = -2.0
+MAX_CONDITION_DISTANCE_M = 100_000.0
+JUMP_FOREVER = -1
+MAX_JUMP_SEQ = 65535  # MISSION_ITEM seq is 16 bits
+MAX_JUMP_REPEAT = 32767  # AP_Mission keeps the repeat count in an int16
+# The base's outputs (companion.outputs): servo channels 5-7 (1 and 3 are the motors), relays 0-3. A pulse
+# width beyond SERVOn_MIN..MAX (parameters, which can change after an upload) is refused when the item runs.
+MOTOR_CHANNELS = {1: "left", 3: "right"}  # ArduPilot Rover skid steering (SERVO_OUTPUT_RAW's servo1 and servo3)
+MIN_PWM_US = 500
+MAX_PWM_US = 2500
 
 GLOBAL_FRAMES = frozenset(
     {
@@ -70,8 +99,19 @@ NON_LOCATION_FRAMES = GLOBAL_FRAMES | {mi.MAV_FRAME_MISSION}
 
 COMMAND_NAMES = {
     mi.MAV_CMD_NAV_WAYPOINT: "NAV_WAYPOINT",
+    mi.MAV_CMD_NAV_LOITER_UNLIM: "NAV_LOITER_UNLIM",
+    mi.MAV_CMD_NAV_LOITER_TIME: "NAV_LOITER_TIME",
     mi.MAV_CMD_NAV_RETURN_TO_LAUNCH: "NAV_RETURN_TO_LAUNCH",
+    mi.MAV_CMD_NAV_DELAY: "NAV_DELAY",
+    mi.MAV_CMD_CONDITION_DELAY: "CONDITION_DELAY",
+    mi.MAV_CMD_CONDITION_DISTANCE: "CONDITION_DISTANCE",
+    mi.MAV_CMD_DO_JUMP: "DO_JUMP",
     mi.MAV_CMD_DO_CHANGE_SPEED: "DO_CHANGE_SPEED",
+    mi.MAV_CMD_DO_SET_HOME: "DO_SET_HOME",
+    mi.MAV_CMD_DO_SET_RELAY: "DO_SET_RELAY",
+    mi.MAV_CMD_DO_REPEAT_RELAY: "DO_REPEAT_RELAY",
+    mi.MAV_CMD_DO_SET_SERVO: "DO_SET_SERVO",
+    mi.MAV_CMD_DO_REPEAT_SERVO: "DO_REPEAT_SERVO",
 }
 
 
@@ -160,10 +200,9 @@ def validate_item(item: mi.MissionItem, source: str, *, where: str | None = None
             f"{command_label(item.command)} is not supported (supported: {supported})",
             MAV_MISSION_UNSUPPORTED,
         )
-    if item.command == mi.MAV_CMD_NAV_WAYPOINT:
-        _validate_waypoint(item, source, where)
-        return
-    if item.frame not in NON_LOCATION_FRAMES:
+    if item.has_location:
+        _validate_position(item, source, where)
+    elif item.frame not in NON_LOCATION_FRAMES:
         raise _bad(
             item,
             source,
@@ -172,19 +211,31 @@ def validate_item(item: mi.MissionItem, source: str, *, where: str | None = None
             f"(use {mi.MAV_FRAME_MISSION} MISSION, or a global frame {_fmt_frames(GLOBAL_FRAMES)})",
             MAV_MISSION_UNSUPPORTED_FRAME,
         )
-    if item.command == mi.MAV_CMD_DO_CHANGE_SPEED:
-        _validate_change_speed(item, source, where)
+    check = _PARAM_CHECKS.get(item.command)
+    if check is not None:
+        check(item, source, where)
 
 
-def _validate_waypoint(item: mi.MissionItem, source: str, where: str | None) -> None:
+def _validate_position(item: mi.MissionItem, source: str, where: str | None) -> None:
+    """A global frame and a latitude, longitude and altitude ArduPilot's Location can hold."""
     if item.frame not in GLOBAL_FRAMES:
+        what = "a waypoint" if item.command == mi.MAV_CMD_NAV_WAYPOINT else command_label(item.command)
         raise _bad(
             item,
             source,
             where,
-            f"frame {item.frame} is not supported for a waypoint (use a global frame: {_fmt_frames(GLOBAL_FRAMES)})",
+            f"frame {item.frame} is not supported for {what} (use a global frame: {_fmt_frames(GLOBAL_FRAMES)})",
             MAV_MISSION_UNSUPPORTED_FRAME,
         )
+    _validate_lat_lon(item, source, where)
+    if not math.isfinite(item.alt_m):
+        raise _bad(item, source, where, f"altitude {item.alt_m} is not a finite number", MAV_MISSION_INVALID_PARAM7)
+    if abs(item.alt_m) > MAX_ALTITUDE_M:
+        raise _bad(item, source, where, f"altitude {item.alt_m:g} m is outside +/-{MAX_ALTITUDE_M:g} m",
+                   MAV_MISSION_INVALID_PARAM7)
+
+
+def _validate_lat_lon(item: mi.MissionItem, source: str, where: str | None) -> None:
     if not math.isfinite(item.lat_deg):
         raise _bad(
             item,
@@ -211,11 +262,9 @@ def _validate_waypoint(item: mi.MissionItem, source: str, where: str | None) -> 
             f"longitude {item.lon_deg} is outside -180..180",
             MAV_MISSION_INVALID_PARAM6_Y,
         )
-    if not math.isfinite(item.alt_m):
-        raise _bad(item, source, where, f"altitude {item.alt_m} is not a finite number", MAV_MISSION_INVALID_PARAM7)
-    if abs(item.alt_m) > MAX_ALTITUDE_M:
-        raise _bad(item, source, where, f"altitude {item.alt_m:g} m is outside +/-{MAX_ALTITUDE_M:g} m",
-                   MAV_MISSION_INVALID_PARAM7)
+
+
+def _validate_waypoint(item: mi.MissionItem, source: str, where: str | None) -> None:
     if not math.isfinite(item.param1):
         raise _bad(
             item,
@@ -317,6 +366,140 @@ def _validate_change_speed(item: mi.MissionItem, source: str, where: str | None)
         )
 
 
+def _finite_within(item: mi.MissionItem, source: str, where: str | None, index: int, name: str, unit: str,
+                   low: float, high: float) -> float:
+    """param ``index`` (1..4) is a finite number within low..high, else a refusal naming it."""
+    value = (item.param1, item.param2, item.param3, item.param4)[index - 1]
+    label = f"{name} (param{index})"
+    if not math.isfinite(value):
+        raise _bad(item, source, where, f"{label} {value} is not a finite number", invalid_param_result(index))
+    if not low <= value <= high:
+        raise _bad(item, source, where, f"{label} {value:g}{unit} is outside {low:g}..{high:g}{unit}",
+                   invalid_param_result(index))
+    return value
+
+
+def _whole_within(item: mi.MissionItem, source: str, where: str | None, index: int, name: str,
+                  low: int, high: int, extra: str = "") -> int:
+    """param ``index`` is a whole number within low..high (``extra`` names the special values)."""
+    value = _finite_within(item, source, where, index, name, "", low, high)
+    if value != int(value):
+        raise _bad(item, source, where, f"{name} (param{index}) {value:g} is not a whole number{extra}",
+                   invalid_param_result(index))
+    return int(value)
+
+
+def _validate_loiter_time(item: mi.MissionItem, source: str, where: str | None) -> None:
+    # param2 (heading required), param3 (radius) and param4 (exit location) are ignored, as ArduPilot Rover does.
+    _finite_within(item, source, where, 1, "loiter time", " s", 0.0, MAX_HOLD_S)
+
+
+def _validate_nav_delay(item: mi.MissionItem, source: str, where: str | None) -> None:
+    if item.param1 == -1.0:
+        raise _bad(item, source, where, "a delay until a time of day (param1 -1, hour/minute/second in param2-4) is "
+                   "not supported: give the delay in seconds in param1", MAV_MISSION_INVALID_PARAM1)
+    _finite_within(item, source, where, 1, "delay", " s", 0.0, MAX_HOLD_S)
+
+
+def _validate_condition_delay(item: mi.MissionItem, source: str, where: str | None) -> None:
+    _finite_within(item, source, where, 1, "delay", " s", 0.0, MAX_HOLD_S)
+
+
+def _validate_condition_distance(item: mi.MissionItem, source: str, where: str | None) -> None:
+    _finite_within(item, source, where, 1, "distance", " m", 0.0, MAX_CONDITION_DISTANCE_M)
+
+
+def _validate_jump(item: mi.MissionItem, source: str, where: str | None) -> None:
+    """The target's range is the mission's (validate_mission); here only what one item shows."""
+    _whole_within(item, source, where, 1, "jump target seq", 1, MAX_JUMP_SEQ)
+    if item.param1 == item.seq:
+        raise _bad(item, source, where, f"DO_JUMP to itself (target seq {item.seq}) would never drive anywhere",
+                   MAV_MISSION_INVALID_PARAM1)
+    _whole_within(item, source, where, 2, "repeat count", JUMP_FOREVER, MAX_JUMP_REPEAT, " (-1 repeats forever)")
+
+
+def _validate_set_home(item: mi.MissionItem, source: str, where: str | None) -> None:
+    use_current = _whole_within(item, source, where, 1, "use current position", 0, 1,
+                                " (1: where the rover is, 0: the item's location)")
+    if not use_current:
+        if (item.lat_deg, item.lon_deg) == (0.0, 0.0):
+            raise _bad(item, source, where, "home at latitude 0, longitude 0: give a location, or set param1 1 "
+                       "for the rover's position", MAV_MISSION_INVALID_PARAM5_X)
+        _validate_lat_lon(item, source, where)
+
+
+def _validate_servo(item: mi.MissionItem, source: str, where: str | None) -> None:
+    channels = ", ".join(str(c) for c in SERVO_CHANNELS)
+    channel = _whole_within(item, source, where, 1, "servo channel", 1, 255)
+    if channel in MOTOR_CHANNELS:
+        raise _bad(item, source, where, f"servo channel {channel} drives the {MOTOR_CHANNELS[channel]} motor "
+                   f"(skid steering: SERVO1 left, SERVO3 right); the base's servos are {channels}",
+                   MAV_MISSION_INVALID_PARAM1)
+    if channel not in SERVO_CHANNELS:
+        raise _bad(item, source, where, f"servo channel (param1) {channel} is not one of the base's servos "
+                   f"({channels})", MAV_MISSION_INVALID_PARAM1)
+    _whole_within(item, source, where, 2, "PWM", MIN_PWM_US, MAX_PWM_US)
+
+
+def _validate_repeat_servo(item: mi.MissionItem, source: str, where: str | None) -> None:
+    _validate_servo(item, source, where)
+    _validate_repeat(item, source, where, 3)
+
+
+def _validate_repeat(item: mi.MissionItem, source: str, where: str | None, index: int) -> None:
+    """A repeat count (param ``index``) and the cycle time after it, as the base's outputs take them."""
+    _whole_within(item, source, where, index, "repeat count", REPEAT_FOREVER, REPEAT_COUNT_MAX,
+                  " (-1 repeats until the output is set again)")
+    _finite_within(item, source, where, index + 1, "cycle time", " s", REPEAT_PERIOD_MIN_S, REPEAT_PERIOD_MAX_S)
+
+
+def _validate_relay_number(item: mi.MissionItem, source: str, where: str | None) -> None:
+    _whole_within(item, source, where, 1, "relay number", 0, RELAY_COUNT - 1)
+
+
+def _validate_set_relay(item: mi.MissionItem, source: str, where: str | None) -> None:
+    _validate_relay_number(item, source, where)
+    _whole_within(item, source, where, 2, "relay setting", 0, 255, " (0 off, 1 on, another number toggles)")
+
+
+def _validate_repeat_relay(item: mi.MissionItem, source: str, where: str | None) -> None:
+    _validate_relay_number(item, source, where)
+    _validate_repeat(item, source, where, 2)
+
+
+_PARAM_CHECKS = {
+    mi.MAV_CMD_NAV_WAYPOINT: _validate_waypoint,
+    mi.MAV_CMD_NAV_LOITER_TIME: _validate_loiter_time,
+    mi.MAV_CMD_NAV_DELAY: _validate_nav_delay,
+    mi.MAV_CMD_CONDITION_DELAY: _validate_condition_delay,
+    mi.MAV_CMD_CONDITION_DISTANCE: _validate_condition_distance,
+    mi.MAV_CMD_DO_JUMP: _validate_jump,
+    mi.MAV_CMD_DO_CHANGE_SPEED: _validate_change_speed,
+    mi.MAV_CMD_DO_SET_HOME: _validate_set_home,
+    mi.MAV_CMD_DO_SET_SERVO: _validate_servo,
+    mi.MAV_CMD_DO_REPEAT_SERVO: _validate_repeat_servo,
+    mi.MAV_CMD_DO_SET_RELAY: _validate_set_relay,
+    mi.MAV_CMD_DO_REPEAT_RELAY: _validate_repeat_relay,
+}
+
+
+def _validate_jumps(mission: mi.Mission, source: str) -> None:
+    """Every DO_JUMP's target is an item of this mission, and a jump that repeats forever has a navigation
+    item in its lap (AP_Mission gives up on a lap of DO_ items only; here it is refused at upload)."""
+    count = len(mission.items)
+    for item in mission.items:
+        if item.command != mi.MAV_CMD_DO_JUMP:
+            continue
+        target = int(item.param1)
+        if target > count:
+            raise MissionError(source, f"DO_JUMP target seq {target} is not an item of this mission (1..{count})",
+                               seq=item.seq, result_code=MAV_MISSION_INVALID_PARAM1)
+        lap = mission.items[target - 1:item.seq - 1] if target < item.seq else ()
+        if int(item.param2) == JUMP_FOREVER and target < item.seq and not any(i.is_nav for i in lap):
+            raise MissionError(source, f"DO_JUMP to seq {target} repeats forever a lap with no navigation item "
+                               "(nothing to drive)", seq=item.seq, result_code=MAV_MISSION_INVALID_PARAM1)
+
+
 def validate_mission(mission: mi.Mission, source: str) -> None:
     """Raise MissionError unless home is seq 0, the items are seq 1..N in order and all are valid."""
     home = mission.home
@@ -347,6 +530,7 @@ def validate_mission(mission: mi.Mission, source: str) -> None:
                 result_code=MAV_MISSION_INVALID_SEQUENCE,
             )
         validate_item(item, source)
+    _validate_jumps(mission, source)
     speed = mission.cruise_speed_mps
     if speed is not None and not (math.isfinite(speed) and 0.0 < speed <= MAX_SPEED_MPS):
         raise MissionError(source, f"cruise speed {speed} m/s must be above 0 and at most {MAX_SPEED_MPS:g} m/s")
