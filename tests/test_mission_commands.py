@@ -285,3 +285,60 @@ def test_the_fence_check_follows_the_jump_back_and_checks_a_loiters_leg() -> Non
         if refused:
             assert isinstance(armed.refusal, MissionCrossesFence)
             assert (armed.refusal.leg.from_seq, armed.refusal.leg.to_seq) == (3, 1)
+
+
+def test_random_items_are_refused_or_accepted_and_then_walked_without_an_error() -> None:
+    """A fuzz of the validator and the runner's walk: 10,000 missions of random supported commands with params
+    drawn from the awkward values (NaN, infinities, huge, negative, fractions, seqs out of range). Each is
+    refused with a MissionError or accepted; an accepted one is planned and driven to its end without raising."""
+    import random
+
+    from companion.mission.runner import MemoryCursor, MissionRunner
+
+    rng = random.Random(10)
+    awkward = [math.nan, math.inf, -math.inf, 3.4e38, -1.0, -2.0, 0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 6.0, 1500.0,
+               65536.0, -32768.0]
+    commands = sorted(mi.SUPPORTED_COMMANDS)
+    accepted = 0
+    for _ in range(10_000):
+        n = rng.randint(1, 6)
+        items = []
+        for seq in range(1, n + 1):
+            lat, lon = (rng.choice([A[0], 91.0, math.nan]), rng.choice([A[1], 200.0, -math.inf])) \
+                if rng.random() < 0.2 else A
+            params = [rng.choice(awkward) if rng.random() < 0.5 else float(rng.randint(-1, n + 1)) for _ in range(4)]
+            items.append(MissionItem(seq=seq, command=rng.choice(commands), frame=rng.choice([0, 2, 3, 1]),
+                                     param1=params[0], param2=params[1], param3=params[2], param4=params[3],
+                                     lat_deg=lat, lon_deg=lon))
+        mission = _mission(*items)
+        try:
+            validate_mission(mission, "upload")
+        except MissionError:
+            continue
+        accepted += 1
+        runner = MissionRunner(mission, MemoryCursor(1), lambda event: None)
+        seq = None
+        for _ in range(50):  # a lap repeated forever never ends: 50 visits are enough
+            plan = runner.plan(seq, max_visits=1)
+            if not plan.visits:
+                runner.complete(plan.trailing)
+                break
+            runner.visit_started(plan.visits[0], 0.0)
+            runner.tick(1e9, 0.0)
+            seq = plan.visits[0].next_seq
+    assert accepted > 250  # the fuzz reaches the runner, not only the validator
+
+
+def test_a_plan_files_do_jump_names_its_target_by_do_jump_id() -> None:
+    """QGroundControl's DO_JUMP param1 is the target's doJumpId: equal to the seq in a file QGC wrote (our own
+    files too), mapped to the seq when a file numbers its items otherwise."""
+    import json
+
+    mission = _mission(WP1, _at(2, mi.MAV_CMD_NAV_WAYPOINT, B), _do(3, mi.MAV_CMD_DO_JUMP, 1, 2))
+    doc = json.loads(format_plan(mission))
+    assert [item["doJumpId"] for item in doc["mission"]["items"]] == [1, 2, 3]
+    assert parse_plan(json.dumps(doc), "x.plan").items == mission.items
+    for item, jump_id in zip(doc["mission"]["items"], (10, 20, 30), strict=True):
+        item["doJumpId"] = jump_id
+    doc["mission"]["items"][2]["params"][0] = 20
+    assert parse_plan(json.dumps(doc), "x.plan").items[2].param1 == 2.0

@@ -12,7 +12,9 @@ Formats:
   ``frame``, ``params`` [p1..p7] (p5..p7 = lat, lon, alt), ``autoContinue``; they get seq 1..N
   in file order, and "item n" in messages is the n-th entry (1-based), so item n is seq n.
   A null p1..p4 reads as 0 (QGroundControl writes a NaN yaw as null); a null p5..p7 reads as 0
-  for commands without a location and is an error for a waypoint. ``mission.cruiseSpeed`` is
+  for commands without a location and is an error for a waypoint or a loiter. A DO_JUMP's target
+  (p1) is the ``doJumpId`` of the item it jumps to, as QGroundControl writes it (each item's id is
+  its seq when QGC wrote the file; other ids are mapped to seqs). ``mission.cruiseSpeed`` is
   ``Mission.cruise_speed_mps`` (optional). ComplexItems (survey, corridor scan, ...) are refused:
   QGroundControl expands them to waypoints only when it uploads them.
 * QGC WPL 110: a "QGC WPL 110" header line, then one row per item, columns separated by tabs (any
@@ -29,6 +31,7 @@ written here loads again.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -132,9 +135,20 @@ def parse_plan(text: str, source: str) -> Mission:
         cruise_speed_mps = _number(mission["cruiseSpeed"], "cruiseSpeed", source, "mission", None)
     raw_items = _require(mission, "items", list, source, "mission", None)
     parsed = tuple(_parse_plan_item(raw, index, source) for index, raw in enumerate(raw_items, start=1))
-    result = Mission(home=home, items=parsed, cruise_speed_mps=cruise_speed_mps)
+    result = Mission(home=home, items=_jumps_by_seq(raw_items, parsed), cruise_speed_mps=cruise_speed_mps)
     validate_mission(result, source)
     return result
+
+
+def _jumps_by_seq(raw_items: list[Any], items: tuple[MissionItem, ...]) -> tuple[MissionItem, ...]:
+    """QGroundControl's DO_JUMP names its target by the target's ``doJumpId``; the mission protocol by its seq.
+    They are the same in a file QGC wrote from simple items; a file whose ids differ is mapped to seqs."""
+    seq_of = {raw["doJumpId"]: item.seq for raw, item in zip(raw_items, items, strict=True)
+              if isinstance(raw.get("doJumpId"), int) and not isinstance(raw.get("doJumpId"), bool)}
+    if all(jump_id == seq for jump_id, seq in seq_of.items()):
+        return items
+    return tuple(dataclasses.replace(item, param1=float(seq_of[item.param1]))
+                 if item.command == mi.MAV_CMD_DO_JUMP and item.param1 in seq_of else item for item in items)
 
 
 def _parse_plan_home(mission: dict[str, Any], source: str) -> MissionItem:
