@@ -142,7 +142,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         result = run_sim(mission, zones=zones, seed=args.seed, follower=args.follower, gps_model=args.gps,
                          plan_name=Path(args.plan).stem, base=args.base, param_values=dict(args.param or []),
                          **_rtk_sim_kwargs(args),
-                         max_time_s=args.max_time)
+                         max_time_s=args.max_time, heading=args.heading)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -166,6 +166,15 @@ def cmd_bench_nav(args: argparse.Namespace) -> int:
 
     plans = args.plan or [str(p) for p in bundled_courses()]
     followers = args.follower or FOLLOWERS
+    if args.heading:  # heading sources side by side (our follower)
+        from sitl.heading_bench import format_heading_table, run_heading_bench
+
+        result = run_heading_bench(plans, args.seeds, headings=args.heading, gps_model=args.gps,
+                                   workers=args.workers, progress=None if args.quiet else print_progress,
+                                   param_values=dict(args.param or []))
+        write_json_atomic(args.json, result)
+        print(format_heading_table(result))
+        return 0
     result = run_bench(plans, args.seeds, gps_model=args.gps, followers=followers, workers=args.workers,
                        progress=None if args.quiet else print_progress, param_values=dict(args.param or []),
                        sim_kwargs=_rtk_sim_kwargs(args))
@@ -327,6 +336,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--follower", choices=FOLLOWER_CHOICES, default="companion",
                      help="ours, the paper's method, PX4's pure pursuit, ArduPilot's L1, or ours with perfect sensors")
     sim.add_argument("--gps", choices=GPS_CHOICES, default="neo6m")
+    sim.add_argument("--heading", choices=("nmea-compass", "mpu9255"), default="nmea-compass",
+                     help="the heading source: an NMEA compass ($HCHDT), or the MPU-9255 on I2C read by the "
+                          "companion's driver and AHRS (its simulated hard/soft iron calibrated by parameters)")
     sim.add_argument("--report", required=True, help="where to write the JSON report")
     sim.add_argument("--plot", help="where to write a PNG of the track and cross-track error")
     sim.add_argument("--base", choices=("sim", "simavr"), default="sim",
@@ -354,6 +366,9 @@ def build_parser() -> argparse.ArgumentParser:
     nav.add_argument("--quiet", action="store_true", help="no progress line")
     nav.add_argument("--param", action="append", type=parse_param_assignment, metavar="NAME=VALUE",
                      help="set a vehicle parameter for every run (repeatable)")
+    nav.add_argument("--heading", action="append", choices=("nmea-compass", "mpu9255"),
+                     help="compare heading sources instead of followers (repeatable: --heading nmea-compass "
+                          "--heading mpu9255): our follower on the same seeds with each")
     nav.set_defaults(func=cmd_bench_nav)
     zones = bench_sub.add_parser("zones", help="planning around zones (OA_TYPE 2): RTK and NEO-6M beside the straight "
                                                "legs, on the bundled zone courses")

@@ -44,6 +44,7 @@ from sitl.base_models import BASE_CHOICES, SimavrBase
 from sitl.base_standin import BaseStandin
 from sitl.compass import Compass
 from sitl.gps import DEFAULT_START_UTC, GPS_MODELS, gps_error_stats
+from sitl.heading_score import HeadingScore
 from sitl.lockstep_gcs import QGC_STREAM_RATES_HZ, LockstepGcs, Phase
 from sitl.memline import MemoryLine
 from sitl.mpu9255_sim import SimMpu9255
@@ -281,6 +282,7 @@ def run_sim(
     xt_true: list[float] = []
     xt_ctrl: list[float] = []
     est_err: list[float] = []
+    heading_score = HeadingScore()
     track = Track()
     for leg in plan_legs:
         g = leg.geometry
@@ -337,6 +339,7 @@ def run_sim(
                 active = vehicle.follower
             nav = vehicle.last_nav if in_auto else None
             state = world.state
+            heading_score.sample(t, nav.mode if nav is not None else None, vehicle.heading_deg, state.heading_deg)
             if in_auto and active is not None and zone_score.present:
                 true_track_ll.append(world.position_ll())
                 believed = _believed_en(vehicle, active, t)
@@ -443,6 +446,7 @@ def run_sim(
             for leg in plan_legs
         ],
         "xtrack_rms_m": round(_rms(xt_true), 4),
+        **heading_score.report(),
         "xtrack_max_m": round(max((abs(v) for v in xt_true), default=math.nan), 4),
         "control_xtrack_rms_m": round(_rms(xt_ctrl), 4),
         "estimate_rms_m": round(_rms(est_err), 4),

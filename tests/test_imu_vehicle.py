@@ -32,6 +32,8 @@ def test_a_lockstep_mission_on_the_mpu9255() -> None:
     assert "PreArm: IMU starting, keep still" in report["gcs_texts"]  # the gyro offset is measured first
     assert report["control_stop_error_m"] < 1.0
     assert report["final_stop_error_m"] < 6.0  # the NEO-6M's own error dominates
+    assert len(report["pivot_times_s"]) == 1 and 1.0 < report["pivot_times_s"][0] < 10.0  # the corner's pivot
+    assert report["pivot_heading_rms_deg"] < 8.0  # the AHRS's heading against the truth while turning on the spot
 
 
 def _runtime_with(imu: SimMpu9255, tmp_path) -> tuple[Runtime, ManualClock]:  # noqa: ANN001
