@@ -266,6 +266,11 @@ class RtcmInjector:
             return []
         return self._inject([bytes(data[:length])], now_s) if length else []
 
+    def on_stream(self, link: Hashable, data: bytes, now_s: float) -> list[bytes]:
+        """Bytes of an RTCM3 stream (an NTRIP caster): framed and de-duplicated with the other links."""
+        self._links.add(link)
+        return self._framed(link, data, now_s)
+
     def _framed(self, link: Hashable, data: bytes, now_s: float) -> list[bytes]:
         framer = self._framers.get(link)
         if framer is None:

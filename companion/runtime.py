@@ -34,6 +34,7 @@ from companion.clock import Clock, MonotonicClock, ScaledClock, SharedClock
 from companion.gps_rtcm import RtcmInjector
 from companion.io.imu import ImuPort
 from companion.io.mpu9255 import I2CBus, MagCalibration, parse_imu_url
+from companion.io.ntrip import NtripClient, NtripRefusal, parse_ntrip_url
 from companion.io.sensors import HeadingReader
 from companion.io.simclock import SharedSimClock
 from companion.io.storage import StateDir, WriteFailed
@@ -48,6 +49,7 @@ from companion.mavlink.texts import (
     base_port_text,
     corrections_text,
     handler_failed_text,
+    ntrip_text,
     setup_signing_text,
     signing_counts_text,
     signing_not_saved_text,
@@ -114,6 +116,7 @@ class RuntimeConfig:
     tlog: bool = True
     signing_key: Path | None = None  # MAVLink 2 signing key file (64 hex characters); None: STATE_DIR/signing.key
     secure_gcs: list[str] = field(default_factory=list)  # of gcs_urls: links that pass unsigned and take SETUP_SIGNING
+    ntrip_url: str | None = None  # ntrip://USER:PASSWORD@HOST:2101/MOUNT, a caster's corrections (companion.io.ntrip)
 
     @classmethod
     def from_toml(cls, path: str | os.PathLike[str]) -> RuntimeConfig:
@@ -124,7 +127,7 @@ class RuntimeConfig:
         except tomllib.TOMLDecodeError as exc:
             raise ValueError(f"{path}: not valid TOML: {exc}") from exc
         known = {"gcs", "gps", "compass", "imu", "base", "state_dir", "params", "gcs_link_baud", "tlog", "signing_key",
-                 "secure_gcs"}
+                 "secure_gcs", "ntrip"}
         unknown = set(doc) - known
         if unknown:
             raise ValueError(f"{path}: unknown setting(s) {', '.join(sorted(unknown))}; "
@@ -179,6 +182,14 @@ class RuntimeConfig:
             if stray:
                 raise ValueError(f"{path}: secure_gcs names {', '.join(stray)}, which is not in gcs")
             cfg.secure_gcs = secure
+        if "ntrip" in doc:
+            if not isinstance(doc["ntrip"], str):
+                raise ValueError(f"{path}: ntrip must be a URL, ntrip://USER:PASSWORD@HOST:2101/MOUNTPOINT")
+            try:
+                parse_ntrip_url(doc["ntrip"])
+            except ValueError as exc:
+                raise ValueError(f"{path}: {exc}") from exc
+            cfg.ntrip_url = doc["ntrip"]
         return cfg
 
 
@@ -265,6 +276,14 @@ class Runtime:
         self.gnss = GnssReader()  # NMEA, UBX, or both interleaved
         self.rtcm = RtcmInjector()  # ground stations' RTK corrections, written to the GPS port
         self._next_rtcm_age_s = -math.inf
+        # A caster on the internet as another source of corrections (the same framing and de-duplication).
+        self.ntrip = NtripClient(parse_ntrip_url(config.ntrip_url)) if config.ntrip_url else None
+        self.ntrip_transport: Transport | None = None
+        self._ntrip_connects = -1
+        self._ntrip_said: NtripRefusal | None = None
+        if self.ntrip is not None:
+            self.ntrip_transport = open_transport(self.ntrip.url.transport_url, name="ntrip", clock=self.clock)
+            self.transports.append(self.ntrip_transport)
         self.heading = HeadingReader(declination_deg=compass_declination_deg(self.params))
         self.imu: ImuPort | None = None
         if config.imu_url is not None:  # the start-up's waits are skipped under a simulator's clock
@@ -406,6 +425,8 @@ class Runtime:
                 self.heading.declination_deg = compass_declination_deg(self.params)
             for reading in self.heading.feed(t.read()):
                 self.vehicle.on_compass(reading.heading_deg, now)
+        elif t is self.ntrip_transport:
+            self._read_ntrip(t, now)
         elif t is self.base_transport:
             for item in self.base_link.receive_data(t.read(), now):
                 if isinstance(item, BaseStatus):
@@ -450,11 +471,35 @@ class Runtime:
             messages = self.rtcm.on_inject_data(link_id, int(msg.len), data, now)
         else:
             return
+        self._write_gps(messages)
+
+    def _write_gps(self, messages: list[bytes]) -> None:
         port = self.gps_transport
         for message in messages:
             dropped = port.dropped_bytes
             port.write(message)
             self.rtcm.port_dropped_bytes += port.dropped_bytes - dropped
+
+    def _read_ntrip(self, t: Transport, now: float) -> None:
+        """The caster's bytes: the request again on every new connection, then the corrections to the
+        receiver; a refusal said once (the transport retries every second)."""
+        client = self.ntrip
+        assert client is not None
+        data = t.read()
+        connects = getattr(t, "connects", 0)
+        if connects != self._ntrip_connects:
+            self._ntrip_connects = connects
+            client.reset()
+            t.write(client.request())
+        corrections = client.feed(data)
+        if corrections:
+            self._ntrip_said = None
+            self._write_gps(self.rtcm.on_stream("ntrip", corrections, now))
+        if client.refusal is not None and client.refusal is not self._ntrip_said:
+            self._ntrip_said = client.refusal
+            text = _Text(*ntrip_text(client.refusal))
+            log.warning("%s (%s)", text.text, self.config.ntrip_url)
+            self._send_all(self.gcs.on_param_texts([text]))
 
     def _report_rtcm(self, now: float) -> None:
         """Once corrections have come: their age at 1 Hz (NAMED_VALUE_FLOAT RTCM_AGE, which QGC's

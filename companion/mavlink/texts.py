@@ -15,6 +15,7 @@ from companion.commander import ArmTrigger, FailsafeKind, FlightMode, Guard
 from companion.gps_health import GpsChange, GpsProblem
 from companion.gps_rtcm import CorrectionsEvent
 from companion.io.mpu9255 import ImuFault
+from companion.io.ntrip import NtripRefusal
 from companion.io.storage import WriteFailed
 from companion.mavlink.base import BasePortEvent
 from companion.mavlink.signing import SetupOutcome, SetupResult, SigningCounts
@@ -64,7 +65,7 @@ from companion.vehicle import (
     VehicleEvent,
 )
 
-__all__ = ["base_port_text", "corrections_text", "event_text", "failsafe_text", "gps_text", "kill_text",
+__all__ = ["base_port_text", "corrections_text", "ntrip_text", "event_text", "failsafe_text", "gps_text", "kill_text",
            "leg_text", "prearm_text",
            "refusal_text", "setup_signing_text", "signing_counts_text", "signing_not_saved_text", "unsaved_home_text",
            "unsaved_params_text"]
@@ -367,3 +368,8 @@ def corrections_text(event: CorrectionsEvent, age_s: float) -> tuple[int, str]:
     if event is CorrectionsEvent.LOST:
         return mavlink.MAV_SEVERITY_WARNING, f"RTK corrections lost for {age_s:.0f} s: fix will degrade"
     return mavlink.MAV_SEVERITY_INFO, "RTK corrections resumed"
+
+
+def ntrip_text(refusal: NtripRefusal) -> tuple[int, str]:
+    """The NTRIP caster said no (companion.io.ntrip): no corrections from it."""
+    return mavlink.MAV_SEVERITY_WARNING, f"NTRIP: {refusal.value}"
