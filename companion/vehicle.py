@@ -345,6 +345,7 @@ class Vehicle:
         self._leg_visits: list[int] = []  # follower leg index -> index in _segment
         self._visit_index = 0
         self._wait: _Wait | None = None
+        self._reverse = False  # the segment is driven backwards (DO_SET_REVERSE)
         self.home = home  # (lat, lon, alt) or None until set
         self.home_locked = False  # set by a ground station (DO_SET_HOME): arming no longer moves it
         self.frame: LocalFrame | None = None
@@ -447,6 +448,8 @@ class Vehicle:
         if self.estimator is not None:
             if self._heading_deg is not None and self.estimator.heading_deg is None:
                 self.estimator.on_compass(self._heading_deg, now_s)
+            if self.driving_reversed:  # the course is the heading's opposite: it would teach the compass 180 deg
+                speed_mps = course_deg = None
             accepted = self.estimator.on_gps(lat_deg, lon_deg, speed_mps, course_deg, valid, now_s)
             self.gps_health.on_fix(reported_valid, hdop, accepted, now_s)
         if self.follower is not None:
@@ -459,7 +462,7 @@ class Vehicle:
         if self.estimator is not None:
             self.estimator.on_compass(heading_deg, now_s)
         if self.follower is not None:
-            self.follower.on_heading(heading_deg, now_s)
+            self.follower.on_heading(_backwards(heading_deg) if self.driving_reversed else heading_deg, now_s)
 
     def on_yaw_rate(self, yaw_rate_dps: float, now_s: float) -> None:
         """The IMU's gyro turn rate (clockwise positive), for the estimator."""
@@ -816,13 +819,19 @@ class Vehicle:
             elif self.mode in DRIVING_MODES and self.follower is not None and self.estimator is not None:
                 if not self.gps_health.healthy:  # riding a dropout through: the motors' speed, the compass
                     self.estimator.on_dead_reckoning(self._commanded_speed_mps, now_s)
-                nav = self.follower.update(self.estimator.pose(now_s), now_s)
+                pose = self.estimator.pose(now_s)
+                if self.driving_reversed:  # the follower drives the rear as its front (DO_SET_REVERSE)
+                    pose = dataclasses.replace(pose, heading_deg=_backwards(pose.heading_deg))
+                nav = self.follower.update(pose, now_s)
                 setpoint = nav.setpoint
                 if self.mode == FlightMode.AUTO:
                     self.runner.tick(now_s, nav.wp_dist_m)  # the CONDITION_ item holding the DO_ items back
                 self._on_nav(nav, now_s)
         self._last_nav = nav
         command = to_duty(setpoint, self.follower_config.limits)  # the one mixer, every mode's setpoint
+        if nav is not None and self.driving_reversed:
+            # Backwards, the follower's left wheel is the rover's right one, and its forward is backward.
+            command = MotorCommand(-command.right, -command.left)
         self._lag_commanded_speed(command, now_s)
         self.outputs.update(now_s)
         return StepOutput(command, self.armed, self.take_events(), nav, self.take_base_action(),
@@ -1030,6 +1039,7 @@ class Vehicle:
         self.set_waiting_at_goal(None)
         plan = self._plan = self.runner.plan(from_seq)
         self._segment, self._leg_visits, self._visit_index = (), [], 0
+        self._reverse = plan.reverse
         if not plan.visits:
             return None
         if plan.visits[0].nav.command == MAV_CMD_NAV_DELAY:
@@ -1045,6 +1055,11 @@ class Vehicle:
             items.append(_driven_item(visit.nav))
         speed = self.runner.speed_mps or self.mission.cruise_speed_mps
         return Mission(home=home_item, items=tuple(items), cruise_speed_mps=speed)
+
+    @property
+    def driving_reversed(self) -> bool:
+        """AUTO drives the rover backwards along its legs (DO_SET_REVERSE 1): the follower steers the rear."""
+        return self._reverse and self.mode == FlightMode.AUTO and self.follower is not None
 
     def _segment_started(self) -> None:
         """Map the follower's legs to the segment's visits (a detour's corners belong to the visit they lead
@@ -1323,6 +1338,10 @@ class _Wait:
 
     visit: Visit
     since_s: float | None = None
+
+
+def _backwards(heading_deg: float) -> float:
+    return (heading_deg + 180.0) % 360.0
 
 
 def _driven_item(item: MissionItem) -> MissionItem:

@@ -66,6 +66,7 @@ GOOD = [
     pytest.param(_do(2, mi.MAV_CMD_DO_REPEAT_SERVO, 6, 1200, 3, 2.0), id="repeat-servo"),
     pytest.param(_do(2, mi.MAV_CMD_DO_SET_RELAY, 0, 1), id="relay"),
     pytest.param(_do(2, mi.MAV_CMD_DO_REPEAT_RELAY, 3, -1, 1.0), id="repeat-relay"),
+    pytest.param(_do(2, mi.MAV_CMD_DO_SET_REVERSE, 1), id="reverse"),
 ]
 
 
@@ -128,7 +129,8 @@ BAD = [
                  "relay setting (param2) -1 is outside 0..255", id="relay-setting"),
     pytest.param(_do(2, mi.MAV_CMD_DO_REPEAT_RELAY, 0, 3, math.inf), MAV_MISSION_INVALID_PARAM3,
                  "cycle time (param3) inf is not a finite number", id="repeat-relay-cycle"),
-    pytest.param(_do(2, 194, 1), MAV_MISSION_UNSUPPORTED, "command 194 is not supported", id="reverse"),
+    pytest.param(_do(2, mi.MAV_CMD_DO_SET_REVERSE, 2), MAV_MISSION_INVALID_PARAM1,
+                 "direction (param1) 2 is outside 0..1", id="reverse"),
     pytest.param(_do(2, 21), MAV_MISSION_UNSUPPORTED, "command 21 is not supported (supported: NAV_WAYPOINT (16), "
                  "NAV_LOITER_UNLIM (17)", id="land"),
     pytest.param(_do(2, mi.MAV_CMD_DO_SET_RELAY, 0, 1, frame=1), MAV_MISSION_UNSUPPORTED_FRAME,
@@ -342,3 +344,28 @@ def test_a_plan_files_do_jump_names_its_target_by_do_jump_id() -> None:
         item["doJumpId"] = jump_id
     doc["mission"]["items"][2]["params"][0] = 20
     assert parse_plan(json.dumps(doc), "x.plan").items[2].param1 == 2.0
+
+
+def test_do_set_reverse_drives_the_rover_backwards_along_the_leg_in_lockstep() -> None:
+    """North 20 m, DO_SET_REVERSE 1, back south to 5 m, DO_SET_REVERSE 0, east 10 m: the rover stops on 1 and
+    backs down the leg to 3 (both wheels turning backwards, along the line), then drives forwards to 5."""
+    from sitl.lockstep import run_sim
+
+    def at(seq: int, e_m: float, n_m: float) -> MissionItem:
+        lat, lon = FRAME.to_ll(e_m, n_m)
+        return MissionItem(seq=seq, command=mi.MAV_CMD_NAV_WAYPOINT, lat_deg=lat, lon_deg=lon)
+
+    mission = _mission(at(1, 0.0, 20.0), _do(2, mi.MAV_CMD_DO_SET_REVERSE, 1), at(3, 0.0, 5.0),
+                       _do(4, mi.MAV_CMD_DO_SET_REVERSE, 0), at(5, 10.0, 5.0))
+    result = run_sim(mission, seed=3)
+    report, track = result.report, result.track
+    assert report["end_reason"] == "completed" and report["control_stop_error_m"] < 0.5
+    reached = dict((seq, t) for t, seq in report["gcs_items_reached"])
+    assert sorted(reached) == [1, 2, 3, 4, 5] and reached[1] < reached[2] < reached[3] < reached[4] < reached[5]
+    samples = list(zip(track.t_s, track.true_en, track.duty, strict=True))
+    backing = [(en, duty) for t, en, duty in samples if reached[2] + 3.0 < t < reached[3]]
+    assert backing and sum(duty[0] < 0.0 and duty[1] < 0.0 for _, duty in backing) >= 0.9 * len(backing)
+    assert backing[0][0][1] - backing[-1][0][1] > 10.0  # and it moved south, rear first
+    assert max(abs(en[0]) for en, _ in backing) < 3.0  # along the leg (the NEO-6M's metres of error included)
+    forwards = [duty for t, _, duty in samples if reached[4] + 4.0 < t < reached[5] - 2.0]
+    assert forwards and all(duty[0] > 0.0 and duty[1] > 0.0 for duty in forwards)

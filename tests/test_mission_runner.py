@@ -12,6 +12,7 @@ from companion.mission.items import (
     MAV_CMD_DO_JUMP,
     MAV_CMD_DO_SET_HOME,
     MAV_CMD_DO_SET_RELAY,
+    MAV_CMD_DO_SET_REVERSE,
     MAV_CMD_DO_SET_SERVO,
     MAV_CMD_NAV_DELAY,
     MAV_CMD_NAV_LOITER_UNLIM,
@@ -243,3 +244,22 @@ def test_a_plan_stops_at_the_first_item_that_waits_and_at_the_end_of_the_mission
     assert [v.nav.seq for v in plan.visits] == [5, 6] and plan.ends  # nothing after RTL is driven
     assert wait_s(mission.items[1]) == 3.0 and wait_s(mission.items[3]) == 2.0 and wait_s(mission.items[0]) == 0.0
     assert wait_s(MissionItem(seq=1, command=MAV_CMD_NAV_LOITER_UNLIM)) == math.inf
+
+
+def test_a_plan_stops_before_a_leg_driven_the_other_way_and_says_which_way_it_drives() -> None:
+    """DO_SET_REVERSE: the rover stops on the waypoint before it (the follower's last leg) and the legs after it
+    are planned, and driven, backwards until another one sets forward again."""
+    mission = _mission(_wp(1, 20), _do(2, MAV_CMD_DO_SET_REVERSE, 1), _wp(3, 5), _wp(4, 0),
+                       _do(5, MAV_CMD_DO_SET_REVERSE, 0), _wp(6, 0, 10))
+    runner = MissionRunner(mission, MemoryCursor(1), lambda event: None)
+    first = runner.plan()
+    assert [v.nav.seq for v in first.visits] == [1] and not first.reverse and not first.ends
+    runner.visit_started(first.visits[0], 0.0)
+    second = runner.plan(first.visits[0].next_seq)
+    assert [v.nav.seq for v in second.visits] == [3, 4] and second.reverse
+    runner.visit_started(second.visits[0], 1.0)
+    assert runner.reverse
+    third = runner.plan(second.visits[1].next_seq)
+    assert [v.nav.seq for v in third.visits] == [6] and not third.reverse and third.ends
+    runner.start(0, restart=True)
+    assert not runner.reverse  # a new run starts forwards

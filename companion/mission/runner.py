@@ -15,7 +15,8 @@ the "do" commands between two navigation commands while the second is active).
 
 * ``plan(from_seq)``: the visits ahead (a lookahead: no counter changes) up to one that waits
   (a hold time, NAV_LOITER_TIME, NAV_DELAY), ends the mission (NAV_RETURN_TO_LAUNCH,
-  NAV_LOITER_UNLIM, no navigation item left) or ``SEGMENT_VISITS``: what one follower drives;
+  NAV_LOITER_UNLIM, no navigation item left) or ``SEGMENT_VISITS``, and never past a DO_SET_REVERSE
+  that changes the direction (``Plan.reverse``: backwards or forwards): what one follower drives;
 * ``visit_started(visit, now_s)``: the rover drives to (or waits at) that visit now: its jump
   counters are committed, the cursor moves there (MISSION_CURRENT), its DO_ items run in order,
   each reported reached; a CONDITION_ item holds back the ones after it until ``tick`` verifies it
@@ -117,11 +118,12 @@ class Visit:
 @dataclass(frozen=True, slots=True)
 class Plan:
     """The visits ahead: ``ends`` when the last of them ends the mission (or there is none), with the DO_
-    items after the last navigation item (``trailing``, run at the end)."""
+    items after the last navigation item (``trailing``, run at the end), all driven in one direction."""
 
     visits: tuple[Visit, ...]
     ends: bool
     trailing: tuple[MissionItem, ...] = ()
+    reverse: bool = False  # DO_SET_REVERSE in effect while its visits are driven (a plan never changes it)
 
 
 def wait_s(item: MissionItem) -> float:
@@ -142,6 +144,14 @@ def waits(item: MissionItem) -> bool:
 def ends_mission(item: MissionItem) -> bool:
     """Nothing after it is driven: RTL stops at home (as the followers drive it), LOITER_UNLIM never ends."""
     return item.command in (mi.MAV_CMD_NAV_RETURN_TO_LAUNCH, mi.MAV_CMD_NAV_LOITER_UNLIM)
+
+
+def _direction_after(dos: tuple[MissionItem, ...], reverse: bool) -> bool:
+    """Backwards (True) or forwards once ``dos`` have run: their last DO_SET_REVERSE, else as before."""
+    for item in dos:
+        if item.command == mi.MAV_CMD_DO_SET_REVERSE:
+            reverse = item.param1 == 1.0
+    return reverse
 
 
 class Cursor(Protocol):
@@ -185,6 +195,7 @@ class MissionRunner:
         self.cursor = cursor
         self.finished = False  # the last item was completed (until a new start, mission or current item)
         self.speed_mps: float | None = None  # the last DO_CHANGE_SPEED run (None: the mission's or default)
+        self.reverse = False  # the last DO_SET_REVERSE run: the rover drives backwards along its legs
         self._emit = emit
         self._jumps: dict[int, int] = {}  # DO_JUMP seq -> times taken since the mission started
         self._queue = _DoQueue()
@@ -223,6 +234,7 @@ class MissionRunner:
         self._jumps.clear()
         self._queue = _DoQueue()
         self.speed_mps = None
+        self.reverse = False
 
     def replace(self, mission: Mission | None, driving: bool) -> None:
         """A new stored mission: it starts at item 1, unless it replaces the one being driven,
@@ -290,27 +302,35 @@ class MissionRunner:
 
     def plan(self, from_seq: int | None = None, max_visits: int = SEGMENT_VISITS, through_waits: bool = False) -> Plan:
         """The visits ahead from ``from_seq`` (the cursor by default), without changing any counter; up to the
-        first that waits unless ``through_waits`` (the fence check's view of every leg)."""
+        first that waits unless ``through_waits`` (the fence check's view of every leg), and up to the last
+        before one whose DO_SET_REVERSE changes the direction (the rover stops to change it)."""
         jumps = dict(self._jumps)
         seq = self.current_seq if from_seq is None else from_seq
         visits: list[Visit] = []
+        reverse = self.reverse
         while len(visits) < max_visits:
             visit, trailing = self._walk(seq, jumps)
             if visit is None:
-                return Plan(tuple(visits), ends=True, trailing=trailing)
+                return Plan(tuple(visits), ends=True, trailing=trailing, reverse=reverse)
+            direction = _direction_after(visit.dos, reverse)
+            if visits and direction != reverse and not through_waits:
+                return Plan(tuple(visits), ends=False, reverse=reverse)
+            reverse = direction
             visits.append(visit)
             if ends_mission(visit.nav):
-                return Plan(tuple(visits), ends=True)
+                return Plan(tuple(visits), ends=True, reverse=reverse)
             if waits(visit.nav) and not through_waits:
                 break
             seq = visit.next_seq
-        return Plan(tuple(visits), ends=False)
+        return Plan(tuple(visits), ends=False, reverse=reverse)
 
     # ----- driving --------------------------------------------------------------------------
     def visit_started(self, visit: Visit, now_s: float) -> None:
         """The rover drives to (or waits at) ``visit`` now: counters committed, cursor moved (announced),
         its DO_ items run up to the first CONDITION_ item not yet verified."""
         self._jumps = dict(visit.jumps)
+        # The direction is the leg's, chosen as it starts (the rover stopped for it): no condition delays it.
+        self.reverse = _direction_after(visit.dos, self.reverse)
         self._move(visit.nav.seq)
         self._queue = _DoQueue(list(visit.dos), now_s)
         self.finished = False

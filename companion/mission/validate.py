@@ -28,6 +28,7 @@ Rules (MAVLink common.xml semantics; ArduPilot Rover behaviour where MAVLink lea
   when the item runs: parameters change), a repeat count -1 or 0..``outputs.REPEAT_COUNT_MAX`` and a
   cycle time within the outputs' limits; DO_SET_RELAY / DO_REPEAT_RELAY: a relay 0..RELAY_COUNT-1, a
   whole setting (0 off, 1 on, another toggles), or a repeat count and cycle as for a servo.
+* DO_SET_REVERSE: param1 0 (forward) or 1 (backward).
 * Items without a location (RTL, NAV_DELAY, DO_ and CONDITION_ items): frame MISSION (2), or any of the
   global frames, because Mission Planner writes every row of a .waypoints file with frame 3 and
   ArduPilot ignores the frame of a command without a location. Their x/y/z are not checked.
@@ -112,6 +113,7 @@ COMMAND_NAMES = {
     mi.MAV_CMD_DO_REPEAT_RELAY: "DO_REPEAT_RELAY",
     mi.MAV_CMD_DO_SET_SERVO: "DO_SET_SERVO",
     mi.MAV_CMD_DO_REPEAT_SERVO: "DO_REPEAT_SERVO",
+    mi.MAV_CMD_DO_SET_REVERSE: "DO_SET_REVERSE",
 }
 
 
@@ -467,6 +469,10 @@ def _validate_repeat_relay(item: mi.MissionItem, source: str, where: str | None)
     _validate_repeat(item, source, where, 2)
 
 
+def _validate_set_reverse(item: mi.MissionItem, source: str, where: str | None) -> None:
+    _whole_within(item, source, where, 1, "direction", 0, 1, " (0 forward, 1 backward)")
+
+
 _PARAM_CHECKS = {
     mi.MAV_CMD_NAV_WAYPOINT: _validate_waypoint,
     mi.MAV_CMD_NAV_LOITER_TIME: _validate_loiter_time,
@@ -480,6 +486,7 @@ _PARAM_CHECKS = {
     mi.MAV_CMD_DO_REPEAT_SERVO: _validate_repeat_servo,
     mi.MAV_CMD_DO_SET_RELAY: _validate_set_relay,
     mi.MAV_CMD_DO_REPEAT_RELAY: _validate_repeat_relay,
+    mi.MAV_CMD_DO_SET_REVERSE: _validate_set_reverse,
 }
 
 
