@@ -90,9 +90,11 @@ def test_ramp_and_watchdog_shape_the_duty(model: BaseModel) -> None:
     assert rows[0.8] == pytest.approx((0.8, -0.4), abs=1e-9)
     # Reversal through zero, ramped: (0.8, -0.4) -> (-0.3, 0.3) takes 275 ms on the left.
     assert rows[1.55][0] > 0.5 and rows[1.9] == pytest.approx((-0.3, 0.3), abs=1e-9)
-    # Last command at 1.95 s: neutral (at once, no ramp) 500 ms later (after its last byte, for the firmware).
+    # Last command at 1.95 s: neutral (at once, no ramp) 500 ms later (after its last byte, for the firmware:
+    # 21 bytes at 115200 baud end at 1.9518 s, and the watchdog acts on a millis() tick, 1.024 ms apart, so
+    # at most 2.9 ms of the step to 2.5 s still drive at -0.3: 0.017).
     assert rows[2.4] == pytest.approx((-0.3, 0.3), abs=1e-9)
-    assert abs(rows[2.5][0]) <= 0.01 and rows[2.55] == (0.0, 0.0)
+    assert abs(rows[2.5][0]) <= 0.018 and rows[2.55] == (0.0, 0.0)
 
 
 def _course_reports(tmp_path: Path, seed: int, bases: tuple[str, ...]) -> dict[str, dict]:
