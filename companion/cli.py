@@ -320,7 +320,8 @@ def cmd_sitl(args: argparse.Namespace) -> int:
                         truth_path=args.truth, restart_companion_s=args.restart_companion,
                         signing_key=args.signing_key, secure_gcs=args.secure_gcs,
                         battery_ah=args.battery_ah,
-                        gps_dropouts_s=tuple(args.gps_dropout or ()), rtcm_spec=args.rtcm)
+                        gps_dropouts_s=tuple(args.gps_dropout or ()), rtcm_spec=args.rtcm,
+                        heading=args.heading)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -445,6 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--state-dir", help="mission, parameters, home and logs (default: a per-user state folder)")
     sitl.add_argument("--radio", help="915 MHz radio model between GCS and companion: baud=57600,latency_ms=L,loss=P")
     sitl.add_argument("--gps", choices=GPS_CHOICES, default="neo6m")
+    sitl.add_argument("--heading", choices=("nmea-compass", "mpu9255"), default="nmea-compass",
+                      help="the heading source: the NMEA compass on a pty, or the simulated MPU-9255 served to the "
+                           "companion's driver over a Unix socket carrying its I2C transactions")
     sitl.add_argument("--rtcm", metavar="rate_hz=R,bytes=B",
                       help="with --gps rtk: a simulated base station's RTCM3 corrections, sent as QGC sends "
                            "GPS_RTCM_DATA, through --radio when given (default off: the receiver degrades to 3D)")

@@ -32,6 +32,7 @@ from __future__ import annotations
 import errno
 import math
 import random
+import threading
 from dataclasses import dataclass
 
 __all__ = ["FieldModel", "SimMpu9255"]
@@ -127,6 +128,7 @@ class SimMpu9255:
         self._speed_mps = 0.0
         self._next_sample_k: int | None = None  # the next sample's index at the current rate; None: off
         self._next_mag_k: int | None = None
+        self.lock = threading.Lock()  # held by advance; a server of the bus on another thread holds it too
         self._sample_rate_hz = 0.0
         self._mag_rate_hz = 0.0
         self._reset_registers()
@@ -234,6 +236,10 @@ class SimMpu9255:
     def advance(self, t_s: float, heading_deg: float, speed_mps: float, duty: tuple[float, float]) -> None:
         """The truth at ``t_s`` (the end of a physics step): samples fall due at the chip's rates in between,
         the heading moving at a constant rate over the step, level ground."""
+        with self.lock:
+            self._advance(t_s, heading_deg, speed_mps, duty)
+
+    def _advance(self, t_s: float, heading_deg: float, speed_mps: float, duty: tuple[float, float]) -> None:
         dt = t_s - self._t_s
         if dt <= 0.0:
             return

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import os
 import random
 import signal
@@ -179,6 +180,7 @@ def run_sitl(
     battery_ah: float | None = None,
     gps_dropouts_s: tuple[tuple[float, float], ...] = (),
     rtcm_spec: str | None = None,
+    heading: str = "nmea-compass",
 ) -> int:
     """Run the world and the companion until Ctrl-C or SIGTERM (or the companion exits).
 
@@ -197,6 +199,9 @@ def run_sitl(
     reach it (``sitl.rtk``), with or without them.
     ``battery_ah``: the base measures a pack of this capacity that the motors drain (``sitl.battery``;
     None: a full pack all along).
+    ``heading`` ``mpu9255``: instead of the NMEA compass, the simulated MPU-9255 (``sitl.mpu9255_sim``),
+    served to the companion's driver over a Unix socket (``sitl.i2c_socket``), with its per-seed
+    calibration and the site's declination given as parameter defaults (stored values win).
     """
     if not gcs_urls or not state_dir:
         # Only for the defaults: companion.runtime brings the estimator's filterpy and scipy, seconds of
@@ -239,6 +244,18 @@ def run_sitl(
                   base=firmware, battery=PackModel(battery_ah) if battery_ah is not None else None)
     gps_fd, gps_path = make_pty()
     compass_fd, compass_path = make_pty()
+    imu_server = None
+    imu_params = ""
+    if heading == "mpu9255":
+        from sitl.i2c_socket import I2CSocketServer
+        from sitl.mpu9255_sim import SimMpu9255
+
+        world.imu = SimMpu9255(seed, start_heading_deg=world.heading_deg)
+        imu_server = I2CSocketServer(world.imu, state.resolve() / "sitl-imu.sock", lock=world.imu.lock).start()
+        calibration = {**world.imu.calibration_params(), "COMPASS_DEC": math.radians(world.imu.field.declination_deg)}
+        imu_params = "\n[params]\n" + "".join(f"{k} = {v!r}\n" for k, v in calibration.items())
+    elif heading != "nmea-compass":
+        raise ValueError(f"unknown heading source {heading!r}: nmea-compass or mpu9255")
     # The base under a stable name, so that it can be unplugged and come back as /dev/ttyACM0 does.
     base_line = PtyLine(state.resolve() / "sitl-base.tty")
     truth = TruthWriter(truth_path) if truth_path else None
@@ -272,10 +289,10 @@ def run_sitl(
         "# Written by rover-companion sitl for its companion process.\n"
         f"gcs = {_toml_list(companion_gcs)}\n"
         f'gps = "{gps_path}:9600"\n'
-        f'compass = "{compass_path}:9600"\n'
-        f'base = "{base_line.link}:115200"\n'
+        + (f'compass = "{compass_path}:9600"\n' if imu_server is None else f'imu = "i2c:{imu_server.path}:0x68"\n')
+        + f'base = "{base_line.link}:115200"\n'
         f'state_dir = "{state}"\n'
-        + _signing_toml(signing_key, secure_gcs or []),
+        + _signing_toml(signing_key, secure_gcs or []) + imu_params,
         encoding="utf-8",
     )
     # One clock for both processes, so neither can leave the other behind (companion.io.simclock).
@@ -346,6 +363,8 @@ def run_sitl(
             relay_thread.join(timeout=5.0)
         if rtcm_thread is not None:
             rtcm_thread.join(timeout=5.0)
+        if imu_server is not None:
+            imu_server.close()
         for fd in (gps_fd, compass_fd):
             with contextlib.suppress(OSError):
                 os.close(fd)

@@ -13,8 +13,11 @@ gives no sample for ``SILENT_AFTER_S`` counts as silent (a FIFO that stopped, a 
 from __future__ import annotations
 
 import logging
+import os
+import stat
 from collections.abc import Callable
 
+from companion.io.i2c_socket import SocketI2CBus
 from companion.io.mpu9255 import I2CBus, ImuError, ImuFault, MagCalibration, Mpu9255, parse_imu_url
 from companion.nav.ahrs import Ahrs, AhrsConfig, AhrsOutput
 
@@ -27,7 +30,10 @@ SILENT_AFTER_S = 0.5
 
 
 def open_smbus(device: str) -> I2CBus:
-    """smbus2's SMBus on a device path (/dev/i2c-1). OSError when it is not there (I2C not enabled)."""
+    """smbus2's SMBus on a device path (/dev/i2c-1). OSError when it is not there (I2C not enabled). A Unix
+    socket at that path is the SITL's simulated chip (``companion.io.i2c_socket``: the same calls over it)."""
+    if stat.S_ISSOCK(os.stat(device).st_mode):
+        return SocketI2CBus(device)
     from smbus2 import SMBus  # on the rover only; the simulator brings its own bus
 
     return SMBus(device)
