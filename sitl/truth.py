@@ -1,8 +1,11 @@
 """The simulated world's ground truth as a CSV file, for ``rover-companion sitl --truth FILE.csv``.
 
 This module owns the truth file: one row every ``period_s`` (10 Hz) of simulated time, from the
-world itself (physics and the duty the base applies), never from the companion, so it shows what
-the rover did while the companion was dead, hung or cut off from its base. The file is
+world itself (physics, the duty the base applies and the status light it shows: the stand-in's state,
+or the firmware's pins under simavr), never from the companion, so it shows what the rover did while
+the companion was dead, hung or cut off from its base. ``led`` is the light's colour at the row's
+time: ``off``, ``red``, ``green`` or ``blue`` (lights on together joined by ``+``); flashing green reads
+as ``green`` and ``off`` in turn, half a second each. The file is
 line-buffered: each row is whole on disk as soon as it is written, readable while the SITL runs.
 """
 
@@ -13,7 +16,7 @@ import os
 from pathlib import Path
 from typing import NamedTuple, Protocol
 
-__all__ = ["TRUTH_COLUMNS", "TruthRow", "TruthWriter", "read_truth"]
+__all__ = ["TRUTH_COLUMNS", "TruthRow", "TruthWriter", "led_colour", "read_truth"]
 
 DEFAULT_PERIOD_S = 0.1
 
@@ -28,6 +31,7 @@ class TruthRow(NamedTuple):
     heading_deg: float
     left_duty: float
     right_duty: float
+    led: str
 
 
 TRUTH_COLUMNS = TruthRow._fields
@@ -44,6 +48,8 @@ class TruthSource(Protocol):
     def heading_deg(self) -> float: ...
     @property
     def outputs(self) -> tuple[float, float]: ...
+    @property
+    def led(self) -> tuple[bool, bool, bool]: ...
     def position_ll(self) -> tuple[float, float]: ...
 
 
@@ -70,11 +76,16 @@ class TruthWriter:
         lat_deg, lon_deg = world.position_ll()
         left, right = world.outputs
         self._csv.writerow((f"{world.t_s:.3f}", f"{lat_deg:.8f}", f"{lon_deg:.8f}", f"{world.speed_mps:.4f}",
-                            f"{world.heading_deg % 360.0:.2f}", f"{left:.4f}", f"{right:.4f}"))
+                            f"{world.heading_deg % 360.0:.2f}", f"{left:.4f}", f"{right:.4f}", led_colour(world.led)))
         self.rows += 1
 
     def close(self) -> None:
         self._fh.close()
+
+
+def led_colour(lights: tuple[bool, bool, bool]) -> str:
+    """The truth file's ``led``: the lights on, (red, green, blue), as colour names, or ``off``."""
+    return "+".join(name for name, on in zip(("red", "green", "blue"), lights, strict=True) if on) or "off"
 
 
 def read_truth(path: str | os.PathLike[str]) -> list[TruthRow]:
@@ -89,4 +100,4 @@ def read_truth(path: str | os.PathLike[str]) -> list[TruthRow]:
         return []
     if tuple(header) != TRUTH_COLUMNS:
         raise ValueError(f"{path}: not a truth file (header {header})")
-    return [TruthRow(*(float(v) for v in row)) for row in reader]
+    return [TruthRow(*(float(v) for v in row[:-1]), row[-1]) for row in reader]

@@ -273,6 +273,11 @@ class World:
         """The base's applied (left, right) duty, driving the physics in the next step."""
         return self.base.outputs
 
+    @property
+    def led(self) -> tuple[bool, bool, bool]:
+        """The base's status light now, (red, green, blue): the stand-in's state or the firmware's pins."""
+        return self.base.led(self.t_s)
+
     def set_estop_input(self, active: bool) -> None:
         """Press (True) or release the base's hardware e-stop input."""
         self.base.set_estop_input(active, self.t_s)

@@ -228,3 +228,23 @@ def test_commands_from_a_ground_station_reach_the_base_pins_and_a_kill_turns_the
         rig.run_for(0.5)
         assert _pins(rig) == ((0, 0, 0), 0)
         assert rig.vehicle.outputs.outputs.all_off
+
+
+def test_hostile_output_commands_are_answered_and_never_stop_the_loop() -> None:
+    """Every combination of extreme arguments to the four commands: acked (accepted or denied), no handler fails."""
+    extremes = (math.nan, math.inf, -math.inf, 3.4e38, -1.0, 0.0, 0.5, 5.0, 1500.0, 65536.0)
+    with Rig(_mission(), {}, start=False) as rig:
+        rig.run_for(1.0)
+        sent = 0
+        for command in (SET_SERVO, REPEAT_SERVO, SET_RELAY, REPEAT_RELAY):
+            for a in extremes:
+                for b in extremes:
+                    rig.command(command, a, b, b, a)
+                    sent += 1
+            rig.run_for(0.1)
+        rig.run_for(0.5)
+        acks = [a.result for a in rig.acks if a.command in (SET_SERVO, REPEAT_SERVO, SET_RELAY, REPEAT_RELAY)]
+        assert len(acks) == sent and set(acks) <= {ACCEPTED, DENIED} and DENIED in acks
+        assert sum(rig.runtime.handler_failures.values()) == 0
+        assert rig.vehicle.base.connected  # the outputs it accepted reached a base that kept its link
+        assert rig.world.base.logic.rejected_cmds == 0  # nothing the companion sent the base was refused

@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -18,6 +19,7 @@ from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.nav.geo import LocalFrame
 from companion.status_light import GoalState, status_light
 from companion.vehicle import FlightMode, RtlDestination
+from sitl.truth import TruthWriter, read_truth
 from tests.failsafe_rig import Rig
 
 HOME = (38.40645, -110.79192)
@@ -34,12 +36,14 @@ def _mission(*points_en: tuple[float, float]) -> Mission:
     return Mission(home=home, items=tuple(items))
 
 
-def _lights(rig: Rig, seconds: float) -> list[tuple[bool, bool, bool]]:
-    """What the base's light shows at every 50 ms step for ``seconds``."""
+def _lights(rig: Rig, seconds: float, truth: TruthWriter | None = None) -> list[tuple[bool, bool, bool]]:
+    """What the base's light shows at every 50 ms step for ``seconds`` (and the truth file's rows)."""
     shown = []
     for _ in range(round(seconds / 0.05)):
         rig.step()
-        shown.append(rig.world.base.led(rig.t_s))
+        shown.append(rig.world.led)
+        if truth is not None:
+            truth(rig.world)
     return shown
 
 
@@ -66,7 +70,8 @@ def test_the_light_rule(mode: FlightMode, armed: bool, goal: GoalState, pattern:
 
 
 @pytest.mark.parametrize("base", ["sim", pytest.param("simavr", marks=pytest.mark.firmware)])
-def test_the_base_shows_red_driving_green_flashing_at_the_goal_and_blue_in_manual(base: str) -> None:
+def test_the_base_shows_red_driving_green_flashing_at_the_goal_and_blue_in_manual(base: str, tmp_path: Path) -> None:
+    truth = TruthWriter(tmp_path / "truth.csv")
     with Rig(_mission((0.0, 20.0)), {}, base=base) as rig:
         rig.run_until(rig.driving, 90.0, "driving the mission in AUTO")
         assert set(_lights(rig, 3.0)) == {RED}
@@ -74,7 +79,8 @@ def test_the_base_shows_red_driving_green_flashing_at_the_goal_and_blue_in_manua
         (arrived_s,) = rig.said("Goal reached, waypoint 1: light flashing green")
         assert _distance_m(rig, 0.0, 20.0) < 1.5
         rig.run_for(0.5)  # the light follows within a cycle and a BASE_LED frame
-        shown = _lights(rig, 4.0)
+        truth_from = rig.t_s
+        shown = _lights(rig, 4.0, truth)
         assert set(shown) == {GREEN, DARK}
         # 1 Hz: on for half a second, off for half a second, as long as the rover waits there
         changes = sum(1 for a, b in zip(shown, shown[1:], strict=False) if a != b)
@@ -82,8 +88,13 @@ def test_the_base_shows_red_driving_green_flashing_at_the_goal_and_blue_in_manua
         assert shown.count(GREEN) == pytest.approx(shown.count(DARK), abs=4)
         rig.set_mode(FlightMode.MANUAL)
         rig.run_for(0.5)
-        assert set(_lights(rig, 1.0)) == {BLUE}
+        assert set(_lights(rig, 1.0, truth)) == {BLUE}
         assert arrived_s > 0
+    truth.close()
+    rows = read_truth(tmp_path / "truth.csv")  # the truth file's led column: what the base showed, at 10 Hz
+    at_goal = [r.led for r in rows if truth_from < r.t_s <= truth_from + 4.0]
+    assert 39 <= len(at_goal) <= 41 and set(at_goal) == {"green", "off"} and 16 <= at_goal.count("green") <= 24
+    assert rows[-1].led == "blue"
 
 
 def test_rtl_with_rtl_target_3_returns_to_the_last_waypoint_reached() -> None:
