@@ -1,4 +1,4 @@
-"""The ``rover-companion`` command line: sim, bench (nav, link, kill, soak, fuzz), demo, run, sitl, plot.
+"""The ``rover-companion`` command line: sim, bench (nav, corners, link, kill, soak, fuzz), demo, run, sitl, plot.
 
 Each command is a thin shell over a library function; errors a user can cause (a bad mission
 file, an unknown option) end with a one-line message and exit status 2, never a traceback.
@@ -200,6 +200,22 @@ def cmd_bench_zones(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_corners(args: argparse.Namespace) -> int:
+    from sitl.corner_bench import format_corner_table, run_corner_bench
+
+    plans = args.plan or [str(p) for p in bundled_courses()]
+
+    def progress(done: int, total: int) -> None:
+        sys.stderr.write(f"\r[{done:>4}/{total}]" + ("\n" if done == total else ""))
+
+    result = run_corner_bench(plans, args.seeds, gps_models=args.gps or ("neo6m", "rtk"),
+                              pivot_angles_deg=args.pivot_angle or (60.0, 0.0), workers=args.workers,
+                              progress=None if args.quiet else progress, param_values=dict(args.param or []))
+    write_json_atomic(args.json, result)
+    print(format_corner_table(result))
+    return 0
+
+
 def cmd_bench_link(args: argparse.Namespace) -> int:
     from sitl.link_bench import run_link_bench, summary_line
 
@@ -371,6 +387,20 @@ def build_parser() -> argparse.ArgumentParser:
                      help="compare heading sources instead of followers (repeatable: --heading nmea-compass "
                           "--heading mpu9255): our follower on the same seeds with each")
     nav.set_defaults(func=cmd_bench_nav)
+    corners = bench_sub.add_parser("corners", help="corners as a step (CORNER_TYPE 0) vs planned arcs (1), "
+                                                   "same seeds, NEO-6M and RTK")
+    corners.add_argument("--plan", action="append", help="plan file (repeatable); default: every bundled course")
+    corners.add_argument("--seeds", type=int, default=10)
+    corners.add_argument("--gps", action="append", choices=GPS_CHOICES,
+                         help="receiver model (repeatable); default: neo6m and rtk")
+    corners.add_argument("--pivot-angle", action="append", type=float, metavar="DEG",
+                         help="WP_PIVOT_ANGLE for the runs (repeatable); default: 60 (the default) and 0 (no pivots)")
+    corners.add_argument("--json", required=True, help="where to write the pooled JSON result")
+    corners.add_argument("--workers", type=int, default=None, help="parallel runs (default: one per core)")
+    corners.add_argument("--quiet", action="store_true", help="no progress line")
+    corners.add_argument("--param", action="append", type=parse_param_assignment, metavar="NAME=VALUE",
+                         help="set a vehicle parameter for every run (repeatable)")
+    corners.set_defaults(func=cmd_bench_corners)
     zones = bench_sub.add_parser("zones", help="planning around zones (OA_TYPE 2): RTK and NEO-6M beside the straight "
                                                "legs, on the bundled zone courses")
     zones.add_argument("--plan", action="append", help="a plan with a geoFence (repeatable; default: the bundled "

@@ -43,6 +43,7 @@ from companion.vehicle import FlightMode, Vehicle
 from sitl.base_models import BASE_CHOICES, SimavrBase
 from sitl.base_standin import BaseStandin
 from sitl.compass import Compass
+from sitl.corner_score import CornerScore
 from sitl.gps import DEFAULT_START_UTC, GPS_MODELS, gps_error_stats
 from sitl.heading_score import HeadingScore
 from sitl.lockstep_gcs import QGC_STREAM_RATES_HZ, LockstepGcs, Phase
@@ -282,6 +283,7 @@ def run_sim(
     xt_true: list[float] = []
     xt_ctrl: list[float] = []
     est_err: list[float] = []
+    corner_score = CornerScore()
     heading_score = HeadingScore()
     track = Track()
     for leg in plan_legs:
@@ -375,6 +377,8 @@ def run_sim(
                     xc = path_offset_en_m(active.legs, nav.leg_index, *ctrl)
                     xt_true.append(xt)
                     xt_ctrl.append(xc)
+                    if vehicle.frame is not None:
+                        corner_score.sample(active, nav.leg_index, vehicle.frame.to_en(lat, lon), ctrl)
             if est is not None:
                 est_err.append(math.hypot(est[0] - state.e_m, est[1] - state.n_m))
             if record_track:
@@ -435,6 +439,8 @@ def run_sim(
         "mode_at_end": mode_at_end,
         "mission_started_at_s": gcs.started_at_s,
         "sim_time_s": round(t, 3),
+        "mission_time_s": (round(ended_at - gcs.started_at_s, 3)
+                           if reached and ended_at is not None and gcs.started_at_s is not None else None),
         "wall_time_s": round(wall_s, 4),
         "sim_s_per_wall_s": round(t / wall_s, 1) if wall_s > 0 else None,
         "path_length_m": round(path_m, 3),
@@ -450,6 +456,7 @@ def run_sim(
         "xtrack_max_m": round(max((abs(v) for v in xt_true), default=math.nan), 4),
         "control_xtrack_rms_m": round(_rms(xt_ctrl), 4),
         "estimate_rms_m": round(_rms(est_err), 4),
+        **corner_score.report(),
         "gps_rms_m": round(gps_rms, 4),
         "gps_cep_m": round(gps_cep, 4),
         "gps_fixes": len(world.gps.fixes),

@@ -12,7 +12,7 @@ from companion.mission.items import (
     MissionItem,
 )
 from companion.nav.estimator import Pose
-from companion.nav.follower import FollowerConfig, LegFollower, Mode, build_legs
+from companion.nav.follower import CornerShape, FollowerConfig, LegFollower, Mode, build_legs
 from companion.nav.geo import LocalFrame
 from companion.nav.mixer import STOP, Drive, MotorCommand, Pivot, to_duty
 
@@ -77,8 +77,9 @@ def test_cross_track_sign_drives_back_to_the_line() -> None:
 
 
 def test_drive_through_corner_uses_acceptance_radius_or_the_perpendicular() -> None:
-    legs = build_legs(mission_from_en([(0, 50), (20, 90)]), FRAME, FollowerConfig())
-    f = LegFollower(legs)
+    step = FollowerConfig(corner_shape=CornerShape.STEP)  # CORNER_TYPE 0: the arc's rules are test_corner.py's
+    legs = build_legs(mission_from_en([(0, 50), (20, 90)]), FRAME, step)
+    f = LegFollower(legs, step)
     f.update(pose(0, 10, 0), 0.0)
     assert f.leg_index == 0
     out = f.update(pose(0.0, 49.2, 0.0), 0.05)  # inside the 2 m radius, not yet at the turn point
@@ -86,7 +87,7 @@ def test_drive_through_corner_uses_acceptance_radius_or_the_perpendicular() -> N
     out = f.update(pose(0.0, 49.5, 0.0), 0.1)  # 0.5 m left: within the turn anticipation (0.59 m)
     assert out.reached_seq == 1 and f.leg_index == 1
     # Off to the side by more than the radius, but past the perpendicular: also arrived.
-    f = LegFollower(legs)
+    f = LegFollower(legs, step)
     f.update(pose(0, 10, 0), 0.0)
     out = f.update(pose(3.0, 50.1, 0.0), 0.05)
     assert out.reached_seq == 1

@@ -30,6 +30,7 @@ from companion.mission.items import (
     MAV_CMD_NAV_WAYPOINT,
     Mission,
 )
+from companion.nav.corner import APEX_FRACTION, ArcPoint, CornerArc, min_radius_m, plan_arc
 from companion.nav.estimator import Pose
 from companion.nav.geo import LegGeometry, LocalFrame, wrap_180_deg
 from companion.nav.mixer import STOP, Drive, MixerLimits, Pivot, Setpoint
@@ -65,6 +66,19 @@ def _pivot_angle_param(angle_deg: float) -> float:
 
 
 _PIVOT_ANGLE = Conversion(_pivot_angle_deg, _pivot_angle_param)
+
+
+class CornerShape(enum.IntEnum):
+    """CORNER_TYPE values: how a corner gentler than WP_PIVOT_ANGLE is driven."""
+
+    STEP = 0  # turn onto the next line at the tangent point of an arc flown at CORNER_RATE (the line steps)
+    ARC = 1  # follow a planned arc tangent to both legs (companion.nav.corner)
+
+
+_CORNER_SHAPE = Conversion(lambda value: CornerShape(int(value)), float)
+#: Duty kept free on each side of an arc's planned wheel duties for the cross-track PID's corrections.
+ARC_MARGIN_DUTY = 0.1
+GRAVITY_MPS2 = 9.80665
 
 
 def _cruise_speed_mps(cruise_speed_mps: float, wp_speed_mps: float) -> float:
@@ -132,6 +146,22 @@ class FollowerConfig:
         "CORNER_RATE", REAL32, 1.0, 180.0, "deg/s", "mission",
         "Turn rate a drive-through corner is planned for: sets how early the turn onto the next leg "
         "starts (the tangent length of that arc)."))
+    corner_shape: CornerShape = field(default=CornerShape.ARC, metadata=param(
+        "CORNER_TYPE", INT8, 0, 1, "", "mission",
+        "How a corner gentler than WP_PIVOT_ANGLE is driven: 0 a step from one line to the next (the turn "
+        "starts at the tangent point of an arc flown at CORNER_RATE); 1 a planned arc tangent to both legs, "
+        "passing within 0.8 x the acceptance radius of the waypoint, followed by the cross-track PID (a corner "
+        "too sharp for such an arc is driven as a step).",
+        values="0:Step,1:Arc", convert=_CORNER_SHAPE))
+    corner_turn_ff: float = field(default=0.56, metadata=param(
+        "CORNER_FF", REAL32, 0.0, 5.0, "duty.s/rad", "mission",
+        "Steering fed forward on a planned arc: left/right duty difference per rad/s of planned turn rate "
+        "(the rover's calibration: effective track / (2 x MOT_FULL_SPEED); 0.56 for 0.7 m wheels apart "
+        "skidding as if 1.05 m)."))
+    turn_max_g: float = field(default=0.6, metadata=param(
+        "ATC_TURN_MAX_G", REAL32, 0.1, 10.0, "gravities", "mission",
+        "Largest sideways acceleration a planned arc is driven at (ArduPilot's name and default): caps the "
+        "speed on the arc at sqrt(g x this x radius)."))
     max_approach_angle_deg: float = field(default=40.0, metadata=param(
         "XTRK_APPR_ANG", REAL32, 1.0, 90.0, "deg", "xtrack",
         "Far from the line, the rover approaches it at no more than this angle."))
@@ -264,6 +294,9 @@ class LegFollower:
         self._heading_rate_dps = 0.0
         self._last_pose_en: tuple[float, float] | None = None
         self._wait_since_s: float | None = None  # first valid pose while waiting to start
+        self._arc: CornerArc | None = None  # the corner arc being driven (CORNER_TYPE 1)
+        self._arc_passed_apex = False
+        self._arc_cache: dict[tuple[LegGeometry, LegGeometry], CornerArc | None] = {}
 
     @property
     def leg(self) -> Leg:
@@ -278,6 +311,35 @@ class LegFollower:
     def set_config(self, config: FollowerConfig) -> None:
         self.config = config
         self.pid.gains = config.xtrack_gains
+        self._arc_cache.clear()
+
+    def arc_after(self, index: int) -> CornerArc | None:
+        """The arc planned at the corner leg ``index`` ends on (None: a stop, a step or the last leg)."""
+        c = self.config
+        if c.corner_shape != CornerShape.ARC or not 0 <= index < len(self.legs) - 1 or self.legs[index].must_stop:
+            return None
+        leg, nxt = self.legs[index], self.legs[index + 1]
+        key = (leg.geometry, nxt.geometry)
+        if key not in self._arc_cache:
+            r_min = min_radius_m(c.full_speed_mps, c.limits.min_duty, c.corner_turn_rate_dps, c.corner_turn_ff,
+                                 ARC_MARGIN_DUTY)
+            self._arc_cache[key] = plan_arc(leg.geometry, nxt.geometry, APEX_FRACTION * leg.acceptance_radius_m,
+                                            r_min)
+        return self._arc_cache[key]
+
+    def planned_arcs(self) -> list[CornerArc | None]:
+        """The arc after each leg (None where the corner is not an arc), for plots and scoring."""
+        return [self.arc_after(i) for i in range(len(self.legs))]
+
+    def arc_speed_mps(self, arc: CornerArc, speed_mps: float) -> float:
+        """The speed an arc is driven at: the leg's, or less where the turn rate (CORNER_RATE), the
+        sideways acceleration (ATC_TURN_MAX_G) or the outer side's duty (MOT_THR_MAX, less the PID's
+        margin) bounds it."""
+        c = self.config
+        r = arc.radius_m
+        outer = (c.limits.max_duty - ARC_MARGIN_DUTY) / (1.0 / c.full_speed_mps + c.corner_turn_ff / r)
+        return min(speed_mps, math.radians(c.corner_turn_rate_dps) * r,
+                   math.sqrt(GRAVITY_MPS2 * c.turn_max_g * r), outer)
 
     def control_position_en(self) -> tuple[float, float] | None:
         return self._last_pose_en
@@ -308,23 +370,45 @@ class LegFollower:
             along, cross = leg.geometry.project(pose.e_m, pose.n_m)
             remaining = leg.geometry.length_m - along
         if self.mode == Mode.DRIVE:
-            speed = pose.speed_mps
-            if leg.must_stop:
-                arrived = remaining <= speed * c.stop_lead_s
-            else:
-                arrived = (wp_dist <= leg.acceptance_radius_m and remaining <= self._turn_anticipation_m(leg, speed)
-                           ) or remaining <= 0.0
-            if arrived:
-                reached = leg.seq
-                if leg.must_stop:
-                    self._enter(Mode.SETTLE, now_s)
+            if self._arc is None:
+                speed = pose.speed_mps
+                arc = self.arc_after(self.leg_index)
+                if arc is not None and remaining <= arc.tangent_m:
+                    self._arc, self._arc_passed_apex = arc, False  # on the corner's arc from here
                 else:
+                    if leg.must_stop:
+                        arrived = remaining <= speed * c.stop_lead_s
+                    else:
+                        arrived = (wp_dist <= leg.acceptance_radius_m
+                                   and remaining <= self._turn_anticipation_m(leg, speed)) or remaining <= 0.0
+                    if arrived:
+                        reached = leg.seq
+                        if leg.must_stop:
+                            self._enter(Mode.SETTLE, now_s)
+                        else:
+                            self._next_leg()
+                            leg = self.leg
+                            along, cross = leg.geometry.project(pose.e_m, pose.n_m)
+                            remaining = leg.geometry.length_m - along
+                    if self.mode == Mode.DRIVE:
+                        setpoint = self._drive(leg, cross, remaining, pose, dt)
+            if self._arc is not None:
+                arc = self._arc
+                on_arc = arc.project(pose.e_m, pose.n_m)
+                if not self._arc_passed_apex and on_arc.s_m >= arc.length_m / 2.0:
+                    # The waypoint is reached where the arc passes closest to it, its middle.
+                    self._arc_passed_apex = True
+                    reached = leg.seq
                     self._next_leg()
                     leg = self.leg
-                    along, cross = leg.geometry.project(pose.e_m, pose.n_m)
-                    remaining = leg.geometry.length_m - along
-            if self.mode == Mode.DRIVE:
-                setpoint = self._drive(leg, cross, remaining, pose, dt)
+                along, cross = leg.geometry.project(pose.e_m, pose.n_m)
+                remaining = leg.geometry.length_m - along
+                if self._arc_passed_apex and (on_arc.s_m >= arc.length_m or along >= arc.tangent_m):
+                    self._arc = None  # off the arc: the next leg's line from here
+                    setpoint = self._drive(leg, cross, remaining, pose, dt)
+                else:
+                    cross = on_arc.cross_m
+                    setpoint = self._drive(leg, cross, remaining, pose, dt, on_arc)
         elif self.mode == Mode.SETTLE:
             still = pose.speed_mps < c.settle_speed_mps and abs(self._heading_rate_dps) < 5.0
             if still or now_s - self._mode_since_s > c.settle_timeout_s:
@@ -355,17 +439,31 @@ class LegFollower:
                               leg.geometry.bearing_deg, reached, self.mode == Mode.DONE)
 
     # ----- internals ----------------------------------------------------------------------
-    def _drive(self, leg: Leg, cross_m: float, remaining_m: float, pose: Pose, dt: float) -> Drive:
+    def _drive(self, leg: Leg, cross_m: float, remaining_m: float, pose: Pose, dt: float,
+               on_arc: ArcPoint | None = None) -> Drive:
+        """Speed and steering on ``leg``'s line, or on the corner arc being driven (``on_arc``: the
+        rover's position against it; ``cross_m`` is then the arc's cross-track)."""
         c = self.config
-        speed_target = self.speed_override_mps or leg.speed_mps
+        cruise = self.speed_override_mps or leg.speed_mps
         v_min = c.limits.min_duty * c.full_speed_mps
-        # Brake to a stop on stop waypoints, and to a corner speed before a drive-through corner.
-        v_end = v_min if leg.must_stop else max(v_min, speed_target * math.cos(math.radians(leg.turn_after_deg)))
-        braking = math.sqrt(v_end * v_end + 2.0 * c.brake_decel_mps2 * max(0.0, remaining_m))
-        speed_target = min(speed_target, braking)
+        arc_ahead = self.arc_after(self.leg_index)
+        if on_arc is not None and not self._arc_passed_apex:
+            braking = math.inf  # the first half of the arc into leg's waypoint: the arc's own speed
+        else:
+            if arc_ahead is not None:  # brake to the next arc's speed at its entry
+                v_end, to_end_m = self.arc_speed_mps(arc_ahead, cruise), remaining_m - arc_ahead.tangent_m
+            else:
+                # Brake to a stop on stop waypoints, and to a corner speed before a drive-through corner.
+                v_end = v_min if leg.must_stop else max(v_min, cruise * math.cos(math.radians(leg.turn_after_deg)))
+                to_end_m = remaining_m
+            braking = math.sqrt(v_end * v_end + 2.0 * c.brake_decel_mps2 * max(0.0, to_end_m))
+        speed_target = min(cruise, braking)
+        if on_arc is not None and self._arc is not None:
+            speed_target = min(speed_target, self.arc_speed_mps(self._arc, cruise))
         base_duty = clamp(speed_target / c.full_speed_mps, c.limits.min_duty, c.limits.max_duty)
         speed = max(pose.speed_mps, 0.2)
-        heading_error = math.radians(wrap_180_deg(pose.heading_deg - leg.geometry.bearing_deg))
+        reference_deg = on_arc.tangent_bearing_deg if on_arc is not None else leg.geometry.bearing_deg
+        heading_error = math.radians(wrap_180_deg(pose.heading_deg - reference_deg))
         xtrack_rate = speed * math.sin(heading_error)
         # Bound the cross-track term so that far from the line the rover approaches it at
         # no more than max_approach_angle_deg instead of turning square to it.
@@ -376,7 +474,20 @@ class LegFollower:
         # The cross-track loop gain falls with speed (the line is approached at v*sin(heading error)):
         # schedule the gains so the loop behaves the same when the rover slows for a stop.
         comp *= clamp(c.cruise_speed_mps / speed, 1.0, c.max_gain_schedule)
+        # On an arc, feed the planned turn forward (positive compensation turns left), looking ahead
+        # by the motor lag so the turn has built up at the arc's ends.
+        curvature = self._curvature_ahead(on_arc, remaining_m, pose.speed_mps * c.stop_lead_s)
+        comp -= c.corner_turn_ff * pose.speed_mps * curvature
         return Drive(base_duty, comp)
+
+    def _curvature_ahead(self, on_arc: ArcPoint | None, remaining_m: float, lead_m: float) -> float:
+        """The planned path's curvature ``lead_m`` ahead: the arc's while on it or about to enter it."""
+        if on_arc is not None and self._arc is not None:
+            return self._arc.curvature_per_m if on_arc.s_m + lead_m < self._arc.length_m else 0.0
+        arc = self.arc_after(self.leg_index)
+        if arc is not None and remaining_m - arc.tangent_m <= lead_m:
+            return arc.curvature_per_m
+        return 0.0
 
     def _start_from(self, pose: Pose) -> None:
         """The first leg starts where the rover believes it is (as ArduPilot starts a mission from the

@@ -1,0 +1,200 @@
+"""Smooth corners (CORNER_TYPE 1): the arc's geometry, the follower on it, and the rover's program on a course.
+
+The geometry: the arc is tangent to both legs at its ends, its curvature is within what the rover can
+turn at the speed it is driven, and it passes closest to the waypoint at its middle, within the
+acceptance radius. The follower: the waypoint is reached once, at that closest approach, and the next
+leg is current from there. The program (lockstep, RTK so the receiver's bias does not hide the
+follower): on purbachal_square's 90-degree corners driven through (WP_PIVOT_ANGLE 0) the arc has less
+cross-track error in the corner zones than the step, reaches every waypoint and completes as the step
+does, and no later.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from companion.cli import bundled_course
+from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
+from companion.mission.plan_files import load_mission
+from companion.mission.plan_zones import load_plan_zones
+from companion.nav.corner import APEX_FRACTION, min_radius_m, path_offset_m, plan_arc
+from companion.nav.estimator import Pose
+from companion.nav.follower import ARC_MARGIN_DUTY, CornerShape, FollowerConfig, LegFollower, build_legs
+from companion.nav.geo import LegGeometry, LocalFrame, wrap_180_deg
+from companion.params import PARAM_DEFS, markdown_table
+from sitl.lockstep import run_sim
+
+HOME = (23.8223, 90.4254)
+FRAME = LocalFrame(*HOME)
+CFG = FollowerConfig()
+NO_PIVOTS = FollowerConfig(pivot_angle_deg=180.0)  # WP_PIVOT_ANGLE 0: every corner is driven through
+R_MIN = min_radius_m(CFG.full_speed_mps, CFG.limits.min_duty, CFG.corner_turn_rate_dps, CFG.corner_turn_ff,
+                     ARC_MARGIN_DUTY)
+
+
+def _legs_turning(turn_deg: float, length_m: float = 40.0) -> tuple[LegGeometry, LegGeometry]:
+    """North for ``length_m``, then ``turn_deg`` (positive: right) for ``length_m``."""
+    out = math.radians(turn_deg)
+    return (LegGeometry(0.0, 0.0, 0.0, length_m),
+            LegGeometry(0.0, length_m, length_m * math.sin(out), length_m + length_m * math.cos(out)))
+
+
+@pytest.mark.parametrize("turn_deg", [-120.0, -90.0, -45.0, 10.0, 30.0, 60.0, 90.0, 129.0])
+def test_the_arc_is_tangent_to_both_legs_and_passes_closest_at_its_middle(turn_deg: float) -> None:
+    leg_in, leg_out = _legs_turning(turn_deg)
+    arc = plan_arc(leg_in, leg_out, APEX_FRACTION * 2.0, R_MIN)
+    assert arc is not None
+    # Tangent continuity: each end lies on its leg, heading along it.
+    entry, exit_ = arc.point_at(0.0), arc.point_at(arc.length_m)
+    assert leg_in.project(*entry)[1] == pytest.approx(0.0, abs=1e-9)
+    assert leg_out.project(*exit_)[1] == pytest.approx(0.0, abs=1e-9)
+    assert wrap_180_deg(arc.tangent_bearing_at(0.0) - leg_in.bearing_deg) == pytest.approx(0.0, abs=1e-9)
+    assert wrap_180_deg(arc.tangent_bearing_at(arc.length_m) - leg_out.bearing_deg) == pytest.approx(0.0, abs=1e-9)
+    assert leg_in.project(*entry)[0] == pytest.approx(leg_in.length_m - arc.tangent_m)
+    assert leg_out.project(*exit_)[0] == pytest.approx(arc.tangent_m)
+    # Both tangent points within the nearer half of each leg, so a chain of corners never overlaps.
+    assert arc.tangent_m <= 0.5 * min(leg_in.length_m, leg_out.length_m) + 1e-9
+    # The closest approach to the waypoint: the arc's middle, within 0.8 x the acceptance radius.
+    samples = [arc.point_at(arc.length_m * k / 400) for k in range(401)]
+    dists = [math.hypot(e - 0.0, n - 40.0) for e, n in samples]
+    closest = min(range(len(dists)), key=dists.__getitem__)
+    assert closest == pytest.approx(200, abs=1)
+    assert dists[closest] == pytest.approx(arc.apex_m, abs=1e-6)
+    assert arc.apex_m <= APEX_FRACTION * 2.0 + 1e-9
+    # A point beside the arc projects back to its place and offset (positive to the right of travel).
+    s, d = 0.3 * arc.length_m, 0.25
+    e, n = arc.point_at(s)
+    h = math.radians(arc.tangent_bearing_at(s))
+    p = arc.project(e + d * math.cos(h), n - d * math.sin(h))
+    assert p.s_m == pytest.approx(s, abs=1e-9) and p.cross_m == pytest.approx(d, abs=1e-9)
+
+
+@pytest.mark.parametrize("turn_deg", [20.0, 60.0, 90.0, 129.0])
+def test_the_arc_is_driven_within_the_rovers_turn_and_wheel_limits(turn_deg: float) -> None:
+    leg_in, leg_out = _legs_turning(turn_deg)
+    arc = plan_arc(leg_in, leg_out, APEX_FRACTION * 2.0, R_MIN)
+    assert arc is not None and arc.radius_m >= R_MIN
+    f = LegFollower(build_legs(_mission([(0, 40), (40 * math.sin(math.radians(turn_deg)),
+                                                  40 + 40 * math.cos(math.radians(turn_deg)))]), FRAME, CFG))
+    v = f.arc_speed_mps(arc, CFG.cruise_speed_mps)
+    turn_rate_dps = math.degrees(v * abs(arc.curvature_per_m))
+    assert turn_rate_dps <= CFG.corner_turn_rate_dps + 1e-9
+    assert v * v * abs(arc.curvature_per_m) <= 9.80665 * CFG.turn_max_g
+    base = v / CFG.full_speed_mps
+    turn = CFG.corner_turn_ff * v * abs(arc.curvature_per_m)
+    assert base + turn <= CFG.limits.max_duty - ARC_MARGIN_DUTY + 1e-9  # the outer side, with the PID's margin
+    assert base - turn >= CFG.limits.min_duty  # the inner side still drives forward
+
+
+def test_a_corner_too_sharp_for_an_arc_within_the_radius_stays_a_step() -> None:
+    leg_in, leg_out = _legs_turning(165.0)
+    assert plan_arc(leg_in, leg_out, APEX_FRACTION * 2.0, R_MIN) is None
+    # ... and with a larger acceptance radius it can be driven on an arc.
+    assert plan_arc(leg_in, leg_out, APEX_FRACTION * 12.0, R_MIN) is not None
+    assert plan_arc(*_legs_turning(1.0), APEX_FRACTION * 2.0, R_MIN) is None  # straight enough to be one line
+
+
+def _mission(points_en: list[tuple[float, float]]) -> Mission:
+    items = tuple(MissionItem(seq=i, command=MAV_CMD_NAV_WAYPOINT, lat_deg=FRAME.to_ll(e, n)[0],
+                              lon_deg=FRAME.to_ll(e, n)[1]) for i, (e, n) in enumerate(points_en, start=1))
+    return Mission(home=MissionItem(seq=0, command=16, lat_deg=HOME[0], lon_deg=HOME[1]), items=items)
+
+
+def _pose(e: float, n: float, heading_deg: float, speed: float = 0.7) -> Pose:
+    h = math.radians(heading_deg)
+    return Pose(0.0, e, n, speed * math.sin(h), speed * math.cos(h), heading_deg, 0.05, True)
+
+
+def test_the_waypoint_is_reached_once_where_the_arc_passes_closest() -> None:
+    """Poses on the planned arc: the corner's waypoint is reached at the arc's middle (the next leg is
+    current from there), the steering turns right all along the arc, and the cross-track is the arc's."""
+    f = LegFollower(build_legs(_mission([(0, 40), (40, 40), (40, 0)]), FRAME, NO_PIVOTS), NO_PIVOTS)
+    f.update(_pose(0.0, 0.0, 0.0), 0.0)
+    arc = f.arc_after(0)
+    assert arc is not None and arc.turn_deg == pytest.approx(90.0)
+    reached, t = [], 0.0
+    for k in range(-20, 121):
+        s = arc.length_m * k / 100
+        if s < 0:
+            e, n, hdg = 0.0, 40.0 - arc.tangent_m + s, 0.0
+        else:
+            (e, n), hdg = arc.point_at(s), arc.tangent_bearing_at(s)
+        t += 0.05
+        out = f.update(_pose(e, n, hdg), t)
+        if out.reached_seq is not None:
+            reached.append((k, out.reached_seq, f.leg_index))
+        if 5 <= k <= 95:  # on the arc, past the feed-forward's lead in
+            assert out.xtrack_m == pytest.approx(0.0, abs=1e-6)
+            assert out.setpoint.compensation < 0.0  # right side slower: turning right
+    assert len(reached) == 1 and reached[0][1:] == (1, 1)  # seq 1 reached, leg 1 (seq 2) current
+    assert 50 <= reached[0][0] <= 51  # at the arc's middle (within a sample): its closest approach
+
+
+def test_the_arc_cross_track_drives_back_onto_the_arc() -> None:
+    f = LegFollower(build_legs(_mission([(0, 40), (40, 40), (40, 0)]), FRAME, NO_PIVOTS), NO_PIVOTS)
+    f.update(_pose(0.0, 0.0, 0.0), 0.0)
+    arc = f.arc_after(0)
+    f.update(_pose(0.0, 40.0 - arc.tangent_m - 0.01, 0.0), 0.05)
+    e, n = arc.point_at(arc.length_m * 0.3)
+    h = arc.tangent_bearing_at(arc.length_m * 0.3)
+    inside = f.update(_pose(e + 0.3 * math.cos(math.radians(h)), n - 0.3 * math.sin(math.radians(h)), h), 0.1)
+    f2 = LegFollower(build_legs(_mission([(0, 40), (40, 40), (40, 0)]), FRAME, NO_PIVOTS), NO_PIVOTS)
+    f2.update(_pose(0.0, 0.0, 0.0), 0.0)
+    f2.update(_pose(0.0, 40.0 - arc.tangent_m - 0.01, 0.0), 0.05)
+    outside = f2.update(_pose(e - 0.3 * math.cos(math.radians(h)), n + 0.3 * math.sin(math.radians(h)), h), 0.1)
+    assert inside.xtrack_m == pytest.approx(0.3, abs=1e-6) and outside.xtrack_m == pytest.approx(-0.3, abs=1e-6)
+    # Right of the arc (inside the right turn) turns less right than on the arc, left of it more.
+    assert inside.setpoint.compensation > outside.setpoint.compensation
+
+
+def test_a_chain_of_short_legs_gets_arcs_that_do_not_overlap() -> None:
+    """A detour replaces a leg by a chain of legs (companion.nav.planner): every corner of the chain
+    gets its own arc, each within the nearer half of its legs, and the planned path is continuous."""
+    points = [(0, 12), (6, 20), (14, 22), (22, 18), (26, 30)]
+    f = LegFollower(build_legs(_mission(points), FRAME, NO_PIVOTS), NO_PIVOTS)
+    f.update(_pose(0.0, 0.0, 0.0), 0.0)
+    arcs = f.planned_arcs()
+    assert all(a is not None for a in arcs[:-1]) and arcs[-1] is None  # the last waypoint is a stop
+    geoms = [leg.geometry for leg in f.legs]
+    for i in range(len(geoms) - 1):
+        assert arcs[i - 1 if i else 0] is not None
+        used = arcs[i].tangent_m + (arcs[i - 1].tangent_m if i > 0 else 0.0)
+        assert used <= geoms[i].length_m + 1e-9
+        # Where one piece ends the next begins: the arc's ends are on the path.
+        for s in (0.0, arcs[i].length_m):
+            assert abs(path_offset_m(geoms, arcs, i, *arcs[i].point_at(s))) < 1e-9
+
+
+@pytest.mark.parametrize("param", ["CORNER_TYPE", "CORNER_FF", "ATC_TURN_MAX_G"])
+def test_the_corner_parameters_are_documented(param: str) -> None:
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "parameters.md").read_text(encoding="utf-8")
+    d = next(d for d in PARAM_DEFS if d.name == param)
+    assert markdown_table([d]).splitlines()[2] in doc  # its row of the generated table, as it is now
+    nav = (Path(__file__).resolve().parent.parent / "docs" / "navigation.md").read_text(encoding="utf-8")
+    assert param in nav
+
+
+def _run(corner_type: CornerShape, seed: int) -> dict:
+    plan = bundled_course("purbachal_square.plan")
+    return run_sim(load_mission(plan), zones=load_plan_zones(plan), seed=seed, gps_model="rtk", record_track=False,
+                   param_values={"WP_PIVOT_ANGLE": 0.0, "CORNER_TYPE": float(corner_type)}).report
+
+
+@pytest.mark.parametrize("seed", [3])
+def test_on_the_rovers_program_the_arc_tracks_corners_better_than_the_step(seed: int) -> None:
+    step, arc = _run(CornerShape.STEP, seed), _run(CornerShape.ARC, seed)
+    for r in (step, arc):
+        assert r["end_reason"] == "completed" and r["corners"] == 3
+        assert all(w["arrival_error_m"] is not None for w in r["waypoints"])  # every waypoint reached
+    # Against the path each planned, in the corner zones: the arc's error is well below the step's.
+    assert arc["corner_control_xtrack_rms_m"] < 0.6 * step["corner_control_xtrack_rms_m"]
+    assert arc["corner_xtrack_rms_m"] < 0.6 * step["corner_xtrack_rms_m"]
+    assert arc["corner_overshoot_max_m"] < step["corner_overshoot_max_m"]
+    # Each corner reached within the acceptance radius (2 m), at the arc's closest approach.
+    assert all(w["arrival_error_m"] <= 2.0 for w in arc["waypoints"][:-1])
+    assert arc["corner_control_min_dist_max_m"] <= 2.0
+    assert arc["mission_time_s"] < step["mission_time_s"]
+    assert arc["control_stop_error_m"] < 0.15
