@@ -34,7 +34,7 @@ class I2CSocketServer:
             self.path.unlink()
         self._server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._server.bind(str(self.path))
-        self._server.listen(1)
+        self._server.listen(8)
         self._server.settimeout(0.2)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="i2c-socket", daemon=True)
