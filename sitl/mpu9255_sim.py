@@ -133,6 +133,9 @@ class SimMpu9255:
         self._mag_rate_hz = 0.0
         self._reset_registers()
         self.samples_made = 0
+        self.held_attitude: tuple[tuple[float, float, float], ...] | None = None
+        """A body-to-NED rotation the chip is held in, for compass calibration tests (turning the rover through
+        every orientation): the magnetometer sees the field in it; the gyro and accelerometer stay level."""
 
     # ----- the calibration a user would have done -----------------------------------------------
     def calibration_params(self) -> dict[str, float]:
@@ -316,6 +319,9 @@ class SimMpu9255:
         psi = math.radians(heading_deg)
         true_body = (north * math.cos(psi) + east * math.sin(psi), -north * math.sin(psi) + east * math.cos(psi),
                      down)
+        if self.held_attitude is not None:
+            r = self.held_attitude  # body = R^T ned
+            true_body = tuple(r[0][i] * north + r[1][i] * east + r[2][i] * down for i in range(3))
         measured = list(_mat_vec(self.soft_iron, true_body))
         for i in range(3):
             measured[i] += self.hard_iron_ut[i] + duty[0] * self.motor_field_ut[0][i] + \
