@@ -189,6 +189,12 @@ def test_on_the_rovers_program_the_arc_tracks_corners_better_than_the_step(seed:
     for r in (step, arc):
         assert r["end_reason"] == "completed" and r["corners"] == 3
         assert all(w["arrival_error_m"] is not None for w in r["waypoints"])  # every waypoint reached
+    # The ground station sees the same mission progress: MISSION_ITEM_REACHED for every item, in order,
+    # and the same MISSION_CURRENT changes.
+    reached = [seq for _, seq in arc["gcs_items_reached"]]
+    assert reached == [seq for _, seq in step["gcs_items_reached"]] and reached == sorted(set(reached))
+    assert len(reached) == len(arc["waypoints"])
+    assert [seq for _, seq in arc["gcs_mission_current"]] == [seq for _, seq in step["gcs_mission_current"]]
     # Against the path each planned, in the corner zones: the arc's error is well below the step's.
     assert arc["corner_control_xtrack_rms_m"] < 0.6 * step["corner_control_xtrack_rms_m"]
     assert arc["corner_xtrack_rms_m"] < 0.6 * step["corner_xtrack_rms_m"]
