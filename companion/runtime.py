@@ -44,6 +44,7 @@ from companion.io.ubx import GnssReader
 from companion.loop_timing import LoopTiming
 from companion.mavlink.base import BaseLink, BasePortEvent, BaseStatus
 from companion.mavlink.gcs import COMPONENT_ID, GcsEndpoint, Outbound, RawFix
+from companion.mavlink.mag_cal import MAG_CAL_COMMANDS, MagCalService, MagCalState
 from companion.mavlink.signing import DEFAULT_KEY_FILE, SetupOutcome, Signing, kill_request_of, load_key_file
 from companion.mavlink.texts import (
     base_port_text,
@@ -291,6 +292,7 @@ class Runtime:
                                MagCalibration.from_params(self.params), bus=links.imu,
                                sleep=None if math.isfinite(self.clock.speedup) else (lambda _s: None))
             self.vehicle.on_imu_status(False, self.imu.fault)
+        self.mag_cal = MagCalService(imu_configured=self.imu is not None)
         self.base_link = BaseLink()  # system BASE_SYSTEM_ID whatever SYSID_THISMAV: the firmware accepts no other
         # A base port that is not there (unplugged, not yet enumerated) is retried by its transport;
         # the companion runs meanwhile and says so, and again when the port fails or comes back.
@@ -455,6 +457,9 @@ class Runtime:
                         self.tlog.write_received(msg.get_msgbuf(), self.clock.epoch_s())
                     if not self._admitted(msg, link):  # signing: unsigned, forged or replayed (counted)
                         continue
+                    if _is_mag_cal(msg, self.system_id):  # QGC's onboard compass calibration
+                        self._send_all(self._mag_cal_command(msg, id(t), now))
+                        continue
                     if msg.get_type() in RTCM_MESSAGES:
                         self._inject_rtcm(msg, id(t), now)
                         continue
@@ -527,9 +532,36 @@ class Runtime:
             self.imu.set_calibration(self.heading.declination_deg, MagCalibration.from_params(self.params))
         out = self.imu.poll(now)
         self.vehicle.on_imu_status(self.imu.ready, self.imu.fault)
+        if self.mag_cal.state is not MagCalState.IDLE:
+            if self.mag_cal.running and self.imu.last_mag is not None:
+                self.mag_cal.on_mag(self.imu.last_mag.field_ut, now)
+            self._send_all([Outbound(m) for m in self.mag_cal.tick(now)] + self._mag_cal_params())
         if out is not None and self.imu.ready:
             self.vehicle.on_yaw_rate(out.yaw_rate_dps, now)
             self.vehicle.on_compass(out.heading_deg, now)
+
+    def _mag_cal_command(self, msg: Any, link_id: int, now: float) -> list[Outbound]:
+        """MAV_CMD_DO_START/ACCEPT/CANCEL_MAG_CAL (companion.mavlink.mag_cal): the ack, what to say, and the
+        parameters an accept sets."""
+        cmd = int(msg.command)
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        result, texts = self.mag_cal.command(cmd, params, now)
+        out = [Outbound(mavlink.MAVLink_command_ack_message(cmd, result), link_id)]
+        out += self.gcs.on_param_texts([_Text(severity, text) for severity, text in texts])
+        return out + self._mag_cal_params()
+
+    def _mag_cal_params(self) -> list[Outbound]:
+        """COMPASS_OFS/DIA/ODI from an accepted (or autosaved) calibration: set, saved and broadcast."""
+        params = self.mag_cal.take_params()
+        out: list[Outbound] = []
+        for name, value in (params or {}).items():
+            try:
+                result = self.param_service.set_local(name, value)
+            except ValueError as exc:  # a fit outside the parameter's range: not set, said
+                out += self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_ERROR, f"Compass calibration: {exc}"[:50])])
+                continue
+            out += [Outbound(o.message, o.link) for o in result.messages]
+        return out
 
     def _report_unsaved(self) -> None:
         """Home and parameter saves the disk refused after they took effect: said once each."""
@@ -670,6 +702,11 @@ class Runtime:
         self._carry_out(out.base_action, now)
         self.gcs.on_motor_outputs(out.command.left, out.command.right)
         self._send_all(self.gcs.on_vehicle_events(out.events, now))
+
+
+def _is_mag_cal(msg: Any, system_id: int) -> bool:
+    return (msg.get_type() == "COMMAND_LONG" and int(msg.command) in MAG_CAL_COMMANDS
+            and msg.target_system in (0, system_id))
 
 
 def _open_signing(config: RuntimeConfig, state_dir: StateDir, epoch_s: float, system_id: int) -> Signing:

@@ -86,3 +86,81 @@ def test_garbage_readings_are_not_kept() -> None:
     cal = MagCalibrator()
     assert not cal.add((math.nan, 0.0, 0.0)) and not cal.add((math.inf, 1.0, 1.0)) and not cal.add((1e9, 0.0, 0.0))
     assert cal.fit() is None
+
+
+def test_qgcs_onboard_calibration_through_the_runtime(tmp_path) -> None:  # noqa: ANN001
+    """What QGroundControl sends for ArduPilot's onboard compass calibration, through the rover's program while
+    the simulated rover is turned through every orientation: progress, a successful report, accept, saved."""
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from companion.clock import ManualClock
+    from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
+    from sitl.lockstep import IMU_URL
+    from sitl.memline import MemoryLine
+
+    sim = SimMpu9255(4)
+    gcs_line = MemoryLine("gcs")
+    clock = ManualClock()
+    runtime = Runtime(RuntimeConfig(gcs_urls=[], state_dir=tmp_path, tlog=False, imu_url=IMU_URL), clock=clock,
+                      links=RuntimeLinks(gcs=[gcs_line], gps=MemoryLine("gps"), base=MemoryLine("base"), imu=sim))
+    qgc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    rng = random.Random(4)
+    heard: dict[str, list] = {"COMMAND_ACK": [], "MAG_CAL_PROGRESS": [], "MAG_CAL_REPORT": []}
+
+    def step(t: float) -> None:
+        clock.set(t)
+        sim.held_attitude = _rotation(rng)
+        sim.advance(t, 0.0, 0.0, (0.0, 0.0))
+        runtime.service(t)
+        for msg in parser.parse_buffer(gcs_line.take()) or []:
+            heard.setdefault(msg.get_type(), []).append(msg)
+
+    def command(cmd: int, t: float, *params: float) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        gcs_line.feed(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p).pack(qgc))
+        step(t)
+
+    try:
+        t = 0.0
+        for _ in range(10):
+            t += 0.05
+            step(t)
+        command(mavlink.MAV_CMD_DO_START_MAG_CAL, t + 0.05, 0, 0, 0)  # all compasses, no retry, no autosave
+        t += 0.05
+        assert heard["COMMAND_ACK"][-1].result == mavlink.MAV_RESULT_ACCEPTED
+        while not heard["MAG_CAL_REPORT"] and t < 120.0:
+            t += 0.05
+            step(t)
+        report = heard["MAG_CAL_REPORT"][-1]
+        assert report.cal_status == mavlink.MAG_CAL_SUCCESS and report.autosaved == 0
+        assert report.fitness < 16.0
+        pct = [m.completion_pct for m in heard["MAG_CAL_PROGRESS"]]
+        assert pct == sorted(pct) and pct[-1] >= 80
+        truth = sim.calibration_params()
+        assert runtime.params["COMPASS_OFS_X"] == 0.0  # not yet: QGC asks the user to accept
+        command(mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL, t + 0.05)
+        assert heard["COMMAND_ACK"][-1].result == mavlink.MAV_RESULT_ACCEPTED
+        for axis in "XYZ":  # the offsets do not depend on the field's strength the fit assumes
+            assert runtime.params[f"COMPASS_OFS_{axis}"] == pytest.approx(truth[f"COMPASS_OFS_{axis}"], abs=20.0)
+        assert any(m.param_id == "COMPASS_OFS_X" for m in heard.get("PARAM_VALUE", []))  # said to the GCS
+        command(mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL, t + 0.1)  # twice: nothing left to accept
+        assert heard["COMMAND_ACK"][-1].result == mavlink.MAV_RESULT_DENIED
+    finally:
+        runtime.close()
+
+
+def test_the_service_refuses_without_an_imu_and_cancels() -> None:
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from companion.mavlink.mag_cal import MagCalService, MagCalState
+
+    result, texts = MagCalService(imu_configured=False).command(mavlink.MAV_CMD_DO_START_MAG_CAL, (0, 0, 0), 0.0)
+    assert result == mavlink.MAV_RESULT_DENIED and "no imu in the config" in texts[0][1]
+    service = MagCalService(imu_configured=True)
+    assert service.command(mavlink.MAV_CMD_DO_START_MAG_CAL, (0, 0, 1), 0.0)[0] == mavlink.MAV_RESULT_ACCEPTED
+    assert service.running and service.autosave
+    assert service.command(mavlink.MAV_CMD_DO_CANCEL_MAG_CAL, (), 1.0)[0] == mavlink.MAV_RESULT_ACCEPTED
+    assert service.state is MagCalState.IDLE and service.tick(2.0) == []
+    assert service.command(mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL, (), 3.0)[0] == mavlink.MAV_RESULT_DENIED

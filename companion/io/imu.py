@@ -18,7 +18,7 @@ import stat
 from collections.abc import Callable
 
 from companion.io.i2c_socket import SocketI2CBus
-from companion.io.mpu9255 import I2CBus, ImuError, ImuFault, MagCalibration, Mpu9255, parse_imu_url
+from companion.io.mpu9255 import I2CBus, ImuError, ImuFault, MagCalibration, MagSample, Mpu9255, parse_imu_url
 from companion.nav.ahrs import Ahrs, AhrsConfig, AhrsOutput
 
 __all__ = ["ImuPort", "open_smbus"]
@@ -63,6 +63,7 @@ class ImuPort:
         self._last_sample_s: float | None = None
         self.starts = 0
         self.failures = 0
+        self.last_mag: MagSample | None = None  # the last poll's raw reading (for the compass calibration)
 
     @property
     def ready(self) -> bool:
@@ -83,9 +84,10 @@ class ImuPort:
             self._start(now_s)
             return None
         assert self.ahrs is not None
+        self.last_mag = None
         try:
             samples = self.driver.read_fifo()
-            mag = self.driver.read_mag()
+            mag = self.last_mag = self.driver.read_mag()
         except ImuError as exc:
             self._fail(exc.fault, exc.detail, now_s)
             return None
