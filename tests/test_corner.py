@@ -204,3 +204,38 @@ def test_on_the_rovers_program_the_arc_tracks_corners_better_than_the_step(seed:
     assert arc["corner_control_min_dist_max_m"] <= 2.0
     assert arc["mission_time_s"] < step["mission_time_s"]
     assert arc["control_stop_error_m"] < 0.15
+
+
+def test_a_detour_around_a_zone_gets_arcs_at_its_corners_that_keep_the_margin() -> None:
+    """OA_TYPE 2 replaces a leg across an exclusion circle by a chain of legs around it (companion.nav.planner):
+    every detour corner is driven on an arc, and the arcs keep the margin from the zone, less 0.2 m."""
+    from companion.nav.fence import Fence
+    from companion.nav.planner import CORNER_SEQ_BASE
+    from companion.params import Params, estimator_config_from, follower_config_from
+    from companion.vehicle import ACCEPTED, BaseState, FlightMode, Vehicle
+
+    margin_m, centre_en, radius_m = 3.0, (0.5, 22.0), 5.0
+    p = Params(values={"FENCE_ENABLE": 1, "OA_TYPE": 2, "OA_MARGIN_MAX": margin_m})
+    v = Vehicle(p, follower_config_from(p), estimator_config_from(p), mission=_mission([(0.0, 44.0), (20.0, 44.0)]))
+    v.set_fence(Fence(exclusion_circles=((FRAME.to_ll(*centre_en), radius_m),)))
+    t = 0.0
+    for k in range(60):  # 3 s of compass, fixes at home, base and ground station
+        t = k * 0.05
+        v.on_compass(0.0, t)
+        if k % 4 == 0:
+            v.on_gps(HOME[0], HOME[1], 0.0, 0.0, True, t)
+        v.on_gcs_heartbeat(t)
+        v.on_base(BaseState(connected=True), t)
+        v.step(t)
+    assert v.arm(t).code == ACCEPTED and v.set_mode(int(FlightMode.AUTO), t).code == ACCEPTED
+    follower = v.follower
+    assert isinstance(follower, LegFollower)
+    corners = [i for i, leg in enumerate(follower.legs) if leg.seq >= CORNER_SEQ_BASE]
+    assert corners  # the leg was replaced by a chain around the circle
+    arcs = follower.planned_arcs()
+    for i in corners:
+        arc = arcs[i]
+        assert arc is not None, f"detour corner {i} has no arc"
+        clearance_m = min(math.hypot(e - centre_en[0], n - centre_en[1]) - radius_m
+                          for e, n in (arc.point_at(arc.length_m * k / 50) for k in range(51)))
+        assert clearance_m >= margin_m - 0.2
