@@ -57,6 +57,7 @@ from companion.mission.items import (
     MissionItem,
 )
 from companion.mission.runner import (
+    SPEED_DEFAULT,
     CurrentChanged,
     Cursor,
     HomeRequest,
@@ -1050,8 +1051,10 @@ class Vehicle:
         driven = plan.visits[:-1] if plan.visits[-1].nav.command == MAV_CMD_NAV_DELAY else plan.visits
         self._segment = driven
         items: list[MissionItem] = []
+        default_mps = self.mission.cruise_speed_mps or self.follower_config.cruise_speed_mps
         for visit in driven:
-            items.extend(item for item in visit.dos if item.command == MAV_CMD_DO_CHANGE_SPEED)
+            items.extend(dataclasses.replace(item, param2=default_mps) if item.param2 == SPEED_DEFAULT else item
+                         for item in visit.dos if item.command == MAV_CMD_DO_CHANGE_SPEED)
             items.append(_driven_item(visit.nav))
         speed = self.runner.speed_mps or self.mission.cruise_speed_mps
         return Mission(home=home_item, items=tuple(items), cruise_speed_mps=speed)

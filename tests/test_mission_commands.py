@@ -369,3 +369,15 @@ def test_do_set_reverse_drives_the_rover_backwards_along_the_leg_in_lockstep() -
     assert max(abs(en[0]) for en, _ in backing) < 3.0  # along the leg (the NEO-6M's metres of error included)
     forwards = [duty for t, _, duty in samples if reached[4] + 4.0 < t < reached[5] - 2.0]
     assert forwards and all(duty[0] > 0.0 and duty[1] > 0.0 for duty in forwards)
+
+
+def test_do_change_speed_minus_2_goes_back_to_the_default_speed_for_the_legs_after_it() -> None:
+    clock = ManualClock()
+    north = [FRAME.to_ll(0.0, n_m) for n_m in (10.0, 20.0, 30.0)]
+    mission = _mission(_at(1, mi.MAV_CMD_NAV_WAYPOINT, north[0]), _do(2, mi.MAV_CMD_DO_CHANGE_SPEED, 1, 0.5),
+                       _at(3, mi.MAV_CMD_NAV_WAYPOINT, north[1]), _do(4, mi.MAV_CMD_DO_CHANGE_SPEED, 1, -2),
+                       _at(5, mi.MAV_CMD_NAV_WAYPOINT, north[2]))
+    v = _armed_in_auto(mission, clock)
+    assert v.follower is not None
+    default_mps = v.follower_config.cruise_speed_mps
+    assert [leg.speed_mps for leg in v.follower.legs] == [default_mps, 0.5, default_mps]
