@@ -44,7 +44,7 @@ from companion.io.ubx import GnssReader
 from companion.loop_timing import LoopTiming
 from companion.mavlink.base import BaseLink, BasePortEvent, BaseStatus
 from companion.mavlink.gcs import COMPONENT_ID, GcsEndpoint, Outbound, RawFix
-from companion.mavlink.mag_cal import MAG_CAL_COMMANDS, MagCalService, MagCalState
+from companion.mavlink.mag_cal import MAG_CAL_COMMANDS, MagCalService, MagCalState, gyro_calibration
 from companion.mavlink.signing import DEFAULT_KEY_FILE, SetupOutcome, Signing, kill_request_of, load_key_file
 from companion.mavlink.texts import (
     base_port_text,
@@ -460,6 +460,11 @@ class Runtime:
                     if _is_mag_cal(msg, self.system_id):  # QGC's onboard compass calibration
                         self._send_all(self._mag_cal_command(msg, id(t), now))
                         continue
+                    if self.imu is not None and _is_preflight_calibration(msg, self.system_id):
+                        gyro = self._gyro_calibration(msg, id(t))
+                        if gyro is not None:
+                            self._send_all(gyro)
+                            continue
                     if msg.get_type() in RTCM_MESSAGES:
                         self._inject_rtcm(msg, id(t), now)
                         continue
@@ -549,6 +554,20 @@ class Runtime:
         out = [Outbound(mavlink.MAVLink_command_ack_message(cmd, result), link_id)]
         out += self.gcs.on_param_texts([_Text(severity, text) for severity, text in texts])
         return out + self._mag_cal_params()
+
+    def _gyro_calibration(self, msg: Any, link_id: int) -> list[Outbound] | None:
+        """MAV_CMD_PREFLIGHT_CALIBRATION's gyro calibration: the IMU measures its offset again; None for the
+        other calibrations (the endpoint refuses them)."""
+        assert self.imu is not None
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        answer = gyro_calibration(params, self.vehicle.armed, self.imu.ahrs is not None)
+        if answer is None:
+            return None
+        result, texts = answer
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            self.imu.calibrate_gyro()
+        out = [Outbound(mavlink.MAVLink_command_ack_message(int(msg.command), result), link_id)]
+        return out + self.gcs.on_param_texts([_Text(severity, text) for severity, text in texts])
 
     def _mag_cal_params(self) -> list[Outbound]:
         """COMPASS_OFS/DIA/ODI from an accepted (or autosaved) calibration: set, saved and broadcast."""
@@ -702,6 +721,11 @@ class Runtime:
         self._carry_out(out.base_action, now)
         self.gcs.on_motor_outputs(out.command.left, out.command.right)
         self._send_all(self.gcs.on_vehicle_events(out.events, now))
+
+
+def _is_preflight_calibration(msg: Any, system_id: int) -> bool:
+    return (msg.get_type() == "COMMAND_LONG" and int(msg.command) == mavlink.MAV_CMD_PREFLIGHT_CALIBRATION
+            and msg.target_system in (0, system_id))
 
 
 def _is_mag_cal(msg: Any, system_id: int) -> bool:

@@ -164,3 +164,51 @@ def test_the_service_refuses_without_an_imu_and_cancels() -> None:
     assert service.command(mavlink.MAV_CMD_DO_CANCEL_MAG_CAL, (), 1.0)[0] == mavlink.MAV_RESULT_ACCEPTED
     assert service.state is MagCalState.IDLE and service.tick(2.0) == []
     assert service.command(mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL, (), 3.0)[0] == mavlink.MAV_RESULT_DENIED
+
+
+def test_qgcs_gyro_calibration_measures_the_offset_again(tmp_path) -> None:  # noqa: ANN001
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from companion.clock import ManualClock
+    from companion.mavlink.mag_cal import gyro_calibration
+    from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
+    from sitl.lockstep import IMU_URL
+    from sitl.memline import MemoryLine
+
+    sim = SimMpu9255(5)
+    gcs_line = MemoryLine("gcs")
+    clock = ManualClock()
+    runtime = Runtime(RuntimeConfig(gcs_urls=[], state_dir=tmp_path, tlog=False, imu_url=IMU_URL), clock=clock,
+                      links=RuntimeLinks(gcs=[gcs_line], gps=MemoryLine("gps"), base=MemoryLine("base"), imu=sim))
+    qgc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    parser = mavlink.MAVLink(None)
+    acks = []
+    try:
+        t = 0.0
+
+        def run(seconds: float) -> None:
+            nonlocal t
+            for _ in range(int(round(seconds / 0.05))):
+                t += 0.05
+                clock.set(t)
+                sim.advance(t, 0.0, 0.0, (0.0, 0.0))
+                runtime.service(t)
+                acks.extend(m for m in parser.parse_buffer(gcs_line.take()) or [] if m.get_type() == "COMMAND_ACK")
+
+        run(6.0)
+        assert runtime.imu is not None and runtime.imu.ready
+        sim.gyro_bias_dps[2] += 1.5  # the bias moved since the start (temperature)
+        for params, result in (((1, 0, 0, 0, 0, 0, 0), mavlink.MAV_RESULT_ACCEPTED),
+                               ((0, 0, 0, 0, 1, 0, 0), mavlink.MAV_RESULT_UNSUPPORTED)):  # accelerometer: not built
+            gcs_line.feed(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, 0,
+                                                               *params).pack(qgc))
+            run(0.05)
+            assert acks[-1].result == result
+        assert not runtime.imu.ready  # measuring again
+        run(6.0)
+        assert runtime.imu.ready
+        assert runtime.imu.ahrs.gyro_offset_dps[2] == pytest.approx(sim.gyro_bias_dps[2], abs=0.1)
+    finally:
+        runtime.close()
+    armed = gyro_calibration((1, 0, 0, 0, 0, 0, 0), armed=True, imu_running=True)
+    assert armed is not None and armed[0] == mavlink.MAV_RESULT_TEMPORARILY_REJECTED

@@ -69,6 +69,13 @@ class ImuPort:
     def ready(self) -> bool:
         return self.fault is None and self.ahrs is not None and self.ahrs.ready
 
+    def calibrate_gyro(self) -> bool:
+        """Measure the gyro's offset again (the rover must stand still); False when no AHRS runs."""
+        if self.ahrs is None:
+            return False
+        self.ahrs.restart_gyro_calibration()
+        return True
+
     def set_calibration(self, declination_deg: float, calibration: MagCalibration) -> None:
         """COMPASS_DEC and COMPASS_OFS/DIA/ODI changed: they apply from the next reading."""
         self._declination_deg = declination_deg

@@ -5,7 +5,9 @@ AK8963, compass_id 0): MAV_CMD_DO_START_MAG_CAL (42424; param3 = autosave), MAG_
 while the user turns the rover through every orientation, MAG_CAL_REPORT (192) with the offsets, diagonals,
 off-diagonals and fitness when the readings cover the sphere, MAV_CMD_DO_ACCEPT_MAG_CAL (42425) which
 saves them as COMPASS_OFS/DIA/ODI (at once, in effect from the next reading), and
-MAV_CMD_DO_CANCEL_MAG_CAL (42426). The fit is ``companion.nav.mag_cal``'s. Sans-IO: ``command`` answers a
+MAV_CMD_DO_CANCEL_MAG_CAL (42426); and MAV_CMD_PREFLIGHT_CALIBRATION's gyro calibration (param1 = 1), which
+measures the gyro's offset again as at start (``gyro_calibration``). The fit is ``companion.nav.mag_cal``'s.
+Sans-IO: ``command`` answers a
 command with its MAV_RESULT and the messages to send, ``on_mag`` takes the IMU's raw readings, ``tick``
 gives the progress and report messages; ``take_params`` the values an accept (or autosave) set.
 
@@ -22,7 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.nav.mag_cal import MagCalibrator, MagFit
 
-__all__ = ["MAG_CAL_COMMANDS", "MagCalService", "MagCalState"]
+__all__ = ["MAG_CAL_COMMANDS", "MagCalService", "MagCalState", "gyro_calibration"]
 
 MAG_CAL_COMMANDS = frozenset({mavlink.MAV_CMD_DO_START_MAG_CAL, mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL,
                               mavlink.MAV_CMD_DO_CANCEL_MAG_CAL})
@@ -30,6 +32,21 @@ PROGRESS_EVERY_S = 0.5
 REPORT_EVERY_S = 1.0  # the report is repeated until accepted or cancelled (a lossy radio)
 TIMEOUT_S = 300.0
 DONE_COMPLETION = 0.95  # the share of the sphere's directions to cover before the fit
+
+
+def gyro_calibration(params: tuple[float, ...], armed: bool,
+                     imu_running: bool) -> tuple[int, list[tuple[int, str]]] | None:
+    """MAV_CMD_PREFLIGHT_CALIBRATION with only param1 = 1 (QGC's gyro calibration): the result and what to say,
+    or None for the other calibrations it carries (not built: the endpoint answers them UNSUPPORTED)."""
+    if len(params) < 7 or params[0] != 1.0 or any(p != 0.0 for p in params[1:]):
+        return None
+    if armed:
+        return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, [(mavlink.MAV_SEVERITY_WARNING,
+                                                          "Gyro calibration: disarm first")]
+    if not imu_running:
+        return mavlink.MAV_RESULT_TEMPORARILY_REJECTED, [(mavlink.MAV_SEVERITY_WARNING,
+                                                          "Gyro calibration: no IMU running")]
+    return mavlink.MAV_RESULT_ACCEPTED, [(mavlink.MAV_SEVERITY_INFO, "Gyro calibration: keep the rover still 2 s")]
 
 
 class MagCalState(enum.Enum):

@@ -78,6 +78,13 @@ class Ahrs:
         self._last: AhrsOutput | None = None
         self.samples = 0
 
+    def restart_gyro_calibration(self) -> None:
+        """Measure the gyro's offset again (MAV_CMD_PREFLIGHT_CALIBRATION's gyro): not ready until it is done."""
+        self.gyro_offset_dps = None
+        self._cal_sum, self._cal_n, self._cal_first = [0.0, 0.0, 0.0], 0, None
+        self._bias.set_offset(np.zeros(3))
+        self._last = None
+
     @property
     def ready(self) -> bool:
         """The gyro offset is measured and Fusion's start-up is over: the heading can be used."""
