@@ -147,3 +147,24 @@ def test_a_new_fence_with_no_path_while_driving_holds_the_rover_and_names_the_le
 
 def test_a_corner_seq_is_never_a_mission_seq() -> None:
     assert CORNER_SEQ_BASE > 0xFFFF  # MAVLink's mission seq is 16 bits
+
+
+def test_the_sim_report_scores_the_zones_and_the_straight_legs_break_them() -> None:
+    """sim's fence_breaches, fence_min_clearance_m and planned_path_ratio, planned and straight (the baseline)."""
+    from companion.mission.plan_zones import PlanZones
+    from sitl.lockstep import run_sim
+
+    zones = PlanZones(fence=(_circle(5004, CIRCLE_E, CIRCLE_N, RADIUS_M),))
+    planned = run_sim(MISSION, zones=zones, seed=1, gps_model="rtk",
+                      param_values={"FENCE_ENABLE": 1, "OA_TYPE": 2, "OA_MARGIN_MAX": MARGIN_M})
+    report = planned.report
+    assert report["reached"] and report["fence_breaches"] == 0
+    assert report["fence_min_clearance_m"] >= MARGIN_M - 0.2
+    assert 1.0 <= report["shortest_path_m"] / (44.0 + 20.0) <= 1.1  # a detour: longer than the straight legs
+    assert 0.95 <= report["planned_path_ratio"] <= 1.10
+    assert planned.track.route_en and planned.track.zones_en
+    straight = run_sim(MISSION, zones=zones, seed=1, gps_model="rtk", record_track=False,
+                       param_values={"FENCE_ENABLE": 0, "OA_TYPE": 0}).report
+    assert straight["reached"] and straight["fence_breaches"] > 50
+    assert straight["fence_min_clearance_m"] < -RADIUS_M + 1.0  # through the middle of the circle
+    assert straight["planned_path_ratio"] < 1.0
