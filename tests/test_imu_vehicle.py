@@ -111,3 +111,17 @@ def test_the_config_file_names_the_imu(tmp_path) -> None:  # noqa: ANN001
         bad.write_text(text, encoding="utf-8")
         with pytest.raises(ValueError, match=words):
             RuntimeConfig.from_toml(bad)
+
+
+def test_sys_status_shows_the_imus_gyro_and_accelerometer() -> None:
+    from companion.mavlink import telemetry
+    from companion.mavlink.telemetry import SENSOR_3D_ACCEL, SENSOR_3D_GYRO, VehicleSnapshot
+
+    both = SENSOR_3D_GYRO | SENSOR_3D_ACCEL
+    none = telemetry.sys_status(VehicleSnapshot())
+    assert not none.onboard_control_sensors_present & both  # an NMEA compass: no gyro, no accelerometer
+    starting = telemetry.sys_status(VehicleSnapshot(imu=True))
+    assert starting.onboard_control_sensors_present & both == both
+    assert not starting.onboard_control_sensors_health & both
+    running = telemetry.sys_status(VehicleSnapshot(imu=True, imu_healthy=True))
+    assert running.onboard_control_sensors_health & both == both

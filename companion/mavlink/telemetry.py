@@ -32,6 +32,8 @@ if TYPE_CHECKING:
 FIRMWARE_VERSION = (0, 1, 0)
 
 # MAV_SYS_STATUS_SENSOR bits
+SENSOR_3D_GYRO = 1
+SENSOR_3D_ACCEL = 2
 SENSOR_3D_MAG = 4
 SENSOR_GPS = 32
 SENSOR_MOTOR_OUTPUTS = 32768
@@ -90,6 +92,8 @@ class VehicleSnapshot:
     active: bool = False  # MAV_STATE_ACTIVE (QGC shows its emergency stop only then)
     mode: FlightMode = FlightMode.HOLD
     heading_deg: float | None = None
+    imu: bool = False  # an IMU is configured: SYS_STATUS has a gyro and an accelerometer
+    imu_healthy: bool = False  # ... and it runs, its gyro offset measured (companion.io.imu)
     pose: Pose | None = None
     position_ll: tuple[float, float] | None = None  # (lat_deg, lon_deg) of the estimate
     home: tuple[float, float, float] | None = None  # (lat_deg, lon_deg, alt_m)
@@ -123,7 +127,7 @@ class VehicleSnapshot:
         return cls(
             now_s=now_s, boot_s=boot_s, armed=vehicle.armed, active=vehicle.active, mode=vehicle.mode,
             heading_deg=vehicle.heading_deg, pose=vehicle.pose(now_s), position_ll=vehicle.position_ll(now_s),
-            home=vehicle.home, gps_ok=vehicle.gps_ok(now_s),
+            home=vehicle.home, gps_ok=vehicle.gps_ok(now_s), imu=vehicle.imu_configured, imu_healthy=vehicle.imu_ready,
             prearm_ok=not vehicle.prearm_failures(now_s) and vehicle.arming_crossing(now_s) is None,
             fence_present=vehicle.fence.present, fence_enabled=vehicle.fence_enabled,
             fence_breached=vehicle.fence_breach is not None, base_connected=vehicle.base.connected,
@@ -180,6 +184,11 @@ def sys_status(snap: VehicleSnapshot) -> Any:
     health = 0 if snap.fence_breached else SENSOR_GEOFENCE
     if snap.heading_deg is not None:
         health |= SENSOR_3D_MAG
+    if snap.imu:  # the MPU-9255 (QGC's sensor health shows the gyro and accelerometer)
+        present |= SENSOR_3D_GYRO | SENSOR_3D_ACCEL
+        enabled |= SENSOR_3D_GYRO | SENSOR_3D_ACCEL
+        if snap.imu_healthy:
+            health |= SENSOR_3D_GYRO | SENSOR_3D_ACCEL
     if snap.gps_ok:
         health |= SENSOR_GPS
     if snap.base_connected and not snap.base_killed:
