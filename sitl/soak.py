@@ -344,6 +344,7 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
     drain.start()
     clock = None
     t = 0.0
+    companion_from_s: float | None = None
     pid = None
     try:
         deadline = time.monotonic() + start_timeout_s
@@ -355,10 +356,18 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
         next_sample_s = sample_s
         next_progress_s = 600.0
         next_pid_look = 0.0
-        while t < sim_s:
+        # The soak's time runs from the companion's first pass: the world runs free until then, and a
+        # companion that a busy machine takes seconds to start (imports) would eat the simulated time.
+        deadline = time.monotonic() + start_timeout_s
+        while companion_from_s is None or t < companion_from_s + sim_s:
             if proc.poll() is not None:
                 raise RuntimeError(f"rover-companion sitl exited early ({proc.returncode}): {''.join(said)[-400:]}")
             t = clock.world_time_s()
+            if companion_from_s is None:
+                if not math.isnan(clock.companion_time_s()):
+                    companion_from_s = t
+                elif time.monotonic() > deadline:
+                    raise RuntimeError(f"the SITL's companion did not start: {''.join(said)[-400:]}")
             for i, (s, client) in enumerate(zip(socks, (operator, observer), strict=True)):
                 with contextlib.suppress(BlockingIOError):
                     while True:
@@ -410,6 +419,7 @@ def run_realtime_soak(plan: str | os.PathLike[str], *, sim_s: float = 3600.0, sp
         "speedup": speedup,
         "radio": radio_spec or "none (UDP)",
         "sim_hours": round(t / 3600.0, 4),
+        "companion_started_at_s": companion_from_s,
         "wall_s": round(wall_s, 2),
         "missions_started": operator.starts,
         "missions_completed": operator.completions,

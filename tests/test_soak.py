@@ -115,7 +115,9 @@ def test_realtime_soak_reads_the_companion_process_timing_and_memory(tmp_path: P
                             companion_nice=1)
     loop = run["loop"]
     assert loop is not None, "the companion wrote no loop-timing.json when it stopped"
-    assert loop["cycles"] > 20 * 20  # it ran its control cycles on the world's time (it starts some 30 s in)
+    # Its control cycles on the world's time, for the soak's 90 s counted from its start (a busy machine
+    # took 30-60 simulated seconds to start it, and the 90 s counted from the world's 0 held no mission).
+    assert run["companion_started_at_s"] is not None and loop["cycles"] > 20 * 60
     assert {"missed_deadlines", "max_period_ms", "max_late_ms", "max_pass_busy_ms"} <= set(loop)
     assert run["rss_bytes"]["samples"] >= 5 and run["rss_bytes"]["start"] > 10_000_000  # the companion's, not ours
     assert run["companion_cpu_s"] > 0.5
