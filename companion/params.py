@@ -163,6 +163,13 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
             "IMU compass soft-iron matrix, off-diagonal XZ (and its mirror), as ArduPilot's."),
     _direct("COMPASS_ODI_Z", REAL32, 0.0, -1.0, 1.0, "", "compass", "companion.io.mpu9255",
             "IMU compass soft-iron matrix, off-diagonal YZ (and its mirror), as ArduPilot's."),
+    _direct("GPS_AUTO_CONFIG", INT8, 1, 0, 1, "", "gps", "companion.runtime",
+            "Configure a u-blox receiver at start, as ArduPilot's: detect it (MON-VER), then NAV-PVT (u-blox 7 "
+            "and later) or NAV-POSLLH/VELNED/SOL/DOP (u-blox 6) at 5 Hz, NMEA off, SBAS on, and on a ZED-F9P RTCM3 "
+            "input (CFG-VALSET), each acknowledged or said in a STATUSTEXT; RAM only, at every start, at the "
+            "port's baud rate. 0 sends the receiver nothing (one set up by hand). ArduPilot's 2 (DroneCAN as "
+            "well) is not offered. Takes effect when the companion restarts.",
+            values="0:Disabled,1:Enabled", reboot=True),
     _direct("FS_ACTION", INT8, 2, 0, 2, "", "failsafe", "companion.vehicle",
             "What the vehicle does on a failsafe event.", values="0:Nothing,1:RTL,2:Hold"),
     _direct("FS_TIMEOUT", REAL32, 1.5, 1.0, 100.0, "s", "failsafe", "companion.gps_health",
@@ -291,6 +298,7 @@ _INDEX_ORDER = (
     "RTL_TARGET",
     "SERVO5_MIN", "SERVO5_MAX", "SERVO5_TRIM", "SERVO6_MIN", "SERVO6_MAX", "SERVO6_TRIM",
     "SERVO7_MIN", "SERVO7_MAX", "SERVO7_TRIM",
+    "GPS_AUTO_CONFIG",
 )
 
 

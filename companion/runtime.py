@@ -40,6 +40,7 @@ from companion.io.simclock import SharedSimClock
 from companion.io.storage import StateDir, WriteFailed
 from companion.io.tlog import TLOG_SUBDIR, TlogWriter
 from companion.io.transports import Transport, open_transport, parse_url
+from companion.io.ublox_config import ConfigOutput, UbloxConfigurator, port_for_device
 from companion.io.ubx import GnssReader
 from companion.loop_timing import LoopTiming
 from companion.mavlink.base import BaseLink, BasePortEvent, BaseStatus
@@ -54,6 +55,7 @@ from companion.mavlink.texts import (
     setup_signing_text,
     signing_counts_text,
     signing_not_saved_text,
+    ublox_text,
     unsaved_home_text,
     unsaved_params_text,
 )
@@ -275,6 +277,9 @@ class Runtime:
         if self.compass_transport is not None:
             self.transports.append(self.compass_transport)
         self.gnss = GnssReader()  # NMEA, UBX, or both interleaved
+        # A u-blox receiver is configured at start (GPS_AUTO_CONFIG), at the port's own baud rate.
+        self.ublox = UbloxConfigurator(enabled=self.params["GPS_AUTO_CONFIG"] != 0,
+                                       port=port_for_device(parse_url(config.gps_url).device or ""))
         self.rtcm = RtcmInjector()  # ground stations' RTK corrections, written to the GPS port
         self._next_rtcm_age_s = -math.inf
         # A caster on the internet as another source of corrections (the same framing and de-duplication).
@@ -380,6 +385,7 @@ class Runtime:
             timing.cycle_ends()
             self._next_control_s = max(self._next_control_s + 1.0 / CONTROL_HZ, now - 0.5)
         self._send_all(self.gcs.tick(now))
+        self._carry_out_ublox(self.ublox.poll(now))
         self._report_rtcm(now)
         self._report_signing(now)
         self._pump_base(now)
@@ -421,6 +427,8 @@ class Runtime:
                                     hdop=fix.hdop)
                 self.gcs.on_gps_fix(RawFix(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.fix_quality, fix.num_sats,
                                            fix.hdop, fix.speed_mps, fix.course_deg, fix.valid, now))
+            for frame in self.gnss.take_control_frames():
+                self._carry_out_ublox(self.ublox.on_frame(frame, now))
         elif t is self.compass_transport:
             if self.params.version != self._compass_params_version:  # COMPASS_DEC takes effect at once
                 self._compass_params_version = self.params.version
@@ -490,6 +498,17 @@ class Runtime:
             port.write(message)
             self.rtcm.port_dropped_bytes += port.dropped_bytes - dropped
 
+    def _carry_out_ublox(self, out: ConfigOutput) -> None:
+        """The receiver configurator's bytes to the GPS port, its events as STATUSTEXT."""
+        if out.send:
+            self.gps_transport.write(out.send)
+        if out.events:
+            texts = [_Text(*ublox_text(event)) for event in out.events]
+            for text in texts:
+                log.log(logging.WARNING if text.severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO,
+                        "%s", text.text)
+            self._send_all(self.gcs.on_param_texts(texts))
+
     def _read_ntrip(self, t: Transport, now: float) -> None:
         """The caster's bytes: the request again on every new connection, then the corrections to the
         receiver; a refusal said once (the transport retries every second)."""
@@ -537,7 +556,6 @@ class Runtime:
             self.imu.set_calibration(self.heading.declination_deg, MagCalibration.from_params(self.params))
         out = self.imu.poll(now)
         self.vehicle.on_imu_status(self.imu.ready, self.imu.fault)
-        self.vehicle.compass_calibrating = self.mag_cal.state is not MagCalState.IDLE
         if self.mag_cal.state is not MagCalState.IDLE:
             if self.mag_cal.running and self.imu.last_mag is not None:
                 self.mag_cal.on_mag(self.imu.last_mag.field_ut, now)

@@ -34,6 +34,7 @@ from datetime import UTC, datetime, timedelta
 
 from companion.nav.geo import LocalFrame
 from sitl.rtk import RTK_ERROR_MODELS, CarrierSolution, RtkEngine
+from sitl.ublox_sim import SimUbloxConfig, UbloxIdentity, UbxSplitter, ubx_epoch
 
 __all__ = [
     "CEP_PER_SIGMA",
@@ -385,6 +386,11 @@ class GpsReceiver:
         follow the RTCM3 corrections written to the port (``receive``). None: the model's own
         error and quality at every epoch (for the ``rtk`` model: RTK fixed whatever arrives, the
         old receiver, kept for rigs that need a steady receiver and have no base station).
+    :param ublox: the u-blox model this receiver answers UBX configuration as (``sitl.ublox_sim``:
+        ``NEO_6M``, ``ZED_F9P``); its output then follows that configuration. None: UBX written to
+        the port is not heard (a receiver set up by hand with its UBX input off), as before.
+    :param factory_start: with ``ublox``, start at the factory defaults (1 Hz, NMEA) rather than as
+        ``rate_hz`` and ``protocol`` say.
     """
 
     def __init__(
@@ -398,6 +404,8 @@ class GpsReceiver:
         origin_lon_deg: float,
         protocol: str = "nmea",
         rtk: RtkEngine | None = None,
+        ublox: UbloxIdentity | None = None,
+        factory_start: bool = False,
     ) -> None:
         if protocol not in GPS_PROTOCOLS:
             raise ValueError(f"unknown GPS protocol {protocol!r}; known: {', '.join(GPS_PROTOCOLS)}")
@@ -409,6 +417,14 @@ class GpsReceiver:
         if not 1.0 <= rate_hz <= 5.0:
             raise ValueError(f"GPS rate must be 1..5 Hz: {rate_hz}")
         self.spec = model
+        self.ublox: SimUbloxConfig | None = None
+        if ublox is not None:
+            self.ublox = SimUbloxConfig.factory(ublox) if factory_start else \
+                SimUbloxConfig.by_hand(ublox, rate_hz, protocol)
+            rate_hz = self.ublox.rate_hz
+        self._splitter = UbxSplitter()  # UBX written to the port, cut from the RTCM3
+        self._answers: list[bytes] = []  # the receiver's answers to configuration, due at the next step
+        self._ublox_changes = 0
         self.rate_hz = float(rate_hz)
         self.period_s = 1.0 / self.rate_hz
         self.latency_s = model.latency_s
@@ -452,9 +468,31 @@ class GpsReceiver:
                 self._solution_errors[solution] = GpsErrorModel(spec, random.Random(f"gps-{solution.name}-{seed}"))
 
     def receive(self, data: bytes, t_s: float) -> None:
-        """Bytes written to the receiver's port (RTCM3 corrections), arriving at ``t_s``."""
-        if self.rtk is not None and data:
-            self.rtk.receive(data, t_s)
+        """Bytes written to the receiver's port (UBX configuration, RTCM3 corrections), arriving at ``t_s``."""
+        if not data:
+            return
+        frames, other = self._splitter.feed(data)
+        cfg = self.ublox
+        if cfg is not None:
+            for frame in frames:
+                answer = cfg.handle(frame)
+                if answer:
+                    self._answers.append(answer)
+            if cfg.changes != self._ublox_changes:
+                self._ublox_changes = cfg.changes
+                self._reschedule(cfg.rate_hz, t_s)
+        if self.rtk is not None and other and (cfg is None or cfg.rtcm_in):
+            self.rtk.receive(other, t_s)
+
+    def _reschedule(self, rate_hz: float, t_s: float) -> None:
+        """A new measurement rate from the next multiple of its period after ``t_s``."""
+        if rate_hz == self.rate_hz:
+            return
+        self.rate_hz = rate_hz
+        self.period_s = 1.0 / rate_hz
+        if self._started:
+            self._next_k = math.floor(t_s * rate_hz + 1e-6) + 1
+            self._next_epoch_t_s = self._next_k / rate_hz
 
     def step(
         self, t_s: float, lat_deg: float, lon_deg: float, alt_m: float, vel_e_mps: float, vel_n_mps: float
@@ -473,9 +511,13 @@ class GpsReceiver:
             self._next_k = k
             self._next_epoch_t_s = epoch_t_s
         queue = self._queue
+        answers = b""
+        if self._answers:
+            answers = b"".join(self._answers)
+            self._answers.clear()
         if not queue or queue[0][0] > t_s + _EPS_S:
-            return b""
-        out = []
+            return answers
+        out = [answers]
         while queue and queue[0][0] <= t_s + _EPS_S:
             out.append(queue.popleft()[1])
         return b"".join(out)
@@ -567,6 +609,11 @@ class GpsReceiver:
         if dropped:
             # A scheduled dropout draws nothing: the random events after it stay those of the seed.
             num_sats = self._event_rng.randint(0, 3) if epoch_t_s < self._drop_end_t_s else 0
+            if self.ublox is not None:
+                data = self._configured(itow_ms, time, date, None, None, alt_m, 0.0, 0.0, num_sats, 99.9, 0, None)
+                self.fixes.append(FixRecord(epoch_t_s, False, None, None, lat_deg, lon_deg, math.nan, multipath))
+                self._queue.append((epoch_t_s + self.latency_s, data))
+                return
             if self.protocol == "ubx":
                 data = format_ubx_epoch(itow_ms, None, alt_m, 0.0, 0.0, num_sats, 99.9)
                 self.fixes.append(FixRecord(epoch_t_s, False, None, None, lat_deg, lon_deg, math.nan, multipath))
@@ -583,7 +630,21 @@ class GpsReceiver:
             err_e_m += self._mp_e_m
             err_n_m += self._mp_n_m
         meas_lat, meas_lon = frame.to_ll(true_e_m + err_e_m, true_n_m + err_n_m)
-        if self.protocol == "ubx":
+        if self.ublox is not None and self.ublox.ubx_out:
+            q_lat, q_lon = round(meas_lat * 1e7) / 1e7, round(meas_lon * 1e7) / 1e7  # UBX: 1e-7 degree
+            q_e_m, q_n_m = frame.to_en(q_lat, q_lon)
+            error_m = math.hypot(q_e_m - true_e_m, q_n_m - true_n_m)
+            fields = None
+            if self.ublox.nmea_out:
+                decimals = spec.minute_decimals
+                fields = (_angle_fields(meas_lat, 2, decimals, "N", "S")[0],
+                          _angle_fields(meas_lon, 3, decimals, "E", "W")[0])
+            data = self._configured(itow_ms, time, date, (q_lat, q_lon), fields, meas_alt_m, vel_e_mps, vel_n_mps,
+                                    self._sats, max(0.5, hdop), quality, diff_age_s)
+            self.fixes.append(FixRecord(epoch_t_s, True, q_lat, q_lon, lat_deg, lon_deg, error_m, multipath))
+            self._queue.append((epoch_t_s + self.latency_s, data))
+            return
+        if self.protocol == "ubx" and self.ublox is None:
             q_lat, q_lon = round(meas_lat * 1e7) / 1e7, round(meas_lon * 1e7) / 1e7  # UBX: 1e-7 degree
             q_e_m, q_n_m = frame.to_en(q_lat, q_lon)
             error_m = math.hypot(q_e_m - true_e_m, q_n_m - true_n_m)
@@ -600,9 +661,31 @@ class GpsReceiver:
         speed_mps = math.hypot(vel_e_mps, vel_n_mps)
         course_deg = math.degrees(math.atan2(vel_e_mps, vel_n_mps))
         fields = (lat_text, lon_text)
-        data = format_rmc(time, date, fields, speed_mps, course_deg) + format_gga(
-            time, fields, quality, self._sats, max(0.5, hdop), meas_alt_m, diff_age_s=diff_age_s,
-            diff_station=None if diff_age_s is None else RTK_BASE_STATION_ID,
-        )
+        if self.ublox is not None:  # configured for NMEA only (or nothing at all)
+            data = self._configured(itow_ms, time, date, None, fields, meas_alt_m, vel_e_mps, vel_n_mps, self._sats,
+                                    max(0.5, hdop), quality, diff_age_s)
+        else:
+            data = format_rmc(time, date, fields, speed_mps, course_deg) + format_gga(
+                time, fields, quality, self._sats, max(0.5, hdop), meas_alt_m, diff_age_s=diff_age_s,
+                diff_station=None if diff_age_s is None else RTK_BASE_STATION_ID,
+            )
         self.fixes.append(FixRecord(epoch_t_s, True, q_lat, q_lon, lat_deg, lon_deg, error_m, multipath))
         self._queue.append((epoch_t_s + self.latency_s, data))
+
+    def _configured(self, itow_ms: int, time: str, date: str, pos_deg: tuple[float, float] | None,
+                    fields: tuple[str, str] | None, alt_m: float, vel_e_mps: float, vel_n_mps: float, num_sats: int,
+                    hdop: float, quality: int, diff_age_s: float | None) -> bytes:
+        """One epoch as the u-blox model's configuration says: its UBX messages, then RMC and GGA when on
+        (the other factory sentences, GLL/GSA/GSV/VTG, are not simulated)."""
+        cfg = self.ublox
+        assert cfg is not None
+        fix = fields is not None or pos_deg is not None
+        out = ubx_epoch(cfg.ubx_out, itow_ms, pos_deg if fix else None, alt_m, vel_e_mps, vel_n_mps, num_sats, hdop,
+                        quality) if cfg.ubx_out else b""
+        if "RMC" in cfg.nmea_out:
+            out += format_rmc(time, date, fields, math.hypot(vel_e_mps, vel_n_mps),
+                              math.degrees(math.atan2(vel_e_mps, vel_n_mps)))
+        if "GGA" in cfg.nmea_out:
+            out += format_gga(time, fields, quality if fields is not None else 0, num_sats, hdop, alt_m,
+                              diff_age_s=diff_age_s, diff_station=None if diff_age_s is None else RTK_BASE_STATION_ID)
+        return out

@@ -241,6 +241,8 @@ def run_sim(
     if heading not in HEADINGS:
         raise ValueError(f"unknown heading source {heading!r}: choose one of {', '.join(HEADINGS)}")
     values = sim_param_values(follower, gps_model, param_values)
+    # The simulated receiver is set up by hand (5 Hz NMEA) and hears no UBX: its owner sets GPS_AUTO_CONFIG 0.
+    values = {"GPS_AUTO_CONFIG": 0.0, **values}
     if follower == "oracle":
         gps_model = "perfect"
     zones = zones if zones is not None else PlanZones()

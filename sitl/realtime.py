@@ -245,7 +245,9 @@ def run_sitl(
     gps_fd, gps_path = make_pty()
     compass_fd, compass_path = make_pty()
     imu_server = None
-    imu_params = ""
+    # The simulated receiver is set up by hand (its rate, the protocol chosen) and hears no UBX: as its owner
+    # would, the companion leaves it alone (GPS_AUTO_CONFIG 0; sitl.ublox_sim answers configuration).
+    companion_params: dict[str, float] = {"GPS_AUTO_CONFIG": 0}
     if heading == "mpu9255":
         from sitl.i2c_socket import I2CSocketServer
         from sitl.mpu9255_sim import SimMpu9255
@@ -253,7 +255,7 @@ def run_sitl(
         world.imu = SimMpu9255(seed, start_heading_deg=world.heading_deg)
         imu_server = I2CSocketServer(world.imu, state.resolve() / "sitl-imu.sock", lock=world.imu.lock).start()
         calibration = {**world.imu.calibration_params(), "COMPASS_DEC": math.radians(world.imu.field.declination_deg)}
-        imu_params = "\n[params]\n" + "".join(f"{k} = {v!r}\n" for k, v in calibration.items())
+        companion_params.update(calibration)
     elif heading != "nmea-compass":
         raise ValueError(f"unknown heading source {heading!r}: nmea-compass or mpu9255")
     # The base under a stable name, so that it can be unplugged and come back as /dev/ttyACM0 does.
@@ -292,7 +294,8 @@ def run_sitl(
         + (f'compass = "{compass_path}:9600"\n' if imu_server is None else f'imu = "i2c:{imu_server.path}:0x68"\n')
         + f'base = "{base_line.link}:115200"\n'
         f'state_dir = "{state}"\n'
-        + _signing_toml(signing_key, secure_gcs or []) + imu_params,
+        + _signing_toml(signing_key, secure_gcs or [])
+        + "\n[params]\n" + "".join(f"{k} = {v!r}\n" for k, v in companion_params.items()),
         encoding="utf-8",
     )
     # One clock for both processes, so neither can leave the other behind (companion.io.simclock).

@@ -44,6 +44,7 @@ from sitl.gps import GpsModelSpec, GpsReceiver, nmea_sentence
 from sitl.mpu9255_sim import SimMpu9255
 from sitl.physics import RoverParams, RoverPhysics, RoverState
 from sitl.rtk import RtkEngine
+from sitl.ublox_sim import UbloxIdentity
 
 __all__ = [
     "PtyLine",
@@ -113,6 +114,8 @@ class World:
     :param gps_model: a key of ``sitl.gps.GPS_MODELS`` or a ``GpsModelSpec``.
     :param gps_rate_hz: receiver epoch rate, 1-5 Hz.
     :param gps_protocol: what the receiver sends: "nmea" (GGA + RMC) or "ubx" (the NEO-6M's NAV set).
+    :param gps_ublox: the u-blox model the receiver answers UBX configuration as (``sitl.ublox_sim``);
+        ``gps_factory_start`` starts it at its factory defaults (1 Hz NMEA) (``sitl.gps.GpsReceiver``).
     :param start_utc: UTC at simulated time 0 (the GPS's clock).
     :param start_e_m: start position east of the origin; ``start_n_m`` north of it.
     :param start_heading_deg: start heading, degrees clockwise from true north.
@@ -137,6 +140,8 @@ class World:
         gps_model: str | GpsModelSpec = "neo6m",
         gps_rate_hz: float = 5.0,
         gps_protocol: str = "nmea",
+        gps_ublox: UbloxIdentity | None = None,
+        gps_factory_start: bool = False,
         start_utc: datetime | None = None,
         start_e_m: float = 0.0,
         start_n_m: float = 0.0,
@@ -163,6 +168,8 @@ class World:
             origin_lon_deg=origin_lon_deg,
             protocol=gps_protocol,
             rtk=rtk,
+            ublox=gps_ublox,
+            factory_start=gps_factory_start,
         )
         self.compass = compass if compass is not None else Compass(seed)
         self.imu = imu  # the simulated MPU-9255 on the companion's I2C bus, fed the truth each step

@@ -15,6 +15,10 @@ Navigation solutions understood:
   POSLLH and SOL only is not held back waiting for a VELNED), or when a newer epoch begins; the
   first epoch, before that set is known, is emitted when the second begins.
 
+Frames of the ACK and MON classes (answers to the configuration, ``companion.io.ublox_config``)
+are kept in ``control_frames`` for the runtime to take (``take_control_frames``), at most
+``MAX_CONTROL_FRAMES`` between two takes.
+
 Once any UBX position has arrived, NMEA fixes are dropped (and counted in ``nmea_fixes_dropped``):
 a receiver that sends both would otherwise put every epoch into the Kalman filter twice, and
 count it as two independent measurements.
@@ -41,6 +45,8 @@ _S_PER_DAY = 86_400
 # than this: a receiver without a fix keeps reporting a stale position with hAcc growing to km.
 POSLLH_ONLY_MAX_HACC_M = 50.0
 _NAV_FIX_TYPES = (2, 3, 4)  # 2D, 3D, GNSS + dead reckoning
+CONTROL_CLASSES = (0x05, 0x0A)  # ACK, MON: what the receiver answers to its configuration
+MAX_CONTROL_FRAMES = 64
 
 
 def _ubx_checksum(body: bytes) -> bytes:
@@ -109,6 +115,12 @@ class GnssReader:
         self.ubx_frames = 0
         self.bad_frames = 0
         self.nmea_fixes_dropped = 0
+        self.control_frames: list[bytes] = []
+
+    def take_control_frames(self) -> list[bytes]:
+        """The ACK and MON frames since the last call, oldest first."""
+        frames, self.control_frames = self.control_frames, []
+        return frames
 
     def feed(self, data: bytes) -> list[GpsFix]:
         """Consume bytes (split anywhere); return the fixes they complete, oldest first."""
@@ -166,7 +178,9 @@ class GnssReader:
 
     def _frame(self, frame: bytes, out: list[GpsFix]) -> None:
         self.ubx_frames += 1
-        if frame[2] != 0x01:  # only the NAV class carries the solution; ACK, CFG, MON... are ignored
+        if frame[2] != 0x01:  # only the NAV class carries the solution; ACK and MON go to the configurator
+            if frame[2] in CONTROL_CLASSES and len(self.control_frames) < MAX_CONTROL_FRAMES:
+                self.control_frames.append(frame)
             return
         try:
             msg = UBXReader.parse(frame)

@@ -17,6 +17,7 @@ from companion.gps_rtcm import CorrectionsEvent
 from companion.io.mpu9255 import ImuFault
 from companion.io.ntrip import NtripRefusal
 from companion.io.storage import WriteFailed
+from companion.io.ublox_config import RATE_MS, ConfigEvent, ConfigEventKind
 from companion.mavlink.base import BasePortEvent
 from companion.mavlink.signing import SetupOutcome, SetupResult, SigningCounts
 from companion.nav.fence import BreachKind, FenceBreach
@@ -68,7 +69,7 @@ from companion.vehicle import (
 __all__ = ["base_port_text", "corrections_text", "ntrip_text", "event_text", "failsafe_text", "gps_text", "kill_text",
            "leg_text", "prearm_text",
            "refusal_text", "setup_signing_text", "signing_counts_text", "signing_not_saved_text", "unsaved_home_text",
-           "unsaved_params_text"]
+           "unsaved_params_text", "ublox_text"]
 
 _KILL_REQUEST_WORDS = {KillRequest.EMERGENCY_STOP: "Emergency stop",
                        KillRequest.FLIGHT_TERMINATION: "Flight termination"}
@@ -94,8 +95,7 @@ _PREARM_WORDS = {PrearmProblem.NO_GPS_FIX: "no GPS fix", PrearmProblem.POSITION_
                  "GPS_HDOP_GOOD",
                  PrearmProblem.BATTERY_LOW: "battery below BATT_LOW_VOLT",
                  PrearmProblem.BATTERY_CRITICAL: "battery below BATT_CRT_VOLT",
-                 PrearmProblem.IMU_STARTING: "IMU starting, keep still",
-                 PrearmProblem.COMPASS_CALIBRATING: "compass calibration running"}
+                 PrearmProblem.IMU_STARTING: "IMU starting, keep still"}
 _IMU_FAULT_WORDS = {ImuFault.NO_DEVICE: "IMU not found on I2C", ImuFault.WRONG_DEVICE: "IMU not an MPU-9250/9255",
                     ImuFault.NO_MAGNETOMETER: "IMU compass (AK8963) missing", ImuFault.SILENT: "IMU silent"}
 
@@ -369,6 +369,26 @@ def corrections_text(event: CorrectionsEvent, age_s: float) -> tuple[int, str]:
     if event is CorrectionsEvent.LOST:
         return mavlink.MAV_SEVERITY_WARNING, f"RTK corrections lost for {age_s:.0f} s: fix will degrade"
     return mavlink.MAV_SEVERITY_INFO, "RTK corrections resumed"
+
+
+def ublox_text(event: ConfigEvent) -> tuple[int, str]:
+    """The u-blox receiver's configuration at start (companion.io.ublox_config), ArduPilot's words where it has them."""
+    version = event.version
+    model = version.model if version is not None else "u-blox"
+    kind = event.kind
+    if kind is ConfigEventKind.DETECTED and version is not None:
+        return mavlink.MAV_SEVERITY_INFO, f"GPS: {model} HW {version.hw_version} SW {version.sw_version}"[:50]
+    if kind is ConfigEventKind.NAK:
+        return mavlink.MAV_SEVERITY_WARNING, f"GPS: config not acknowledged: {event.what}"
+    if kind is ConfigEventKind.NO_ANSWER:
+        return mavlink.MAV_SEVERITY_WARNING, f"GPS: no answer to config: {event.what}"
+    if kind is ConfigEventKind.NO_RECEIVER:
+        return mavlink.MAV_SEVERITY_WARNING, "GPS: no u-blox answer (MON-VER): not configured"
+    if kind is ConfigEventKind.UNKNOWN_RECEIVER:
+        return mavlink.MAV_SEVERITY_WARNING, f"GPS: {model} not known: not configured"[:50]
+    if event.failed:
+        return mavlink.MAV_SEVERITY_WARNING, f"GPS: {model} configured, {len(event.failed)} refused"[:50]
+    return mavlink.MAV_SEVERITY_INFO, f"GPS: {model} configured at {1000 // RATE_MS} Hz"[:50]
 
 
 def ntrip_text(refusal: NtripRefusal) -> tuple[int, str]:

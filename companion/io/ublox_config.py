@@ -1,0 +1,357 @@
+"""Sans-IO configuration of a u-blox receiver at start, as ArduPilot's GPS_AUTO_CONFIG does.
+
+This module owns what the companion asks of a u-blox receiver on its port, in which order, and how
+it decides that each request took: ``UbloxConfigurator`` is fed the UBX frames the port delivered
+(``on_frame``) and the clock (``poll``) and returns the bytes to write and typed events
+(``ConfigEvent``) for the runtime to say. Messages are built and parsed by pyubx2.
+
+The sequence:
+
+1. **Detect**: poll UBX-MON-VER; its hardware version gives the generation (ArduPilot and PX4 read
+   the same field): ``00040005``/``00040007`` u-blox 5/6 (the NEO-6M: no NAV-PVT), ``00070000``
+   u-blox 7, ``00080000`` M8, ``00190000`` F9 and M9, ``000A0000`` M10. Unanswered, the poll is
+   repeated every ``ack_timeout_s`` ``detect_tries`` times, then said once (``NO_RECEIVER``) and
+   repeated every ``redetect_s`` (a receiver powered later is still configured).
+2. **Configure**, one request at a time, each answered by UBX-ACK-ACK or ACK-NAK for its class and
+   id; without an answer in ``ack_timeout_s`` it is sent again, ``tries`` times in all, then
+   reported (``NO_ANSWER``) and the next request follows. A NAK is reported (``NAK``) at once.
+
+   * u-blox 5/6: CFG-MSG NAV-POSLLH, NAV-VELNED, NAV-SOL, NAV-DOP at every epoch (what
+     ``companion.io.ubx`` merges into one fix), then the six default NMEA sentences off, CFG-SBAS
+     on (ranging, corrections), CFG-RATE 200 ms (5 Hz).
+   * u-blox 7 / M8: CFG-MSG NAV-PVT at every epoch, the NMEA sentences off, CFG-SBAS, CFG-RATE.
+   * F9 / M9 / M10 (CFG-VALSET, RAM layer): CFG-MSGOUT-UBX_NAV_PVT on the port, the port's NMEA
+     output off, on an F9 (RTK) CFG-<port>INPROT-RTCM3X on (corrections in), CFG-RATE-MEAS 200 ms.
+
+   NMEA is turned off only once the UBX solution messages were acknowledged: a receiver that
+   refuses them keeps sending the NMEA the companion also reads. The rate goes last: at 9600 baud
+   the factory NMEA set at 5 Hz would overflow the receiver's output before it was turned off.
+
+The port's baud rate is not changed (ArduPilot moves the receiver to 230400 with PUBX,41 and
+follows it with its UART): the companion talks at the configured ``gps`` baud, which must carry
+the solution at 5 Hz (the NEO-6M's set is 830 bytes a second, 86 % of 9600 baud; NAV-PVT 500).
+The settings go to RAM only (no CFG-CFG save, VALSET layer RAM), so they are made again at every
+start and a receiver set up by hand keeps its own saved configuration. ``enabled`` False
+(GPS_AUTO_CONFIG 0) sends nothing at all.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from pyubx2 import GET, POLL, SET, UBXMessage, UBXReader
+from pyubx2.exceptions import UBXMessageError, UBXParseError, UBXTypeError
+
+__all__ = [
+    "ConfigEvent",
+    "ConfigEventKind",
+    "ConfigOutput",
+    "ConfigState",
+    "ConfigStep",
+    "Generation",
+    "ReceiverVersion",
+    "UbloxConfigurator",
+    "UbxPort",
+    "generation_of",
+    "port_for_device",
+]
+
+UBX_SYNC = b"\xb5\x62"
+CLASS_NAV, CLASS_ACK, CLASS_CFG, CLASS_MON, CLASS_NMEA = 0x01, 0x05, 0x06, 0x0A, 0xF0
+ACK_NAK, ACK_ACK = 0x00, 0x01
+MON_VER = 0x04
+CFG_MSG, CFG_RATE, CFG_SBAS, CFG_VALSET = 0x01, 0x08, 0x16, 0x8A
+NAV_POSLLH, NAV_SOL, NAV_PVT, NAV_VELNED, NAV_DOP = 0x02, 0x06, 0x07, 0x12, 0x04
+#: The NMEA sentences a u-blox receiver sends by default (class 0xF0): GGA, GLL, GSA, GSV, RMC, VTG.
+DEFAULT_NMEA = (("GGA", 0x00), ("GLL", 0x01), ("GSA", 0x02), ("GSV", 0x03), ("RMC", 0x04), ("VTG", 0x05))
+RATE_MS = 200  # 5 Hz, ArduPilot's GPS1_RATE_MS default
+MAX_FRAME_BYTES = 8 + 1024
+VALSET_LAYER_RAM = 1
+
+
+class Generation(enum.Enum):
+    """What the receiver understands, from MON-VER's hardware version."""
+
+    U6 = 6
+    """u-blox 5 and 6 (the NEO-6M): CFG-MSG, no NAV-PVT."""
+    U7_M8 = 8
+    """u-blox 7 and M8: CFG-MSG and NAV-PVT."""
+    GEN9 = 9
+    """F9, M9, M10: CFG-VALSET (u-blox 9 and later only)."""
+
+
+class UbxPort(enum.Enum):
+    """The receiver's port the companion is wired to (the CFG-VALSET keys name it)."""
+
+    UART1 = "UART1"
+    UART2 = "UART2"
+    USB = "USB"
+
+
+_HW_GENERATIONS = {"00040005": Generation.U6, "00040007": Generation.U6, "00070000": Generation.U7_M8,
+                   "00080000": Generation.U7_M8, "00190000": Generation.GEN9, "000A0000": Generation.GEN9}
+
+
+def generation_of(hw_version: str) -> Generation | None:
+    """MON-VER's hwVersion -> the generation; None for one not known here (not configured)."""
+    return _HW_GENERATIONS.get(hw_version.strip().upper())
+
+
+@dataclass(frozen=True, slots=True)
+class ReceiverVersion:
+    """MON-VER's answer."""
+
+    sw_version: str
+    hw_version: str
+    extensions: tuple[str, ...]
+    generation: Generation | None
+
+    @property
+    def model(self) -> str:
+        """'ZED-F9P' from a MOD= extension, else the generation's name."""
+        for ext in self.extensions:
+            if ext.startswith("MOD="):
+                return ext[4:]
+        names = {Generation.U6: "u-blox 6", Generation.U7_M8: "u-blox 7/M8", Generation.GEN9: "u-blox 9"}
+        return names[self.generation] if self.generation is not None else f"u-blox HW {self.hw_version}"
+
+    @property
+    def takes_rtcm(self) -> bool:
+        """An F9 (high-precision firmware): it takes RTCM3 corrections on its port."""
+        return self.generation is Generation.GEN9 and any(
+            "F9" in ext or "HPG" in ext for ext in self.extensions)
+
+
+@dataclass(frozen=True, slots=True)
+class ConfigStep:
+    """One request: what it is (``what``, at most 20 characters, said in texts), its frame, and the
+    class and id its ACK names."""
+
+    what: str
+    frame: bytes
+    msg_class: int
+    msg_id: int
+    solution: bool = False
+    """A UBX solution message: NMEA is turned off only when every one of these was acknowledged."""
+    nmea_off: bool = False
+
+
+class ConfigEventKind(enum.Enum):
+    DETECTED = "detected"
+    NAK = "nak"
+    NO_ANSWER = "no_answer"
+    NO_RECEIVER = "no_receiver"
+    UNKNOWN_RECEIVER = "unknown_receiver"
+    CONFIGURED = "configured"
+
+
+@dataclass(frozen=True, slots=True)
+class ConfigEvent:
+    kind: ConfigEventKind
+    what: str = ""
+    """The step (NAK, NO_ANSWER)."""
+    version: ReceiverVersion | None = None
+    """DETECTED, UNKNOWN_RECEIVER, CONFIGURED."""
+    failed: tuple[str, ...] = ()
+    """CONFIGURED: the steps that did not take."""
+
+
+@dataclass(frozen=True, slots=True)
+class ConfigOutput:
+    send: bytes = b""
+    events: tuple[ConfigEvent, ...] = ()
+
+
+class ConfigState(enum.Enum):
+    OFF = "off"
+    DETECTING = "detecting"
+    CONFIGURING = "configuring"
+    DONE = "done"
+    NO_RECEIVER = "no_receiver"
+
+
+def _cfg_msg(msg_class: int, msg_id: int, rate: int) -> bytes:
+    # The 8-byte form: the rate on UART1 and USB (where a Pi meets a receiver), off on the others.
+    return UBXMessage("CFG", "CFG-MSG", SET, msgClass=msg_class, msgID=msg_id, rateUART1=rate,
+                      rateUSB=rate).serialize()
+
+
+def _valset(*pairs: tuple[str, int]) -> bytes:
+    return UBXMessage.config_set(VALSET_LAYER_RAM, 0, list(pairs)).serialize()
+
+
+def steps_for(version: ReceiverVersion, port: UbxPort = UbxPort.UART1) -> tuple[ConfigStep, ...]:
+    """The requests for this receiver, in order."""
+    gen = version.generation
+    if gen is Generation.GEN9:
+        p = port.value
+        steps = [
+            ConfigStep("NAV-PVT output", _valset((f"CFG_MSGOUT_UBX_NAV_PVT_{p}", 1)), CLASS_CFG, CFG_VALSET,
+                       solution=True),
+            ConfigStep("NMEA output off", _valset((f"CFG_{p}OUTPROT_NMEA", 0)), CLASS_CFG, CFG_VALSET,
+                       nmea_off=True),
+        ]
+        if version.takes_rtcm:
+            steps.append(ConfigStep("RTCM3 input", _valset((f"CFG_{p}INPROT_RTCM3X", 1)), CLASS_CFG, CFG_VALSET))
+        steps.append(ConfigStep("5 Hz rate", _valset(("CFG_RATE_MEAS", RATE_MS), ("CFG_RATE_NAV", 1)),
+                                CLASS_CFG, CFG_VALSET))
+        return tuple(steps)
+    if gen is Generation.U6:
+        nav = (("NAV-POSLLH", NAV_POSLLH), ("NAV-VELNED", NAV_VELNED), ("NAV-SOL", NAV_SOL), ("NAV-DOP", NAV_DOP))
+    else:
+        nav = (("NAV-PVT", NAV_PVT),)
+    steps = [ConfigStep(f"{name} output", _cfg_msg(CLASS_NAV, msg_id, 1), CLASS_CFG, CFG_MSG, solution=True)
+             for name, msg_id in nav]
+    steps += [ConfigStep(f"NMEA {name} off", _cfg_msg(CLASS_NMEA, msg_id, 0), CLASS_CFG, CFG_MSG, nmea_off=True)
+              for name, msg_id in DEFAULT_NMEA]
+    steps.append(ConfigStep("SBAS on", UBXMessage("CFG", "CFG-SBAS", SET, enabled=1, range=1, diffCorr=1,
+                                                  maxSBAS=3).serialize(), CLASS_CFG, CFG_SBAS))
+    steps.append(ConfigStep("5 Hz rate", UBXMessage("CFG", "CFG-RATE", SET, measRate=RATE_MS, navRate=1,
+                                                    timeRef=1).serialize(), CLASS_CFG, CFG_RATE))
+    return tuple(steps)
+
+
+def port_for_device(device: str) -> UbxPort:
+    """The receiver's port from the companion's device: a USB CDC-ACM device is its USB port, else UART1."""
+    return UbxPort.USB if "ttyACM" in device else UbxPort.UART1
+
+
+def _text(raw: object) -> str:
+    data = raw if isinstance(raw, bytes) else b""
+    return data.split(b"\x00", 1)[0].decode("ascii", "replace").strip()
+
+
+def parse_version(msg: object) -> ReceiverVersion:
+    """A parsed MON-VER (pyubx2) -> ``ReceiverVersion``."""
+    hw = _text(getattr(msg, "hwVersion", b""))
+    exts = tuple(_text(getattr(msg, name)) for name in sorted(vars(msg)) if name.startswith("extension"))
+    return ReceiverVersion(_text(getattr(msg, "swVersion", b"")), hw, exts, generation_of(hw))
+
+
+MON_VER_POLL = UBXMessage("MON", "MON-VER", POLL).serialize()
+
+
+class UbloxConfigurator:
+    """Detect and configure one u-blox receiver: ``poll(now)`` and ``on_frame(frame, now)``.
+
+    :param enabled: False (GPS_AUTO_CONFIG 0): nothing is ever sent; the state stays ``OFF``.
+    :param port: the receiver's port the companion is on (CFG-VALSET keys name it).
+    :param ack_timeout_s: how long each request waits for its ACK (or MON-VER for its answer).
+    :param tries: sends of one request before it is reported unanswered.
+    :param detect_tries: MON-VER polls before the receiver is said to be silent.
+    :param redetect_s: after that, how often MON-VER is polled again.
+
+    Counters: ``frames`` (UBX frames looked at), ``bad_frames`` (not a frame pyubx2 accepts).
+    """
+
+    def __init__(self, enabled: bool = True, port: UbxPort = UbxPort.UART1, ack_timeout_s: float = 1.0,
+                 tries: int = 3, detect_tries: int = 5, redetect_s: float = 10.0) -> None:
+        if not (ack_timeout_s > 0.0 and tries >= 1 and detect_tries >= 1 and redetect_s > 0.0):
+            raise ValueError("ack_timeout_s and redetect_s must be > 0, tries and detect_tries >= 1")
+        self.enabled = enabled
+        self.port = port
+        self.ack_timeout_s = ack_timeout_s
+        self.tries = tries
+        self.detect_tries = detect_tries
+        self.redetect_s = redetect_s
+        self.state = ConfigState.DETECTING if enabled else ConfigState.OFF
+        self.version: ReceiverVersion | None = None
+        self.steps: tuple[ConfigStep, ...] = ()
+        self.acked: list[str] = []
+        self.failed: list[str] = []
+        self._index = 0
+        self._sent = 0  # sends of the current request (or MON-VER polls)
+        self._deadline_s = float("-inf")  # when the current request is due again; -inf: send at once
+        self.frames = 0
+        self.bad_frames = 0
+
+    @property
+    def current(self) -> ConfigStep | None:
+        if self.state is not ConfigState.CONFIGURING or self._index >= len(self.steps):
+            return None
+        return self.steps[self._index]
+
+    # ----- inputs -----------------------------------------------------------------------------
+    def poll(self, now_s: float) -> ConfigOutput:
+        """What is due at ``now_s``: a first request, a repeat after a timeout, the next step."""
+        if self.state in (ConfigState.OFF, ConfigState.DONE) or now_s < self._deadline_s:
+            return ConfigOutput()
+        if self.state in (ConfigState.DETECTING, ConfigState.NO_RECEIVER):
+            events: tuple[ConfigEvent, ...] = ()
+            if self.state is ConfigState.DETECTING and self._sent >= self.detect_tries:
+                self.state = ConfigState.NO_RECEIVER
+                events = (ConfigEvent(ConfigEventKind.NO_RECEIVER, "MON-VER"),)
+            self._sent += 1
+            wait = self.ack_timeout_s if self.state is ConfigState.DETECTING else self.redetect_s
+            self._deadline_s = now_s + wait
+            return ConfigOutput(MON_VER_POLL, events)
+        step = self.current
+        assert step is not None
+        if self._sent >= self.tries:
+            self.failed.append(step.what)
+            return self._advance(now_s, (ConfigEvent(ConfigEventKind.NO_ANSWER, step.what),))
+        self._sent += 1
+        self._deadline_s = now_s + self.ack_timeout_s
+        return ConfigOutput(step.frame)
+
+    def on_frame(self, frame: bytes, now_s: float) -> ConfigOutput:
+        """A UBX frame from the port (sync to checksum). ACKs and MON-VER are used; others ignored."""
+        if self.state is ConfigState.OFF or len(frame) < 8 or frame[:2] != UBX_SYNC:
+            return ConfigOutput()
+        cls, mid = frame[2], frame[3]
+        if not ((cls == CLASS_ACK and mid in (ACK_ACK, ACK_NAK)) or (cls == CLASS_MON and mid == MON_VER)):
+            return ConfigOutput()
+        self.frames += 1
+        if len(frame) > MAX_FRAME_BYTES:
+            self.bad_frames += 1
+            return ConfigOutput()
+        try:
+            msg = UBXReader.parse(frame, msgmode=GET)
+        except (UBXParseError, UBXMessageError, UBXTypeError, ValueError, KeyError, IndexError, TypeError):
+            self.bad_frames += 1
+            return ConfigOutput()
+        if cls == CLASS_MON:
+            return self._on_version(parse_version(msg), now_s)
+        return self._on_ack(mid == ACK_ACK, frame, now_s)
+
+    # ----- private ----------------------------------------------------------------------------
+    def _on_version(self, version: ReceiverVersion, now_s: float) -> ConfigOutput:
+        if self.state not in (ConfigState.DETECTING, ConfigState.NO_RECEIVER):
+            return ConfigOutput()  # an answer to a repeated poll: already detected
+        self.version = version
+        if version.generation is None:
+            self.state = ConfigState.DONE
+            return ConfigOutput(events=(ConfigEvent(ConfigEventKind.UNKNOWN_RECEIVER, version=version),))
+        self.steps = steps_for(version, self.port)
+        self.state = ConfigState.CONFIGURING
+        self._index = 0
+        self._sent = 0
+        self._deadline_s = float("-inf")
+        out = self.poll(now_s)
+        return ConfigOutput(out.send, (ConfigEvent(ConfigEventKind.DETECTED, version=version), *out.events))
+
+    def _on_ack(self, acked: bool, frame: bytes, now_s: float) -> ConfigOutput:
+        step = self.current
+        # ACK payload: the class and id of the request it answers (frame bytes 6 and 7).
+        if step is None or self._sent == 0 or len(frame) < 10 or (frame[6], frame[7]) != (step.msg_class, step.msg_id):
+            return ConfigOutput()
+        if acked:
+            self.acked.append(step.what)
+            return self._advance(now_s, ())
+        self.failed.append(step.what)
+        return self._advance(now_s, (ConfigEvent(ConfigEventKind.NAK, step.what),))
+
+    def _advance(self, now_s: float, events: tuple[ConfigEvent, ...]) -> ConfigOutput:
+        self._index += 1
+        self._sent = 0
+        self._deadline_s = float("-inf")
+        solution_failed = any(s.solution and s.what in self.failed for s in self.steps)
+        while self._index < len(self.steps) and solution_failed and self.steps[self._index].nmea_off:
+            self._index += 1  # keep the NMEA: the UBX solution did not take
+        if self._index >= len(self.steps):
+            self.state = ConfigState.DONE
+            done = ConfigEvent(ConfigEventKind.CONFIGURED, version=self.version, failed=tuple(self.failed))
+            return ConfigOutput(events=(*events, done))
+        out = self.poll(now_s)
+        return ConfigOutput(out.send, (*events, *out.events))

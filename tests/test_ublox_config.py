@@ -1,0 +1,391 @@
+"""The u-blox configuration at start (companion.io.ublox_config) and the simulated receiver's answers
+(sitl.ublox_sim): the state machine fed frames and times, its fuzzed input, and lockstep runs of the real
+runtime against the simulated NEO-6M and ZED-F9P starting at their factory defaults."""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+import tempfile
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from pyubx2 import GET, UBXMessage, UBXReader
+
+from companion.clock import ManualClock
+from companion.io.ublox_config import (
+    ConfigEvent,
+    ConfigEventKind,
+    ConfigState,
+    Generation,
+    UbloxConfigurator,
+    UbxPort,
+    port_for_device,
+)
+from companion.io.ubx import GnssReader
+from companion.mavlink.texts import ublox_text
+from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
+from sitl.memline import MemoryLine
+from sitl.ublox_sim import (
+    NAV_DOP,
+    NAV_POSLLH,
+    NAV_PVT,
+    NAV_SOL,
+    NAV_VELNED,
+    NEO_6M,
+    ZED_F9P,
+    SimUbloxConfig,
+    UbxSplitter,
+)
+from sitl.world import World
+
+HOME = (38.4063, -110.7918)
+
+
+def _version_frame(sw: str, hw: str, *exts: str) -> bytes:
+    payload = sw.encode().ljust(30, b"\0") + hw.encode().ljust(10, b"\0") + b"".join(e.encode().ljust(30, b"\0")
+                                                                                   for e in exts)
+    return UBXMessage("MON", "MON-VER", GET, payload=payload).serialize()
+
+
+def _ack(ok: bool, frame: bytes) -> bytes:
+    return UBXMessage("ACK", "ACK-ACK" if ok else "ACK-NAK", GET, clsID=frame[2], msgID=frame[3]).serialize()
+
+
+NEO6M_VER = _version_frame("7.03 (45969)", "00040007", "PROTVER 14.00")
+F9P_VER = _version_frame("EXT CORE 1.00 (0fa0ae)", "00190000", "FWVER=HPG 1.32", "MOD=ZED-F9P")
+
+
+def _detected(cfg: UbloxConfigurator, version: bytes, t: float = 0.0) -> bytes:
+    assert cfg.poll(t).send == UBXMessage("MON", "MON-VER", 2).serialize()  # POLL
+    out = cfg.on_frame(version, t + 0.1)
+    assert out.events[0].kind is ConfigEventKind.DETECTED
+    return out.send
+
+
+def _kinds(events) -> list[ConfigEventKind]:
+    return [e.kind for e in events]
+
+
+# ----- the state machine ------------------------------------------------------------------------
+def test_neo6m_is_configured_with_cfg_msg_sbas_and_rate_each_acknowledged() -> None:
+    cfg = UbloxConfigurator()
+    sent = _detected(cfg, NEO6M_VER)
+    assert cfg.version is not None and cfg.version.generation is Generation.U6
+    names = []
+    events = []
+    while sent:
+        msg = UBXReader.parse(sent, msgmode=1)  # SET
+        names.append(msg.identity)
+        out = cfg.on_frame(_ack(True, sent), 1.0)
+        events += out.events
+        sent = out.send
+    whats = [s.what for s in cfg.steps]
+    # UBX solution first (no NAV-PVT on a u-blox 6), then the NMEA off, SBAS, the rate last
+    assert whats[:4] == ["NAV-POSLLH output", "NAV-VELNED output", "NAV-SOL output", "NAV-DOP output"]
+    assert whats[4:10] == [f"NMEA {n} off" for n in ("GGA", "GLL", "GSA", "GSV", "RMC", "VTG")]
+    assert whats[10:] == ["SBAS on", "5 Hz rate"]
+    assert names == ["CFG-MSG"] * 10 + ["CFG-SBAS", "CFG-RATE"]
+    assert _kinds(events) == [ConfigEventKind.CONFIGURED] and not events[0].failed
+    assert cfg.state is ConfigState.DONE and cfg.acked == whats
+    assert cfg.poll(100.0).send == b""  # nothing more once done
+    assert ublox_text(events[0]) == (mavlink.MAV_SEVERITY_INFO, "GPS: u-blox 6 configured at 5 Hz")
+
+
+def test_f9p_is_configured_with_valset_including_rtcm3_input_on_its_port() -> None:
+    cfg = UbloxConfigurator(port=UbxPort.UART1)
+    sent = _detected(cfg, F9P_VER)
+    keys = []
+    while sent:
+        msg = UBXReader.parse(sent, msgmode=1)
+        assert msg.identity == "CFG-VALSET" and msg.ram == 1 and msg.flash == 0  # RAM only
+        keys += [k for k in vars(msg) if k.startswith("CFG_")]
+        sent = cfg.on_frame(_ack(True, sent), 1.0).send
+    assert keys == ["CFG_MSGOUT_UBX_NAV_PVT_UART1", "CFG_UART1OUTPROT_NMEA", "CFG_UART1INPROT_RTCM3X",
+                    "CFG_RATE_MEAS", "CFG_RATE_NAV"]
+    assert cfg.state is ConfigState.DONE and not cfg.failed
+    assert port_for_device("/dev/ttyACM0") is UbxPort.USB and port_for_device("/dev/serial0") is UbxPort.UART1
+
+
+def test_a_nak_is_reported_and_the_next_step_follows() -> None:
+    cfg = UbloxConfigurator()
+    sent = _detected(cfg, F9P_VER)
+    events = []
+    while sent:
+        nak = cfg.current is not None and cfg.current.what == "RTCM3 input"
+        out = cfg.on_frame(_ack(not nak, sent), 1.0)
+        events += out.events
+        sent = out.send
+    assert _kinds(events) == [ConfigEventKind.NAK, ConfigEventKind.CONFIGURED]
+    assert ublox_text(events[0]) == (mavlink.MAV_SEVERITY_WARNING, "GPS: config not acknowledged: RTCM3 input")
+    assert events[1].failed == ("RTCM3 input",) and cfg.acked[-1] == "5 Hz rate"
+    assert ublox_text(events[1])[0] == mavlink.MAV_SEVERITY_WARNING
+
+
+def test_an_ack_for_another_message_does_not_count() -> None:
+    cfg = UbloxConfigurator()
+    sent = _detected(cfg, NEO6M_VER)
+    other = UBXMessage("ACK", "ACK-ACK", GET, clsID=0x06, msgID=0x08).serialize()  # CFG-RATE, not CFG-MSG
+    assert cfg.on_frame(other, 0.2).send == b"" and cfg.acked == []
+    assert cfg.on_frame(_ack(True, sent), 0.3).send != b"" and cfg.acked == ["NAV-POSLLH output"]
+
+
+def test_an_unanswered_step_is_sent_again_then_reported_and_skipped() -> None:
+    cfg = UbloxConfigurator(ack_timeout_s=1.0, tries=3)
+    first = _detected(cfg, NEO6M_VER, t=0.0)
+    assert cfg.poll(0.5).send == b""  # still waiting
+    assert cfg.poll(1.1).send == first  # sent again after the timeout
+    assert cfg.poll(2.2).send == first  # the third and last send
+    out = cfg.poll(3.3)  # unanswered: reported, and the next step goes out at once
+    assert _kinds(out.events) == [ConfigEventKind.NO_ANSWER] and out.events[0].what == "NAV-POSLLH output"
+    assert ublox_text(out.events[0])[1] == "GPS: no answer to config: NAV-POSLLH output"
+    assert UBXReader.parse(out.send, msgmode=1).msgID == NAV_VELNED
+    # a UBX solution message that did not take keeps the NMEA on: the NMEA-off steps are skipped
+    sent = out.send
+    while sent:
+        sent = cfg.on_frame(_ack(True, sent), 4.0).send
+    assert not any("NMEA" in w for w in cfg.acked) and cfg.acked[-2:] == ["SBAS on", "5 Hz rate"]
+
+
+def test_a_silent_port_is_said_once_and_polled_again_slowly() -> None:
+    cfg = UbloxConfigurator(ack_timeout_s=1.0, detect_tries=5, redetect_s=10.0)
+    polls = [t for t in range(20) if cfg.poll(float(t)).send]
+    assert polls[:5] == [0, 1, 2, 3, 4]
+    said = [cfg.poll(float(t)) for t in range(20, 60)]
+    events = [e for o in said for e in o.events]
+    assert polls[5:] == [5, 15] and _kinds(events) == [] and cfg.state is ConfigState.NO_RECEIVER
+    assert ublox_text(ConfigEvent(ConfigEventKind.NO_RECEIVER)) == (
+        mavlink.MAV_SEVERITY_WARNING, "GPS: no u-blox answer (MON-VER): not configured")
+    # a receiver powered later still answers a later poll and is configured
+    assert cfg.on_frame(NEO6M_VER, 61.0).send != b"" and cfg.state is ConfigState.CONFIGURING
+
+
+def test_the_no_receiver_event_comes_once() -> None:
+    cfg = UbloxConfigurator(ack_timeout_s=1.0, detect_tries=2, redetect_s=5.0)
+    events = [e for t in range(40) for e in cfg.poll(t * 0.5).events]
+    assert _kinds(events) == [ConfigEventKind.NO_RECEIVER]
+
+
+def test_gps_auto_config_0_sends_nothing() -> None:
+    cfg = UbloxConfigurator(enabled=False)
+    sent = [cfg.poll(t * 0.1).send for t in range(600)]
+    sent += [cfg.on_frame(f, 1.0).send for f in (NEO6M_VER, _ack(True, NEO6M_VER))]
+    assert sent == [b""] * len(sent) and cfg.state is ConfigState.OFF
+
+
+def test_an_unknown_receiver_is_not_configured() -> None:
+    cfg = UbloxConfigurator()
+    cfg.poll(0.0)
+    out = cfg.on_frame(_version_frame("ROM CORE 1.0", "00050000"), 0.1)
+    assert _kinds(out.events) == [ConfigEventKind.UNKNOWN_RECEIVER] and out.send == b""
+
+
+# ----- fuzz -------------------------------------------------------------------------------------
+def _fuzz_frames(rng: random.Random, n: int) -> list[bytes]:
+    templates = [NEO6M_VER, F9P_VER, _ack(True, NEO6M_VER), _ack(False, F9P_VER),
+                 UBXMessage("ACK", "ACK-ACK", GET, clsID=6, msgID=1).serialize()]
+    out = []
+    for _ in range(n):
+        kind = rng.randrange(5)
+        t = bytearray(rng.choice(templates))
+        if kind == 0:
+            out.append(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 200))))
+            continue
+        if kind == 1:
+            for _ in range(rng.randrange(1, 8)):
+                t[rng.randrange(len(t))] ^= 1 << rng.randrange(8)
+        elif kind == 2:
+            t = t[: rng.randrange(1, len(t))]
+        else:  # well framed: a valid checksum around a random payload of a random length, ACK or MON class
+            payload = bytes(rng.randrange(256) for _ in range(rng.choice((0, 1, 2, 3, 10, 39, 40, 41, 70, 300))))
+            body = bytes((rng.choice((0x05, 0x0A, 0x06)), rng.randrange(6), len(payload) & 0xFF,
+                          len(payload) >> 8)) + payload
+            ck_a = ck_b = 0
+            for b in body:
+                ck_a = (ck_a + b) & 0xFF
+                ck_b = (ck_b + ck_a) & 0xFF
+            t = bytearray(b"\xb5\x62" + body + bytes((ck_a, ck_b)))
+        out.append(bytes(t))
+    return out
+
+
+def test_fuzzed_frames_stop_neither_the_configurator_nor_the_reader() -> None:
+    rng = random.Random(9)
+    frames = _fuzz_frames(rng, 3000)
+    for gen_version in (NEO6M_VER, F9P_VER):
+        cfg = UbloxConfigurator(ack_timeout_s=0.5)
+        reader = GnssReader()
+        cfg.poll(0.0)
+        t = 0.0
+        for frame in frames:
+            t += 0.01
+            reader.feed(frame)
+            for control in reader.take_control_frames():
+                cfg.on_frame(control, t)
+            cfg.on_frame(frame, t)  # directly as well: a frame the reader would not pass
+            cfg.poll(t)
+        assert cfg.bad_frames > 0
+        # still working: a receiver answering now is detected (or was) and its ACKs take
+        fresh = UbloxConfigurator()
+        fresh.poll(0.0)
+        sent = fresh.on_frame(gen_version, 0.1).send
+        assert fresh.on_frame(_ack(True, sent), 0.2).send != b""
+
+
+def test_fuzzed_input_stops_neither_the_simulated_receiver_nor_its_splitter() -> None:
+    rng = random.Random(10)
+    for ident in (NEO_6M, ZED_F9P):
+        sim = SimUbloxConfig.factory(ident)
+        splitter = UbxSplitter()
+        for data in _fuzz_frames(rng, 2000):
+            frames, _other = splitter.feed(data)
+            for frame in frames:
+                sim.handle(frame)
+        assert sim.handle(UBXMessage("MON", "MON-VER", 2).serialize())[:4] == b"\xb5\x62\x0a\x04"
+
+
+# ----- the simulated receiver ---------------------------------------------------------------------
+def _configure(ident, port: UbxPort = UbxPort.UART1) -> tuple[UbloxConfigurator, SimUbloxConfig, list]:
+    """The configurator against the simulated receiver, frame by frame, through the splitter."""
+    cfg, sim, split = UbloxConfigurator(port=port), SimUbloxConfig.factory(ident), UbxSplitter()
+    events = []
+    out = cfg.poll(0.0)
+    for _ in range(100):
+        frames, _ = split.feed(out.send)
+        answers = b"".join(sim.handle(f) for f in frames)
+        reader_frames = GnssReader()
+        reader_frames.feed(answers)
+        out = None
+        for f in reader_frames.take_control_frames():
+            o = cfg.on_frame(f, 1.0)
+            events += o.events
+            out = o if o.send else out
+        if out is None:
+            break
+    return cfg, sim, events
+
+
+def test_the_simulated_neo6m_answers_as_the_real_one_and_changes_its_output() -> None:
+    sim = SimUbloxConfig.factory(NEO_6M)
+    assert sim.rate_ms == 1000 and sim.nmea_out == {"GGA", "GLL", "GSA", "GSV", "RMC", "VTG"} and not sim.ubx_out
+    valset = UBXMessage.config_set(1, 0, [("CFG_RATE_MEAS", 200)]).serialize()
+    assert sim.handle(valset)[:4] == b"\xb5\x62\x05\x00"  # a NEO-6M NAKs CFG-VALSET (u-blox 9 and later only)
+    pvt = UBXMessage("CFG", "CFG-MSG", 1, msgClass=0x01, msgID=NAV_PVT, rateUART1=1).serialize()
+    assert sim.handle(pvt)[:4] == b"\xb5\x62\x05\x00"  # and has no NAV-PVT
+    fast = UBXMessage("CFG", "CFG-RATE", 1, measRate=100, navRate=1, timeRef=1).serialize()
+    assert sim.handle(fast)[:4] == b"\xb5\x62\x05\x00"  # 10 Hz is beyond it
+    cfg, sim, events = _configure(NEO_6M)
+    assert _kinds(events) == [ConfigEventKind.DETECTED, ConfigEventKind.CONFIGURED] and not cfg.failed
+    assert sim.rate_ms == 200 and sim.nmea_out == set() and sim.sbas
+    assert sim.ubx_out == {NAV_POSLLH, NAV_VELNED, NAV_SOL, NAV_DOP}
+    assert ublox_text(events[0])[1] == "GPS: u-blox 6 HW 00040007 SW 7.03 (45969)"
+
+
+def test_the_simulated_f9p_takes_valset_and_rtcm3_input() -> None:
+    cfg, sim, events = _configure(ZED_F9P)
+    assert _kinds(events) == [ConfigEventKind.DETECTED, ConfigEventKind.CONFIGURED] and not cfg.failed
+    assert sim.rate_ms == 200 and sim.ubx_out == {NAV_PVT} and not sim.nmea_out and sim.rtcm_in
+    assert cfg.version is not None and cfg.version.model == "ZED-F9P" and cfg.version.takes_rtcm
+
+
+def test_the_splitter_passes_rtcm3_whole_and_cuts_ubx_out() -> None:
+    rtcm = bytes.fromhex("d300133ed7d30202980edeef34b4bd62ac0941986f33360b98")  # a 1005 frame
+    ubx = UBXMessage("MON", "MON-VER", 2).serialize()
+    data = rtcm + ubx + b"\xb5" + rtcm
+    split = UbxSplitter()
+    frames, other = [], b""
+    for i in range(0, len(data), 7):  # split anywhere
+        f, o = split.feed(data[i:i + 7])
+        frames += f
+        other += o
+    assert frames == [ubx] and other == rtcm + b"\xb5" + rtcm
+
+
+# ----- lockstep: the real runtime against the simulated receiver ---------------------------------------
+def _lockstep(ident, seconds: float, params: dict[str, float] | None = None, companion_start_s: float = 2.0):
+    """Step the companion's Runtime and the world (no mission) at 50 ms; return what the receiver sent,
+    by 50 ms step, the runtime, and the STATUSTEXTs the ground station line carried. The receiver is
+    powered from 0; the companion starts at ``companion_start_s`` (the Pi boots after the GPS)."""
+    world = World(*HOME, seed=3, gps_model="rtk" if ident is ZED_F9P else "neo6m", gps_ublox=ident,
+                  gps_factory_start=True)
+    gps, compass, base, gcs = (MemoryLine(n) for n in ("gps", "compass", "base", "gcs"))
+    clock = ManualClock()
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    texts: list[tuple[float, int, str]] = []
+    sent: list[tuple[float, bytes]] = []
+    with tempfile.TemporaryDirectory() as state:
+        runtime = Runtime(RuntimeConfig(gcs_urls=[], state_dir=state, param_defaults=params or {}, tlog=False),
+                          clock=clock, links=RuntimeLinks(gcs=[gcs], gps=gps, base=base, compass=compass))
+        runtime.start()
+        try:
+            for step in range(1, round(seconds / 0.05) + 1):
+                t = step * 0.05
+                clock.set(t)
+                world.step(0.05)
+                data = world.gps_bytes()
+                sent.append((t, data))
+                if t < companion_start_s:
+                    world.compass_bytes()
+                    world.base_bytes()
+                    continue
+                gps.feed(data)
+                compass.feed(world.compass_bytes())
+                base.feed(world.base_bytes())
+                runtime.service(t)
+                world.base_receive(base.take())
+                world.gps_receive(gps.take())
+                for msg in parser.parse_buffer(gcs.take()) or []:
+                    if msg.get_type() == "STATUSTEXT":
+                        texts.append((t, msg.severity, msg.text))
+        finally:
+            runtime.close()
+    return sent, runtime, texts, world
+
+
+def _count(sent: list[tuple[float, bytes]], t0: float, t1: float) -> tuple[int, int, int]:
+    """(NMEA GGA sentences, UBX NAV-POSLLH, UBX NAV-PVT) the receiver sent in [t0, t1)."""
+    data = b"".join(d for t, d in sent if t0 <= t < t1)
+    return data.count(b"GGA,"), data.count(b"\xb5\x62\x01\x02"), data.count(b"\xb5\x62\x01\x07")
+
+
+def test_lockstep_neo6m_from_factory_nmea_at_1_hz_to_ubx_at_5_hz() -> None:
+    sent, runtime, texts, world = _lockstep(NEO_6M, 8.0, companion_start_s=3.0)
+    gga_s = [round(t, 2) for t, d in sent if b"GGA," in d]
+    assert gga_s[:2] == [1.1, 2.1] and _count(sent, 0.0, 3.0) == (2, 0, 0)  # factory: NMEA at 1 Hz, no UBX
+    done = [t for t, _, text in texts if text == "GPS: u-blox 6 configured at 5 Hz"]
+    assert done and done[0] < 4.0, texts
+    assert _count(sent, 4.0, 8.0) == (0, 20, 0)  # then UBX at 5 Hz, no NMEA
+    assert runtime.gnss.ubx_seen and runtime.ublox.state is ConfigState.DONE and not runtime.ublox.failed
+    assert world.gps.ublox is not None and world.gps.ublox.sbas
+    assert [text for _, _, text in texts if text.startswith("GPS: u-blox 6 HW")] == [
+        "GPS: u-blox 6 HW 00040007 SW 7.03 (45969)"]
+    assert runtime.vehicle.estimator is not None  # the fixes of the configured receiver reached the vehicle
+
+
+def test_lockstep_f9p_from_factory_to_nav_pvt_at_5_hz_with_rtcm3_input() -> None:
+    sent, runtime, texts, world = _lockstep(ZED_F9P, 6.0)
+    assert _count(sent, 0.0, 2.0) == (1, 0, 0)  # factory: NMEA at 1 Hz
+    assert any(text == "GPS: ZED-F9P configured at 5 Hz" for _, _, text in texts), texts
+    assert _count(sent, 3.0, 6.0) == (0, 0, 15)
+    assert world.gps.ublox is not None and world.gps.ublox.rtcm_in and runtime.ublox.acked[2] == "RTCM3 input"
+
+
+def test_lockstep_a_nak_reaches_the_ground_station_as_a_statustext() -> None:
+    no_sbas = dataclasses.replace(NEO_6M, sbas_msg=False)  # a receiver that refuses CFG-SBAS
+    _sent, runtime, texts, _world = _lockstep(no_sbas, 4.0)
+    assert (mavlink.MAV_SEVERITY_WARNING, "GPS: config not acknowledged: SBAS on") in [(s, x) for _, s, x in texts]
+    assert runtime.ublox.failed == ["SBAS on"] and runtime.ublox.acked[-1] == "5 Hz rate"
+
+
+def test_lockstep_gps_auto_config_0_writes_nothing_to_the_receiver() -> None:
+    sent, runtime, texts, world = _lockstep(NEO_6M, 4.0, {"GPS_AUTO_CONFIG": 0})
+    assert world.gps.ublox is not None and world.gps.ublox.changes == 0 and world.gps.ublox.acks == 0
+    assert _count(sent, 2.0, 4.0) in ((2, 0, 0), (3, 0, 0)) and not [x for _, _, x in texts if x.startswith("GPS:")]
+    assert runtime.ublox.state is ConfigState.OFF
+
+
+@pytest.mark.parametrize("ident", [NEO_6M, ZED_F9P])
+def test_by_hand_receivers_keep_their_output(ident) -> None:
+    sim = SimUbloxConfig.by_hand(ident, 5.0, "nmea")
+    assert sim.rate_ms == 200 and sim.nmea_out == {"RMC", "GGA"} and not sim.ubx_out
