@@ -20,6 +20,7 @@ from companion.mission.validate import MissionError
 from companion.tlog_plot import add_plot_arguments
 
 GPS_CHOICES = ("neo6m", "neo6m-sbas", "rtk", "perfect")
+GPS_STARTS = ("by-hand", "factory")  # the simulated receiver set up by hand, or a u-blox at factory defaults
 #: sitl.lockstep.FOLLOWERS (not imported here: ``run`` on the Pi needs no simulator)
 FOLLOWER_CHOICES = ("companion", "paper", "pure-pursuit", "l1", "oracle")
 #: Commands that need the [sim] extra (the simulator, benches and plots); `run` needs only the plain install.
@@ -142,7 +143,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         result = run_sim(mission, zones=zones, seed=args.seed, follower=args.follower, gps_model=args.gps,
                          plan_name=Path(args.plan).stem, base=args.base, param_values=dict(args.param or []),
                          **_rtk_sim_kwargs(args),
-                         max_time_s=args.max_time, heading=args.heading)
+                         max_time_s=args.max_time, heading=args.heading, gps_start=args.gps_start)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -337,7 +338,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
                         signing_key=args.signing_key, secure_gcs=args.secure_gcs,
                         battery_ah=args.battery_ah,
                         gps_dropouts_s=tuple(args.gps_dropout or ()), rtcm_spec=args.rtcm,
-                        heading=args.heading)
+                        heading=args.heading, gps_start=args.gps_start)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -356,6 +357,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--heading", choices=("nmea-compass", "mpu9255"), default="nmea-compass",
                      help="the heading source: an NMEA compass ($HCHDT), or the MPU-9255 on I2C read by the "
                           "companion's driver and AHRS (its simulated hard/soft iron calibrated by parameters)")
+    sim.add_argument("--gps-start", choices=GPS_STARTS, default="by-hand",
+                     help="the simulated receiver: set up by hand (5 Hz NMEA; it hears no UBX and the companion gets "
+                          "GPS_AUTO_CONFIG 0), or a u-blox at its factory defaults (1 Hz NMEA: a NEO-6M, the ZED-F9P "
+                          "for rtk) that the companion configures at start")
     sim.add_argument("--report", required=True, help="where to write the JSON report")
     sim.add_argument("--plot", help="where to write a PNG of the track and cross-track error")
     sim.add_argument("--base", choices=("sim", "simavr"), default="sim",
@@ -487,6 +492,10 @@ def build_parser() -> argparse.ArgumentParser:
                            "besides its own random dropouts")
     sitl.add_argument("--gps-protocol", choices=("nmea", "ubx"), default="nmea",
                       help="what the simulated receiver sends: NMEA GGA+RMC, or UBX as a NEO-6M configured for it")
+    sitl.add_argument("--gps-start", choices=GPS_STARTS, default="by-hand",
+                      help="the simulated receiver: set up by hand (5 Hz, --gps-protocol; it hears no UBX and the "
+                           "companion gets GPS_AUTO_CONFIG 0), or a u-blox at its factory defaults (1 Hz NMEA: a "
+                           "NEO-6M, the ZED-F9P for rtk) that the companion configures at start")
     sitl.add_argument("--base", choices=("sim", "simavr"), default="sim",
                       help="the base on its pty: the Python stand-in, or the real firmware in simavr (speed-up <= 5)")
     sitl.add_argument("--battery-ah", type=float, metavar="AH",

@@ -279,7 +279,7 @@ class Runtime:
         self.gnss = GnssReader()  # NMEA, UBX, or both interleaved
         # A u-blox receiver is configured at start (GPS_AUTO_CONFIG), at the port's own baud rate.
         self.ublox = UbloxConfigurator(enabled=self.params["GPS_AUTO_CONFIG"] != 0,
-                                       port=port_for_device(parse_url(config.gps_url).device or ""))
+                                       port=port_for_device(os.path.realpath(parse_url(config.gps_url).device or "")))
         self.rtcm = RtcmInjector()  # ground stations' RTK corrections, written to the GPS port
         self._next_rtcm_age_s = -math.inf
         # A caster on the internet as another source of corrections (the same framing and de-duplication).

@@ -53,6 +53,7 @@ from sitl.physics import RoverParams
 from sitl.radio import Direction, RadioConfig, RadioLink
 from sitl.rtcm_base import QgcRtcmSender, RtcmBase, RtcmSpec, ecef_of
 from sitl.rtk import CarrierSolution, RtkEngine
+from sitl.ublox_sim import ublox_for
 from sitl.world import World
 from sitl.zone_score import ZoneScore
 
@@ -209,6 +210,7 @@ def run_sim(
     qgc_streams: bool = False,
     heading: str = "nmea-compass",
     param_sets: Mapping[str, float] | None = None,
+    gps_start: str = "by-hand",
 ) -> SimResult:
     """Run one mission on the rover's program until it ends (or a time limit) and score it.
 
@@ -235,14 +237,18 @@ def run_sim(
         declination, as a user who calibrated would have them; ``param_values`` may override them).
     :param param_sets: parameters the ground station sets by PARAM_SET before the upload (as a user does
         in QGC; ``param_values`` are the vehicle's stored values at start).
+    :param gps_start: ``by-hand`` (the receiver as ``gps_model`` and ``gps_rate_hz`` set it, hearing no UBX,
+        with GPS_AUTO_CONFIG 0) or ``factory`` (a u-blox at its factory defaults, 1 Hz NMEA, that the
+        companion configures at start: ``sitl.ublox_sim``).
     """
     if base not in BASES:
         raise ValueError(f"unknown base {base!r}: choose one of {', '.join(BASES)}")
     if heading not in HEADINGS:
         raise ValueError(f"unknown heading source {heading!r}: choose one of {', '.join(HEADINGS)}")
     values = sim_param_values(follower, gps_model, param_values)
-    # The simulated receiver is set up by hand (5 Hz NMEA) and hears no UBX: its owner sets GPS_AUTO_CONFIG 0.
-    values = {"GPS_AUTO_CONFIG": 0.0, **values}
+    ublox = ublox_for("perfect" if follower == "oracle" else gps_model, gps_start)
+    if ublox is None:  # set up by hand (5 Hz NMEA), hearing no UBX: its owner sets GPS_AUTO_CONFIG 0
+        values = {"GPS_AUTO_CONFIG": 0.0, **values}
     if follower == "oracle":
         gps_model = "perfect"
     zones = zones if zones is not None else PlanZones()
@@ -263,6 +269,7 @@ def run_sim(
     rtk = RtkEngine(seed) if gps_model == "rtk" else None
     world = World(home.lat_deg, home.lon_deg, seed=seed, gps_model=gps_spec, gps_rate_hz=gps_rate_hz,
                   start_heading_deg=start_heading, params=params, compass=compass, imu=imu,
+                  gps_ublox=ublox, gps_factory_start=ublox is not None,
                   base=SimavrBase() if base == "simavr" else BaseStandin(), rtk=rtk)
     gps_line, compass_line, base_line, gcs_line = (MemoryLine(n) for n in ("gps", "compass", "base", "gcs"))
     gcs = LockstepGcs(mission, fence=zones.fence, rally=zones.rally, kill_at_s=base_kill_at_s,

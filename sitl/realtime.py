@@ -51,6 +51,7 @@ from sitl.radio import RadioLink, parse_radio_spec
 from sitl.rtcm_base import QgcRtcmSender, RtcmBase, ecef_of, parse_rtcm_spec
 from sitl.rtk import RtkEngine
 from sitl.truth import TruthWriter
+from sitl.ublox_sim import ublox_for
 from sitl.world import PtyLine, World, make_pty, run_world_realtime
 
 DEFAULT_HOME = (38.40645, -110.79192)  # MDRS, Utah
@@ -181,6 +182,7 @@ def run_sitl(
     gps_dropouts_s: tuple[tuple[float, float], ...] = (),
     rtcm_spec: str | None = None,
     heading: str = "nmea-compass",
+    gps_start: str = "by-hand",
 ) -> int:
     """Run the world and the companion until Ctrl-C or SIGTERM (or the companion exits).
 
@@ -202,6 +204,9 @@ def run_sitl(
     ``heading`` ``mpu9255``: instead of the NMEA compass, the simulated MPU-9255 (``sitl.mpu9255_sim``),
     served to the companion's driver over a Unix socket (``sitl.i2c_socket``), with its per-seed
     calibration and the site's declination given as parameter defaults (stored values win).
+    ``gps_start`` ``factory``: the receiver is a u-blox at its factory defaults (``sitl.ublox_sim``: 1 Hz NMEA,
+    a NEO-6M, the ZED-F9P for rtk) that the companion configures; ``by-hand`` (default): as ``gps_protocol``
+    says, hearing no UBX, and the companion gets GPS_AUTO_CONFIG 0 as a parameter default.
     """
     if not gcs_urls or not state_dir:
         # Only for the defaults: companion.runtime brings the estimator's filterpy and scipy, seconds of
@@ -238,16 +243,18 @@ def run_sitl(
     rtcm = parse_rtcm_spec(rtcm_spec) if rtcm_spec else None
     if rtcm is not None and gps_model != "rtk":
         raise ValueError("--rtcm needs --gps rtk (the simulated ZED-F9P): the other receivers take no corrections")
+    ublox = ublox_for(gps_model, gps_start)
     world = World(home[0], home[1], seed=seed, gps_model=gps_spec, gps_protocol=gps_protocol,
+                  gps_ublox=ublox, gps_factory_start=ublox is not None,
                   rtk=RtkEngine(seed) if gps_model == "rtk" else None,
                   start_heading_deg=rng.uniform(0.0, 360.0),
                   base=firmware, battery=PackModel(battery_ah) if battery_ah is not None else None)
     gps_fd, gps_path = make_pty()
     compass_fd, compass_path = make_pty()
     imu_server = None
-    # The simulated receiver is set up by hand (its rate, the protocol chosen) and hears no UBX: as its owner
-    # would, the companion leaves it alone (GPS_AUTO_CONFIG 0; sitl.ublox_sim answers configuration).
-    companion_params: dict[str, float] = {"GPS_AUTO_CONFIG": 0}
+    # A receiver set up by hand (its rate, the protocol chosen) hears no UBX: as its owner would, the companion
+    # leaves it alone (GPS_AUTO_CONFIG 0). A u-blox at factory defaults is configured (sitl.ublox_sim answers).
+    companion_params: dict[str, float] = {} if ublox is not None else {"GPS_AUTO_CONFIG": 0}
     if heading == "mpu9255":
         from sitl.i2c_socket import I2CSocketServer
         from sitl.mpu9255_sim import SimMpu9255

@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 from pyubx2 import GET, SET, UBXMessage, UBXReader
 from pyubx2.exceptions import UBXMessageError, UBXParseError, UBXTypeError
 
-__all__ = ["NEO_6M", "ZED_F9P", "SimUbloxConfig", "UbloxIdentity", "UbxSplitter", "ubx_epoch"]
+__all__ = ["GPS_STARTS", "NEO_6M", "ZED_F9P", "SimUbloxConfig", "UbloxIdentity", "UbxSplitter", "ublox_for",
+           "ubx_epoch"]
 
 UBX_SYNC = b"\xb5\x62"
 RTCM_PREAMBLE = 0xD3
@@ -66,6 +67,19 @@ ZED_F9P = UbloxIdentity("zed-f9p", "EXT CORE 1.00 (0fa0ae)", "00190000",
                          "GPS;GLO;GAL;BDS", "SBAS;QZSS"),
                         frozenset({NAV_POSLLH, NAV_PVT, NAV_VELNED, NAV_DOP}), valset=True,
                         sbas_msg=False, min_rate_ms=50, rtcm_in_default=True)
+
+
+GPS_STARTS = ("by-hand", "factory")
+
+
+def ublox_for(gps_model: str, gps_start: str) -> UbloxIdentity | None:
+    """The u-blox a simulator's ``--gps-start factory`` receiver is (the ZED-F9P for ``rtk``, else a NEO-6M);
+    None for ``by-hand``: the receiver as the options set it, hearing no UBX."""
+    if gps_start not in GPS_STARTS:
+        raise ValueError(f"unknown GPS start {gps_start!r}: choose one of {', '.join(GPS_STARTS)}")
+    if gps_start == "by-hand":
+        return None
+    return ZED_F9P if gps_model == "rtk" else NEO_6M
 
 
 def _pad(text: str, n: int) -> bytes:

@@ -105,6 +105,9 @@ def test_f9p_is_configured_with_valset_including_rtcm3_input_on_its_port() -> No
                     "CFG_RATE_MEAS", "CFG_RATE_NAV"]
     assert cfg.state is ConfigState.DONE and not cfg.failed
     assert port_for_device("/dev/ttyACM0") is UbxPort.USB and port_for_device("/dev/serial0") is UbxPort.UART1
+    assert port_for_device("/dev/serial/by-id/usb-u-blox_AG_-_www.u-blox.com_u-blox_GNSS_receiver-if00") \
+        is UbxPort.USB
+    assert port_for_device("/dev/serial/by-id/usb-Silicon_Labs_CP2102_USB_to_UART-if00-port0") is UbxPort.UART1
 
 
 def test_a_nak_is_reported_and_the_next_step_follows() -> None:
@@ -389,3 +392,21 @@ def test_lockstep_gps_auto_config_0_writes_nothing_to_the_receiver() -> None:
 def test_by_hand_receivers_keep_their_output(ident) -> None:
     sim = SimUbloxConfig.by_hand(ident, 5.0, "nmea")
     assert sim.rate_ms == 200 and sim.nmea_out == {"RMC", "GGA"} and not sim.ubx_out
+
+
+@pytest.mark.sitl
+def test_sitl_gps_start_factory_the_companion_process_configures_the_f9p(tmp_path) -> None:
+    """rover-companion sitl --gps rtk --gps-start factory: the companion process, on the receiver's pty,
+    configures the simulated ZED-F9P, and a pymavlink ground station hears it and then a 3D fix or better."""
+    from tests.sitl_gcs import Gcs, free_udp_port, sitl_process
+
+    port = free_udp_port()
+    with sitl_process(tmp_path / "state", port, speedup=5.0, extra=["--gps", "rtk", "--gps-start", "factory"]):
+        gcs = Gcs(port)
+        try:
+            gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "GPS: ZED-F9P configured at 5 Hz", 60,
+                     "the receiver configured")
+            raw = gcs.wait_type("GPS_RAW_INT", 30, lambda m: m.fix_type >= 3)
+        finally:
+            gcs.close()
+    assert "GPS: ZED-F9P HW 00190000 SW EXT CORE 1.00 (0fa0ae)" in gcs.texts and raw.satellites_visible >= 4

@@ -213,8 +213,10 @@ def steps_for(version: ReceiverVersion, port: UbxPort = UbxPort.UART1) -> tuple[
 
 
 def port_for_device(device: str) -> UbxPort:
-    """The receiver's port from the companion's device: a USB CDC-ACM device is its USB port, else UART1."""
-    return UbxPort.USB if "ttyACM" in device else UbxPort.UART1
+    """The receiver's port from the companion's device (its real path, symlinks resolved): a USB CDC-ACM
+    device or a by-id name of u-blox's own USB is the receiver's USB port; anything else (the Pi's UART, a
+    USB-serial adapter) is wired to its UART1."""
+    return UbxPort.USB if "ttyACM" in device or "u-blox" in device.lower() else UbxPort.UART1
 
 
 def _text(raw: object) -> str:
