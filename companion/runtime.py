@@ -40,7 +40,7 @@ from companion.io.simclock import SharedSimClock
 from companion.io.storage import StateDir, WriteFailed
 from companion.io.tlog import TLOG_SUBDIR, TlogWriter
 from companion.io.transports import Transport, open_transport, parse_url
-from companion.io.ublox_config import ConfigOutput, UbloxConfigurator, port_for_device
+from companion.io.ublox_config import ConfigEventKind, ConfigOutput, UbloxConfigurator, port_for_device
 from companion.io.ubx import GnssReader
 from companion.loop_timing import LoopTiming
 from companion.mavlink.base import BaseLink, BasePortEvent, BaseStatus
@@ -278,6 +278,7 @@ class Runtime:
             self.transports.append(self.compass_transport)
         self.gnss = GnssReader()  # NMEA, UBX, or both interleaved
         # A u-blox receiver is configured at start (GPS_AUTO_CONFIG), at the port's own baud rate.
+        self._ublox_warnings: list[_Text] = []  # what went wrong configuring it, for a ground station heard later
         self.ublox = UbloxConfigurator(enabled=self.params["GPS_AUTO_CONFIG"] != 0,
                                        port=port_for_device(os.path.realpath(parse_url(config.gps_url).device or "")))
         self.rtcm = RtcmInjector()  # ground stations' RTK corrections, written to the GPS port
@@ -344,7 +345,7 @@ class Runtime:
 
     def _startup_outbound(self) -> list[Outbound]:
         """The start-up problems as STATUSTEXT (WARNING; a missing base port CRITICAL), for every link."""
-        texts = [_Text(mavlink.MAV_SEVERITY_WARNING, text) for text in self._startup_texts]
+        texts = [_Text(mavlink.MAV_SEVERITY_WARNING, text) for text in self._startup_texts] + self._ublox_warnings
         if self._base_port_absent:
             texts.append(_Text(*base_port_text(BasePortEvent.ABSENT)))
         return self.gcs.on_param_texts(texts)
@@ -422,6 +423,7 @@ class Runtime:
     def _read(self, t: Transport, now: float) -> None:
         if t is self.gps_transport:
             data = t.read()
+            nmea_dropped = self.gnss.nmea_fixes_dropped
             for fix in self.gnss.feed(data):
                 self.vehicle.on_gps(fix.lat_deg, fix.lon_deg, fix.speed_mps, fix.course_deg, fix.valid, now,
                                     hdop=fix.hdop)
@@ -429,6 +431,8 @@ class Runtime:
                                            fix.hdop, fix.speed_mps, fix.course_deg, fix.valid, now))
             for frame in self.gnss.take_control_frames():
                 self._carry_out_ublox(self.ublox.on_frame(frame, now))
+            if self.gnss.nmea_fixes_dropped != nmea_dropped and self.ublox.nmea_off:
+                self._carry_out_ublox(self.ublox.restart(now))  # NMEA again: the receiver lost its RAM settings
         elif t is self.compass_transport:
             if self.params.version != self._compass_params_version:  # COMPASS_DEC takes effect at once
                 self._compass_params_version = self.params.version
@@ -504,9 +508,13 @@ class Runtime:
             self.gps_transport.write(out.send)
         if out.events:
             texts = [_Text(*ublox_text(event)) for event in out.events]
-            for text in texts:
-                log.log(logging.WARNING if text.severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO,
-                        "%s", text.text)
+            for event, text in zip(out.events, texts, strict=True):
+                warning = text.severity <= mavlink.MAV_SEVERITY_WARNING
+                log.log(logging.WARNING if warning else logging.INFO, "%s", text.text)
+                if event.kind in (ConfigEventKind.DETECTED, ConfigEventKind.RECEIVER_RESET):
+                    self._ublox_warnings.clear()  # the texts of this receiver's configuration start again
+                if warning:
+                    self._ublox_warnings.append(text)
             self._send_all(self.gcs.on_param_texts(texts))
 
     def _read_ntrip(self, t: Transport, now: float) -> None:

@@ -484,6 +484,14 @@ class GpsReceiver:
         if self.rtk is not None and other and (cfg is None or cfg.rtcm_in):
             self.rtk.receive(other, t_s)
 
+    def power_cycle(self, t_s: float) -> None:
+        """The receiver alone loses power and comes back at ``t_s``: a u-blox model is at its factory defaults
+        again (its settings were in RAM)."""
+        if self.ublox is not None:
+            self.ublox = SimUbloxConfig.factory(self.ublox.identity)
+            self._ublox_changes = 0
+            self._reschedule(self.ublox.rate_hz, t_s)
+
     def _reschedule(self, rate_hz: float, t_s: float) -> None:
         """A new measurement rate from the next multiple of its period after ``t_s``."""
         if rate_hz == self.rate_hz:

@@ -305,10 +305,12 @@ def test_the_splitter_passes_rtcm3_whole_and_cuts_ubx_out() -> None:
 
 
 # ----- lockstep: the real runtime against the simulated receiver ---------------------------------------
-def _lockstep(ident, seconds: float, params: dict[str, float] | None = None, companion_start_s: float = 2.0):
+def _lockstep(ident, seconds: float, params: dict[str, float] | None = None, companion_start_s: float = 2.0,
+              at_s: float | None = None, action=None):
     """Step the companion's Runtime and the world (no mission) at 50 ms; return what the receiver sent,
     by 50 ms step, the runtime, and the STATUSTEXTs the ground station line carried. The receiver is
-    powered from 0; the companion starts at ``companion_start_s`` (the Pi boots after the GPS)."""
+    powered from 0; the companion starts at ``companion_start_s`` (the Pi boots after the GPS);
+    ``action(world, gcs_line, t)`` runs once at ``at_s``."""
     world = World(*HOME, seed=3, gps_model="rtk" if ident is ZED_F9P else "neo6m", gps_ublox=ident,
                   gps_factory_start=True)
     gps, compass, base, gcs = (MemoryLine(n) for n in ("gps", "compass", "base", "gcs"))
@@ -332,6 +334,8 @@ def _lockstep(ident, seconds: float, params: dict[str, float] | None = None, com
                     world.compass_bytes()
                     world.base_bytes()
                     continue
+                if at_s is not None and abs(t - at_s) < 0.025:
+                    action(world, gcs, t)
                 gps.feed(data)
                 compass.feed(world.compass_bytes())
                 base.feed(world.base_bytes())
@@ -379,6 +383,40 @@ def test_lockstep_a_nak_reaches_the_ground_station_as_a_statustext() -> None:
     _sent, runtime, texts, _world = _lockstep(no_sbas, 4.0)
     assert (mavlink.MAV_SEVERITY_WARNING, "GPS: config not acknowledged: SBAS on") in [(s, x) for _, s, x in texts]
     assert runtime.ublox.failed == ["SBAS on"] and runtime.ublox.acked[-1] == "5 Hz rate"
+
+
+def _heartbeat(_world, gcs_line: MemoryLine, _t: float) -> None:
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    gcs_line.feed(mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav))
+
+
+def test_lockstep_a_ground_station_heard_later_is_told_what_was_refused() -> None:
+    no_sbas = dataclasses.replace(NEO_6M, sbas_msg=False)
+    _sent, _runtime, texts, _world = _lockstep(no_sbas, 6.0, at_s=5.0, action=_heartbeat)
+    said = [t for t, _, x in texts if x == "GPS: config not acknowledged: SBAS on"]
+    assert len(said) == 2 and said[0] < 3.0 and said[1] >= 5.0, texts
+
+
+def test_lockstep_a_receiver_power_cycled_is_configured_again() -> None:
+    sent, runtime, texts, world = _lockstep(NEO_6M, 12.0, at_s=5.0, action=lambda w, _g, t: w.gps.power_cycle(t))
+    assert _count(sent, 3.0, 5.0) == (0, 10, 0)
+    assert _count(sent, 5.0, 6.5)[0] >= 1  # back at its factory NMEA
+    reset = [t for t, _, x in texts if x == "GPS: receiver lost its settings: configuring again"]
+    assert len(reset) == 1 and 5.0 < reset[0] < 7.5, texts
+    assert _count(sent, 8.0, 12.0) == (0, 20, 0) and runtime.ublox.restarts == 1
+    assert [x for _, _, x in texts].count("GPS: u-blox 6 configured at 5 Hz") == 2
+
+
+def test_restart_detects_again() -> None:
+    cfg = UbloxConfigurator()
+    sent = _detected(cfg, NEO6M_VER)
+    while sent:
+        sent = cfg.on_frame(_ack(True, sent), 1.0).send
+    assert cfg.nmea_off
+    out = cfg.restart(2.0)
+    assert _kinds(out.events) == [ConfigEventKind.RECEIVER_RESET] and out.send[:4] == b"\xb5\x62\x0a\x04"
+    assert cfg.state is ConfigState.DETECTING and not cfg.nmea_off and cfg.acked == []
+    assert UbloxConfigurator(enabled=False).restart(1.0).send == b""
 
 
 def test_lockstep_gps_auto_config_0_writes_nothing_to_the_receiver() -> None:

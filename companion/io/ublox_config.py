@@ -26,6 +26,8 @@ The sequence:
    NMEA is turned off only once the UBX solution messages were acknowledged: a receiver that
    refuses them keeps sending the NMEA the companion also reads. The rate goes last: at 9600 baud
    the factory NMEA set at 5 Hz would overflow the receiver's output before it was turned off.
+3. **Again** (``restart``) when the receiver shows it lost its settings: NMEA arrives after it was
+   turned off (a power cycle or brown-out of the receiver alone; its RAM settings are gone).
 
 The port's baud rate is not changed (ArduPilot moves the receiver to 230400 with PUBX,41 and
 follows it with its UART): the companion talks at the configured ``gps`` baud, which must carry
@@ -144,6 +146,7 @@ class ConfigEventKind(enum.Enum):
     NO_RECEIVER = "no_receiver"
     UNKNOWN_RECEIVER = "unknown_receiver"
     CONFIGURED = "configured"
+    RECEIVER_RESET = "receiver_reset"
 
 
 @dataclass(frozen=True, slots=True)
@@ -267,6 +270,28 @@ class UbloxConfigurator:
         self._deadline_s = float("-inf")  # when the current request is due again; -inf: send at once
         self.frames = 0
         self.bad_frames = 0
+        self.restarts = 0
+
+    @property
+    def nmea_off(self) -> bool:
+        """Configured with its NMEA output off (every NMEA-off request acknowledged)."""
+        offs = [s.what for s in self.steps if s.nmea_off]
+        return self.state is ConfigState.DONE and bool(offs) and all(w in self.acked for w in offs)
+
+    def restart(self, now_s: float) -> ConfigOutput:
+        """The receiver lost its settings (NMEA again after ``nmea_off``): detect and configure it again."""
+        if self.state is ConfigState.OFF:
+            return ConfigOutput()
+        self.restarts += 1
+        self.state = ConfigState.DETECTING
+        self.version = None
+        self.steps = ()
+        self.acked.clear()
+        self.failed.clear()
+        self._index = self._sent = 0
+        self._deadline_s = float("-inf")
+        out = self.poll(now_s)
+        return ConfigOutput(out.send, (ConfigEvent(ConfigEventKind.RECEIVER_RESET), *out.events))
 
     @property
     def current(self) -> ConfigStep | None:

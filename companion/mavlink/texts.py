@@ -386,6 +386,8 @@ def ublox_text(event: ConfigEvent) -> tuple[int, str]:
         return mavlink.MAV_SEVERITY_WARNING, "GPS: no u-blox answer (MON-VER): not configured"
     if kind is ConfigEventKind.UNKNOWN_RECEIVER:
         return mavlink.MAV_SEVERITY_WARNING, f"GPS: {model} not known: not configured"[:50]
+    if kind is ConfigEventKind.RECEIVER_RESET:
+        return mavlink.MAV_SEVERITY_WARNING, "GPS: receiver lost its settings: configuring again"
     if event.failed:
         return mavlink.MAV_SEVERITY_WARNING, f"GPS: {model} configured, {len(event.failed)} refused"[:50]
     return mavlink.MAV_SEVERITY_INFO, f"GPS: {model} configured at {1000 // RATE_MS} Hz"[:50]
