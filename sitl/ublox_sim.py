@@ -38,6 +38,7 @@ MAX_UBX_PAYLOAD = 1024
 CLASS_NAV, CLASS_ACK, CLASS_CFG, CLASS_MON, CLASS_NMEA = 0x01, 0x05, 0x06, 0x0A, 0xF0
 NAV_POSLLH, NAV_SOL, NAV_PVT, NAV_VELNED, NAV_DOP = 0x02, 0x06, 0x07, 0x12, 0x04
 NMEA_IDS = {"GGA": 0x00, "GLL": 0x01, "GSA": 0x02, "GSV": 0x03, "RMC": 0x04, "VTG": 0x05}
+_FIXED_LENGTHS = {0x08: 6, 0x16: 8}  # CFG-RATE, CFG-SBAS: another length is refused
 _PARSE_ERRORS = (UBXParseError, UBXMessageError, UBXTypeError, ValueError, KeyError, IndexError, TypeError,
                  AttributeError)
 
@@ -128,11 +129,19 @@ class SimUbloxConfig:
             return self._version()
         if cls != CLASS_CFG:
             return b""
+        payload = frame[6:-2]
+        if mid == 0x01:  # CFG-MSG, by its length (pyubx2 reads every length as the 8-byte form)
+            if length == 2:
+                return self._msg_poll(payload[0], payload[1])
+            if length in (3, 8):  # the rate on this port; the 8-byte form's second rate is UART1's
+                return self._answer(self._set_msg(payload[0], payload[1], payload[2 if length == 3 else 3]),
+                                    cls, mid)
+            return self._answer(False, cls, mid)
+        if _FIXED_LENGTHS.get(mid, length) != length:
+            return self._answer(False, cls, mid)
         try:
             msg = UBXReader.parse(frame, msgmode=SET)
         except _PARSE_ERRORS:
-            if cls == CLASS_CFG and mid == 0x01 and length == 2:  # CFG-MSG poll
-                return self._msg_poll(frame[6], frame[7])
             return self._answer(False, cls, mid)
         try:
             ok = self._apply(msg)
@@ -143,8 +152,6 @@ class SimUbloxConfig:
     def _apply(self, msg: object) -> bool:
         ident = self.identity
         name = getattr(msg, "identity", "")
-        if name == "CFG-MSG":
-            return self._set_msg(int(msg.msgClass), int(msg.msgID), _rate_of(msg))
         if name == "CFG-RATE":
             if not (ident.min_rate_ms <= int(msg.measRate) <= 1000 and int(msg.navRate) == 1):
                 return False
@@ -259,15 +266,6 @@ def ubx_epoch(messages: set[int], itow_ms: int, pos_deg: tuple[float, float] | N
     if NAV_DOP in messages:
         out.append(UBXMessage("NAV", "NAV-DOP", GET, iTOW=itow_ms, hDOP=min(99.99, hdop), pDOP=min(99.99, hdop * 1.6)))
     return b"".join(m.serialize() for m in out)
-
-
-def _rate_of(msg: object) -> int:
-    """CFG-MSG's rate on the receiver's port (UART1): the 8-byte form's rateUART1, the 3-byte form's rate."""
-    for name in ("rateUART1", "rate"):
-        value = getattr(msg, name, None)
-        if value is not None:
-            return int(value)
-    return 0
 
 
 def _ubx_checksum(body: bytes) -> bytes:

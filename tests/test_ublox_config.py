@@ -277,6 +277,12 @@ def test_the_simulated_neo6m_answers_as_the_real_one_and_changes_its_output() ->
     assert sim.handle(pvt)[:4] == b"\xb5\x62\x05\x00"  # and has no NAV-PVT
     fast = UBXMessage("CFG", "CFG-RATE", 1, measRate=100, navRate=1, timeRef=1).serialize()
     assert sim.handle(fast)[:4] == b"\xb5\x62\x05\x00"  # 10 Hz is beyond it
+    short = UBXMessage(b"\x06", b"\x01", 1, payload=bytes((0x01, NAV_SOL, 1))).serialize()  # the 3-byte form
+    assert sim.handle(short)[:4] == b"\xb5\x62\x05\x01" and sim.ubx_out == {NAV_SOL}
+    poll = UBXReader.parse(sim.handle(UBXMessage(b"\x06", b"\x01", 2, payload=bytes((0x01, NAV_SOL))).serialize()))
+    assert poll.identity == "CFG-MSG" and poll.rateUART1 == 1  # a CFG-MSG poll is answered with the rates
+    odd = UBXMessage(b"\x06", b"\x08", 1, payload=bytes((200, 0, 1, 0))).serialize()  # CFG-RATE of 4 bytes
+    assert sim.handle(odd)[:4] == b"\xb5\x62\x05\x00" and sim.rate_ms == 1000
     cfg, sim, events = _configure(NEO_6M)
     assert _kinds(events) == [ConfigEventKind.DETECTED, ConfigEventKind.CONFIGURED] and not cfg.failed
     assert sim.rate_ms == 200 and sim.nmea_out == set() and sim.sbas
