@@ -423,6 +423,8 @@ class Runtime:
     def _read(self, t: Transport, now: float) -> None:
         if t is self.gps_transport:
             data = t.read()
+            if data:
+                self.ublox.heard()
             nmea_dropped = self.gnss.nmea_fixes_dropped
             for fix in self.gnss.feed(data):
                 self.vehicle.on_gps(fix.lat_deg, fix.lon_deg, fix.speed_mps, fix.course_deg, fix.valid, now,

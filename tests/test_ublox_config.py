@@ -57,6 +57,7 @@ F9P_VER = _version_frame("EXT CORE 1.00 (0fa0ae)", "00190000", "FWVER=HPG 1.32",
 
 
 def _detected(cfg: UbloxConfigurator, version: bytes, t: float = 0.0) -> bytes:
+    cfg.heard()
     assert cfg.poll(t).send == UBXMessage("MON", "MON-VER", 2).serialize()  # POLL
     out = cfg.on_frame(version, t + 0.1)
     assert out.events[0].kind is ConfigEventKind.DETECTED
@@ -150,8 +151,16 @@ def test_an_unanswered_step_is_sent_again_then_reported_and_skipped() -> None:
     assert not any("NMEA" in w for w in cfg.acked) and cfg.acked[-2:] == ["SBAS on", "5 Hz rate"]
 
 
-def test_a_silent_port_is_said_once_and_polled_again_slowly() -> None:
+def test_nothing_is_sent_before_the_receiver_has_sent_something() -> None:
+    cfg = UbloxConfigurator()
+    assert [cfg.poll(t * 0.5).send for t in range(40)] == [b""] * 40 and cfg.state is ConfigState.WAITING
+    cfg.heard()
+    assert cfg.poll(20.0).send[:4] == b"\xb5\x62\x0a\x04"
+
+
+def test_a_receiver_not_answering_is_said_once_and_polled_again_slowly() -> None:
     cfg = UbloxConfigurator(ack_timeout_s=1.0, detect_tries=5, redetect_s=10.0)
+    cfg.heard()  # it talks (NMEA), but no UBX answer comes
     polls = [t for t in range(20) if cfg.poll(float(t)).send]
     assert polls[:5] == [0, 1, 2, 3, 4]
     said = [cfg.poll(float(t)) for t in range(20, 60)]
@@ -165,12 +174,14 @@ def test_a_silent_port_is_said_once_and_polled_again_slowly() -> None:
 
 def test_the_no_receiver_event_comes_once() -> None:
     cfg = UbloxConfigurator(ack_timeout_s=1.0, detect_tries=2, redetect_s=5.0)
+    cfg.heard()
     events = [e for t in range(40) for e in cfg.poll(t * 0.5).events]
     assert _kinds(events) == [ConfigEventKind.NO_RECEIVER]
 
 
 def test_gps_auto_config_0_sends_nothing() -> None:
     cfg = UbloxConfigurator(enabled=False)
+    cfg.heard()
     sent = [cfg.poll(t * 0.1).send for t in range(600)]
     sent += [cfg.on_frame(f, 1.0).send for f in (NEO6M_VER, _ack(True, NEO6M_VER))]
     assert sent == [b""] * len(sent) and cfg.state is ConfigState.OFF
@@ -178,6 +189,7 @@ def test_gps_auto_config_0_sends_nothing() -> None:
 
 def test_an_unknown_receiver_is_not_configured() -> None:
     cfg = UbloxConfigurator()
+    cfg.heard()
     cfg.poll(0.0)
     out = cfg.on_frame(_version_frame("ROM CORE 1.0", "00050000"), 0.1)
     assert _kinds(out.events) == [ConfigEventKind.UNKNOWN_RECEIVER] and out.send == b""
@@ -218,6 +230,7 @@ def test_fuzzed_frames_stop_neither_the_configurator_nor_the_reader() -> None:
     for gen_version in (NEO6M_VER, F9P_VER):
         cfg = UbloxConfigurator(ack_timeout_s=0.5)
         reader = GnssReader()
+        cfg.heard()
         cfg.poll(0.0)
         t = 0.0
         for frame in frames:
@@ -230,6 +243,7 @@ def test_fuzzed_frames_stop_neither_the_configurator_nor_the_reader() -> None:
         assert cfg.bad_frames > 0
         # still working: a receiver answering now is detected (or was) and its ACKs take
         fresh = UbloxConfigurator()
+        fresh.heard()
         fresh.poll(0.0)
         sent = fresh.on_frame(gen_version, 0.1).send
         assert fresh.on_frame(_ack(True, sent), 0.2).send != b""
@@ -251,6 +265,7 @@ def test_fuzzed_input_stops_neither_the_simulated_receiver_nor_its_splitter() ->
 def _configure(ident, port: UbxPort = UbxPort.UART1) -> tuple[UbloxConfigurator, SimUbloxConfig, list]:
     """The configurator against the simulated receiver, frame by frame, through the splitter."""
     cfg, sim, split = UbloxConfigurator(port=port), SimUbloxConfig.factory(ident), UbxSplitter()
+    cfg.heard()
     events = []
     out = cfg.poll(0.0)
     for _ in range(100):

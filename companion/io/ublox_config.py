@@ -7,7 +7,9 @@ it decides that each request took: ``UbloxConfigurator`` is fed the UBX frames t
 
 The sequence:
 
-1. **Detect**: poll UBX-MON-VER; its hardware version gives the generation (ArduPilot and PX4 read
+1. **Detect**, once the receiver has sent anything (``heard``; a u-blox at its factory defaults sends
+   NMEA every second; ArduPilot too starts its u-blox driver only once the port carries u-blox
+   bytes): poll UBX-MON-VER; its hardware version gives the generation (ArduPilot and PX4 read
    the same field): ``00040005``/``00040007`` u-blox 5/6 (the NEO-6M: no NAV-PVT), ``00070000``
    u-blox 7, ``00080000`` M8, ``00190000`` F9 and M9, ``000A0000`` M10. Unanswered, the poll is
    repeated every ``ack_timeout_s`` ``detect_tries`` times, then said once (``NO_RECEIVER``) and
@@ -168,6 +170,8 @@ class ConfigOutput:
 
 class ConfigState(enum.Enum):
     OFF = "off"
+    WAITING = "waiting"
+    """Nothing heard from the receiver yet."""
     DETECTING = "detecting"
     CONFIGURING = "configuring"
     DONE = "done"
@@ -260,7 +264,7 @@ class UbloxConfigurator:
         self.tries = tries
         self.detect_tries = detect_tries
         self.redetect_s = redetect_s
-        self.state = ConfigState.DETECTING if enabled else ConfigState.OFF
+        self.state = ConfigState.WAITING if enabled else ConfigState.OFF
         self.version: ReceiverVersion | None = None
         self.steps: tuple[ConfigStep, ...] = ()
         self.acked: list[str] = []
@@ -300,9 +304,14 @@ class UbloxConfigurator:
         return self.steps[self._index]
 
     # ----- inputs -----------------------------------------------------------------------------
+    def heard(self) -> None:
+        """The receiver sent something: detection may begin (at the next ``poll``)."""
+        if self.state is ConfigState.WAITING:
+            self.state = ConfigState.DETECTING
+
     def poll(self, now_s: float) -> ConfigOutput:
         """What is due at ``now_s``: a first request, a repeat after a timeout, the next step."""
-        if self.state in (ConfigState.OFF, ConfigState.DONE) or now_s < self._deadline_s:
+        if self.state in (ConfigState.OFF, ConfigState.WAITING, ConfigState.DONE) or now_s < self._deadline_s:
             return ConfigOutput()
         if self.state in (ConfigState.DETECTING, ConfigState.NO_RECEIVER):
             events: tuple[ConfigEvent, ...] = ()
