@@ -427,6 +427,7 @@ class Runtime:
                 self.ublox.heard()
             nmea_dropped = self.gnss.nmea_fixes_dropped
             for fix in self.gnss.feed(data):
+                self.ublox.on_fix(now)
                 self.vehicle.on_gps(fix.lat_deg, fix.lon_deg, fix.speed_mps, fix.course_deg, fix.valid, now,
                                     hdop=fix.hdop)
                 self.gcs.on_gps_fix(RawFix(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.fix_quality, fix.num_sats,

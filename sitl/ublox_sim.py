@@ -58,6 +58,8 @@ class UbloxIdentity:
     """CFG-SBAS (u-blox 6-8)."""
     min_rate_ms: int
     rtcm_in_default: bool
+    ignores_rate: bool = False
+    """A quirk for tests: CFG-RATE acknowledged and not applied (why ArduPilot reads the rate back)."""
 
 
 NEO_6M = UbloxIdentity("neo-6m", "7.03 (45969)", "00040007", ("PROTVER 14.00",),
@@ -155,7 +157,8 @@ class SimUbloxConfig:
         if name == "CFG-RATE":
             if not (ident.min_rate_ms <= int(msg.measRate) <= 1000 and int(msg.navRate) == 1):
                 return False
-            self._set_rate(int(msg.measRate))
+            if not ident.ignores_rate:
+                self._set_rate(int(msg.measRate))
             return True
         if name == "CFG-SBAS":
             if ident.sbas_msg:

@@ -378,13 +378,14 @@ def _count(sent: list[tuple[float, bytes]], t0: float, t1: float) -> tuple[int, 
 
 
 def test_lockstep_neo6m_from_factory_nmea_at_1_hz_to_ubx_at_5_hz() -> None:
-    sent, runtime, texts, world = _lockstep(NEO_6M, 8.0, companion_start_s=3.0)
+    sent, runtime, texts, world = _lockstep(NEO_6M, 10.0, companion_start_s=3.0)
     gga_s = [round(t, 2) for t, d in sent if b"GGA," in d]
     assert gga_s[:2] == [1.1, 2.1] and _count(sent, 0.0, 3.0) == (2, 0, 0)  # factory: NMEA at 1 Hz, no UBX
     done = [t for t, _, text in texts if text == "GPS: u-blox 6 configured at 5 Hz"]
     assert done and done[0] < 4.0, texts
     assert _count(sent, 4.0, 8.0) == (0, 20, 0)  # then UBX at 5 Hz, no NMEA
     assert runtime.gnss.ubx_seen and runtime.ublox.state is ConfigState.DONE and not runtime.ublox.failed
+    assert runtime.ublox.measured_rate_hz == pytest.approx(5.0, abs=0.34)  # the rate's check: 5 Hz came
     assert world.gps.ublox is not None and world.gps.ublox.sbas
     assert [text for _, _, text in texts if text.startswith("GPS: u-blox 6 HW")] == [
         "GPS: u-blox 6 HW 00040007 SW 7.03 (45969)"]
@@ -418,6 +419,13 @@ def test_lockstep_a_ground_station_heard_later_is_told_what_was_refused() -> Non
     assert len(said) == 2 and said[0] < 3.0 and said[1] >= 5.0, texts
 
 
+def test_lockstep_a_rate_acknowledged_and_not_applied_is_said() -> None:
+    stubborn = dataclasses.replace(NEO_6M, ignores_rate=True)  # ACKs CFG-RATE and stays at 1 Hz
+    _sent, runtime, texts, _world = _lockstep(stubborn, 9.0)
+    assert runtime.ublox.failed == [] and "5 Hz rate" in runtime.ublox.acked
+    assert (mavlink.MAV_SEVERITY_WARNING, "GPS: 1.0 Hz, not the 5 Hz set") in [(s, x) for _, s, x in texts], texts
+
+
 def test_lockstep_a_receiver_power_cycled_is_configured_again() -> None:
     sent, runtime, texts, world = _lockstep(NEO_6M, 12.0, at_s=5.0, action=lambda w, _g, t: w.gps.power_cycle(t))
     assert _count(sent, 3.0, 5.0) == (0, 10, 0)
@@ -426,6 +434,29 @@ def test_lockstep_a_receiver_power_cycled_is_configured_again() -> None:
     assert len(reset) == 1 and 5.0 < reset[0] < 7.5, texts
     assert _count(sent, 8.0, 12.0) == (0, 20, 0) and runtime.ublox.restarts == 1
     assert [x for _, _, x in texts].count("GPS: u-blox 6 configured at 5 Hz") == 2
+
+
+def _configured_at(t_s: float) -> UbloxConfigurator:
+    cfg = UbloxConfigurator()
+    sent = _detected(cfg, NEO6M_VER, t=t_s)
+    while sent:
+        sent = cfg.on_frame(_ack(True, sent), t_s).send
+    return cfg
+
+
+@pytest.mark.parametrize(("rate_hz", "said"), [(5.0, False), (4.0, False), (1.0, True)])
+def test_the_rate_is_checked_by_the_fixes_that_come(rate_hz: float, said: bool) -> None:
+    cfg = _configured_at(10.0)
+    events = []
+    for k in range(round(8.0 * rate_hz)):  # fixes from 10 s on, polled as they come
+        t = 10.0 + (k + 0.5) / rate_hz
+        cfg.on_fix(t)
+        events += cfg.poll(t).events
+    events += cfg.poll(20.0).events + cfg.poll(30.0).events
+    assert cfg.measured_rate_hz == pytest.approx(rate_hz, abs=0.34)
+    assert _kinds(events) == ([ConfigEventKind.RATE_LOW] if said else [])
+    if said:
+        assert ublox_text(events[0]) == (mavlink.MAV_SEVERITY_WARNING, "GPS: 1.0 Hz, not the 5 Hz set")
 
 
 def test_restart_detects_again() -> None:

@@ -28,7 +28,11 @@ The sequence:
    NMEA is turned off only once the UBX solution messages were acknowledged: a receiver that
    refuses them keeps sending the NMEA the companion also reads. The rate goes last: at 9600 baud
    the factory NMEA set at 5 Hz would overflow the receiver's output before it was turned off.
-3. **Again** (``restart``) when the receiver shows it lost its settings: NMEA arrives after it was
+3. **Check the rate**: ArduPilot reads CFG-RATE back because a receiver may ACK a rate it does not
+   apply; here the fixes that arrive (``on_fix``) are counted over ``RATE_CHECK_S`` from
+   ``RATE_SETTLE_S`` after the rate was acknowledged, and fewer than 80 % of 5 Hz is said
+   (``RATE_LOW``): a rate not applied, or a baud rate too slow for the messages.
+4. **Again** (``restart``) when the receiver shows it lost its settings: NMEA arrives after it was
    turned off (a power cycle or brown-out of the receiver alone; its RAM settings are gone).
 
 The port's baud rate is not changed (ArduPilot moves the receiver to 230400 with PUBX,41 and
@@ -70,6 +74,9 @@ NAV_POSLLH, NAV_SOL, NAV_PVT, NAV_VELNED, NAV_DOP = 0x02, 0x06, 0x07, 0x12, 0x04
 #: The NMEA sentences a u-blox receiver sends by default (class 0xF0): GGA, GLL, GSA, GSV, RMC, VTG.
 DEFAULT_NMEA = (("GGA", 0x00), ("GLL", 0x01), ("GSA", 0x02), ("GSV", 0x03), ("RMC", 0x04), ("VTG", 0x05))
 RATE_MS = 200  # 5 Hz, ArduPilot's GPS1_RATE_MS default
+RATE_SETTLE_S = 2.0  # after the rate's ACK, before its fixes are counted
+RATE_CHECK_S = 3.0  # fixes counted over this long
+RATE_LOW_SHARE = 0.8  # fewer than this share of the rate's fixes is said
 MAX_FRAME_BYTES = 8 + 1024
 VALSET_LAYER_RAM = 1
 
@@ -149,6 +156,7 @@ class ConfigEventKind(enum.Enum):
     UNKNOWN_RECEIVER = "unknown_receiver"
     CONFIGURED = "configured"
     RECEIVER_RESET = "receiver_reset"
+    RATE_LOW = "rate_low"
 
 
 @dataclass(frozen=True, slots=True)
@@ -160,6 +168,8 @@ class ConfigEvent:
     """DETECTED, UNKNOWN_RECEIVER, CONFIGURED."""
     failed: tuple[str, ...] = ()
     """CONFIGURED: the steps that did not take."""
+    rate_hz: float | None = None
+    """RATE_LOW: the fixes a second that came."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -275,6 +285,9 @@ class UbloxConfigurator:
         self.frames = 0
         self.bad_frames = 0
         self.restarts = 0
+        self._rate_check_s: float | None = None  # when the fixes' count began (the rate was acknowledged)
+        self._rate_fixes = 0
+        self.measured_rate_hz: float | None = None
 
     @property
     def nmea_off(self) -> bool:
@@ -294,6 +307,7 @@ class UbloxConfigurator:
         self.failed.clear()
         self._index = self._sent = 0
         self._deadline_s = float("-inf")
+        self._rate_check_s = None
         out = self.poll(now_s)
         return ConfigOutput(out.send, (ConfigEvent(ConfigEventKind.RECEIVER_RESET), *out.events))
 
@@ -309,8 +323,21 @@ class UbloxConfigurator:
         if self.state is ConfigState.WAITING:
             self.state = ConfigState.DETECTING
 
+    def on_fix(self, now_s: float) -> None:
+        """A fix arrived from the receiver (counted to check the rate it was given)."""
+        start = self._rate_check_s
+        if start is not None and start <= now_s < start + RATE_CHECK_S:
+            self._rate_fixes += 1
+
     def poll(self, now_s: float) -> ConfigOutput:
-        """What is due at ``now_s``: a first request, a repeat after a timeout, the next step."""
+        """What is due at ``now_s``: a first request, a repeat after a timeout, the next step, the rate's check."""
+        start = self._rate_check_s
+        if start is not None and now_s >= start + RATE_CHECK_S:
+            self._rate_check_s = None
+            self.measured_rate_hz = self._rate_fixes / RATE_CHECK_S
+            if self.measured_rate_hz < RATE_LOW_SHARE * 1000.0 / RATE_MS:
+                return ConfigOutput(events=(ConfigEvent(ConfigEventKind.RATE_LOW, "5 Hz rate", self.version,
+                                                        rate_hz=self.measured_rate_hz),))
         if self.state in (ConfigState.OFF, ConfigState.WAITING, ConfigState.DONE) or now_s < self._deadline_s:
             return ConfigOutput()
         if self.state in (ConfigState.DETECTING, ConfigState.NO_RECEIVER):
@@ -374,6 +401,8 @@ class UbloxConfigurator:
             return ConfigOutput()
         if acked:
             self.acked.append(step.what)
+            if step.msg_id in (CFG_RATE, CFG_VALSET) and step.what == "5 Hz rate":
+                self._rate_check_s, self._rate_fixes = now_s + RATE_SETTLE_S, 0
             return self._advance(now_s, ())
         self.failed.append(step.what)
         return self._advance(now_s, (ConfigEvent(ConfigEventKind.NAK, step.what),))

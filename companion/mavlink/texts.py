@@ -388,6 +388,8 @@ def ublox_text(event: ConfigEvent) -> tuple[int, str]:
         return mavlink.MAV_SEVERITY_WARNING, f"GPS: {model} not known: not configured"[:50]
     if kind is ConfigEventKind.RECEIVER_RESET:
         return mavlink.MAV_SEVERITY_WARNING, "GPS: receiver lost its settings: configuring again"
+    if kind is ConfigEventKind.RATE_LOW:
+        return mavlink.MAV_SEVERITY_WARNING, f"GPS: {event.rate_hz or 0.0:.1f} Hz, not the {1000 // RATE_MS} Hz set"
     if event.failed:
         return mavlink.MAV_SEVERITY_WARNING, f"GPS: {model} configured, {len(event.failed)} refused"[:50]
     return mavlink.MAV_SEVERITY_INFO, f"GPS: {model} configured at {1000 // RATE_MS} Hz"[:50]
