@@ -1,7 +1,7 @@
 """Tune the peer followers for this rover: a small grid of two parameters each, on tuning seeds.
 
-The procedure (docs/benchmarks.md, Peer followers): every bundled course, seeds 200-201 with the
-NEO-6M and seed 200 with RTK (the benchmark uses seeds 0..24: none is shared), one run per
+The procedure (docs/benchmarks.md, Peer followers): every bundled course, seed 200 with the
+NEO-6M and with RTK (the benchmark uses seeds 0..24: none is shared), one run per
 course, seed and setting, through the rover's own program in the lockstep simulator, exactly as
 ``bench nav`` runs it. A setting qualifies when every run completes; among those the one with the
 lowest score wins, the score being the mean over the two receivers of the median own-estimate
@@ -11,7 +11,8 @@ is set mostly by its arrival rule, NAV_ACC_RAD or WP_RADIUS, which the grid does
 
     .venv/bin/python tools/tune_peers.py --json docs/bench/peer-sweep.json
 
-Keep it small: 9 settings x 15 runs per follower, about ten minutes on two shared cores.
+Keep it small: 4 settings x 10 runs per follower, 80 runs, about 5 CPU minutes (on two cores shared
+with seven other jobs, it took an hour).
 """
 
 from __future__ import annotations
@@ -20,21 +21,22 @@ import argparse
 import itertools
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from companion.cli import bundled_courses
 from sitl.bench import run_bench
 
 GRIDS: dict[str, dict[str, tuple[float, ...]]] = {
-    "pure-pursuit": {"PP_LOOKAHD_MIN": (0.5, 1.0, 2.0), "RO_YAW_P": (1.0, 2.0, 4.0)},
-    "l1": {"NAVL1_PERIOD": (4.0, 6.0, 8.0), "NAVL1_DAMPING": (0.65, 0.75, 0.85)},
+    "pure-pursuit": {"PP_LOOKAHD_MIN": (0.5, 1.0), "RO_YAW_P": (1.0, 3.0)},
+    "l1": {"NAVL1_PERIOD": (6.0, 9.0), "NAVL1_DAMPING": (0.75, 0.85)},
 }
-RUNS = (("neo6m", 2), ("rtk", 1))  # (receiver, seeds from FIRST_SEED)
+RUNS = (("neo6m", 1), ("rtk", 1))  # (receiver, seeds from FIRST_SEED)
 FIRST_SEED = 200
 STOP_WEIGHT = 0.1
 
 
-def sweep(follower: str, workers: int) -> list[dict]:
+def sweep(follower: str, workers: int, done: Callable[[list[dict]], None]) -> list[dict]:
     grid = GRIDS[follower]
     names = list(grid)
     rows = []
@@ -59,6 +61,7 @@ def sweep(follower: str, workers: int) -> list[dict]:
         row["score"] = round(score, 4)
         rows.append(row)
         sys.stderr.write(f"{follower} {setting}: {row['reached']}/{row['runs']} reached, score {row['score']}\n")
+        done(rows)  # written after every setting: a long sweep can be read while it runs
     return rows
 
 
@@ -74,15 +77,18 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
     out: dict = {"first_seed": FIRST_SEED, "runs": [list(r) for r in RUNS], "grids": GRIDS}
-    for follower in args.follower or sorted(GRIDS):
-        rows = sweep(follower, args.workers)
+
+    def write(follower: str, rows: list[dict]) -> None:
         out[follower] = {"settings": rows, "best": best(rows)}
+        Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
+
+    for follower in args.follower or sorted(GRIDS):
+        rows = sweep(follower, args.workers, lambda rows, f=follower: write(f, rows))
         print(f"{follower}: best {out[follower]['best']['setting'] if out[follower]['best'] else None}")
         for r in rows:
             print(f"  {r['setting']}  {r['reached']}/{r['runs']}  score {r['score']:.4f}  "
                   f"neo6m xt {r['neo6m']['control_xtrack_rms_m']:.3f} stop {r['neo6m']['control_stop_error_m']:.3f}  "
                   f"rtk xt {r['rtk']['control_xtrack_rms_m']:.3f} stop {r['rtk']['control_stop_error_m']:.3f}")
-    Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
     return 0
 
 

@@ -151,7 +151,8 @@ class L1Config:
 
     period_s: float = field(default=6.0, metadata=param(
         "NAVL1_PERIOD", REAL32, 1.0, 60.0, "s", "l1",
-        "ArduPilot L1 (NAV_FOLLOWER 3): period of the L1 tracking loop; shorter turns harder onto the line."))
+        "ArduPilot L1 (NAV_FOLLOWER 3): period of the L1 tracking loop; shorter turns harder onto the line "
+        "(6 s, Rover's starting point, was also the best tuned for this rover)."))
     damping: float = field(default=0.75, metadata=param(
         "NAVL1_DAMPING", REAL32, 0.6, 1.0, "", "l1", "ArduPilot L1: damping ratio of the L1 tracking loop."))
     xtrack_i_gain: float = field(default=0.02, metadata=param(
