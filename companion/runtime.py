@@ -567,6 +567,7 @@ class Runtime:
             self.imu.set_calibration(self.heading.declination_deg, MagCalibration.from_params(self.params))
         out = self.imu.poll(now)
         self.vehicle.on_imu_status(self.imu.ready, self.imu.fault)
+        self.vehicle.compass_calibrating = self.mag_cal.state is not MagCalState.IDLE
         if self.mag_cal.state is not MagCalState.IDLE:
             if self.mag_cal.running and self.imu.last_mag is not None:
                 self.mag_cal.on_mag(self.imu.last_mag.field_ut, now)

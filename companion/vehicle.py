@@ -118,6 +118,7 @@ class PrearmProblem(enum.Enum):
     NO_COMPASS = "no_compass"
     IMU_FAILED = "imu_failed"  # the configured IMU is missing, another part, or silent (PrearmFailed.imu_fault)
     IMU_STARTING = "imu_starting"  # measuring the gyro's offset at rest / the AHRS converging
+    COMPASS_CALIBRATING = "compass_calibrating"  # an onboard compass calibration runs (as ArduPilot refuses)
     BASE_LINK_DOWN = "base_link_down"
     ESTOP_ENGAGED = "estop_engaged"  # the base's hardware e-stop input
     NO_MISSION = "no_mission"  # AUTO with no mission that has a waypoint
@@ -392,6 +393,7 @@ class Vehicle:
         self.imu_configured = False  # an IMU is the heading source (the runtime says so, and how it is)
         self.imu_ready = False
         self.imu_fault: ImuFault | None = None
+        self.compass_calibrating = False  # set by the runtime while QGC's compass calibration runs
 
     # ----- the mission runner's state ------------------------------------------------------
     @property
@@ -622,6 +624,8 @@ class Vehicle:
             problems.append(PrearmProblem.IMU_STARTING)
         elif self._heading_deg is None:
             problems.append(PrearmProblem.NO_COMPASS)
+        if self.compass_calibrating:
+            problems.append(PrearmProblem.COMPASS_CALIBRATING)
         if not self.base.connected:
             problems.append(PrearmProblem.BASE_LINK_DOWN)
         if self.base.estop_input:

@@ -130,6 +130,9 @@ def test_qgcs_onboard_calibration_through_the_runtime(tmp_path) -> None:  # noqa
         command(mavlink.MAV_CMD_DO_START_MAG_CAL, t + 0.05, 0, 0, 0)  # all compasses, no retry, no autosave
         t += 0.05
         assert heard["COMMAND_ACK"][-1].result == mavlink.MAV_RESULT_ACCEPTED
+        from companion.vehicle import PrearmProblem
+
+        assert PrearmProblem.COMPASS_CALIBRATING in runtime.vehicle.prearm_failures(t)  # no arming meanwhile
         while not heard["MAG_CAL_REPORT"] and t < 120.0:
             t += 0.05
             step(t)
@@ -145,6 +148,7 @@ def test_qgcs_onboard_calibration_through_the_runtime(tmp_path) -> None:  # noqa
         for axis in "XYZ":  # the offsets do not depend on the field's strength the fit assumes
             assert runtime.params[f"COMPASS_OFS_{axis}"] == pytest.approx(truth[f"COMPASS_OFS_{axis}"], abs=20.0)
         assert any(m.param_id == "COMPASS_OFS_X" for m in heard.get("PARAM_VALUE", []))  # said to the GCS
+        assert PrearmProblem.COMPASS_CALIBRATING not in runtime.vehicle.prearm_failures(t)
         command(mavlink.MAV_CMD_DO_ACCEPT_MAG_CAL, t + 0.1)  # twice: nothing left to accept
         assert heard["COMMAND_ACK"][-1].result == mavlink.MAV_RESULT_DENIED
     finally:
