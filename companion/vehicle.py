@@ -583,7 +583,6 @@ class Vehicle:
         if changed and self.armed and self.mode in DRIVING_MODES and self.zone_map is not None:
             self._start_follower(self.mode)
 
-
     @property
     def fence_enabled(self) -> bool:
         return self.params.get("FENCE_ENABLE", 0.0) != 0.0 and self.fence.present
@@ -884,7 +883,6 @@ class Vehicle:
         leg = follower.legs[nav.leg_index]
         return leg.lat_deg, leg.lon_deg
 
-
     def gps_ok(self, now_s: float) -> bool:
         """A fresh valid fix and the GPS health OK (SYS_STATUS's GPS bit)."""
         return self._gps_ok(now_s) and self.gps_health.healthy
@@ -943,7 +941,6 @@ class Vehicle:
     def mission_seq(self, seq: int) -> int:
         """The mission item a follower's leg belongs to: a detour's corner is on the leg to its item."""
         return self.route.corner_of.get(seq, seq) if self.route is not None else seq
-
 
     def _fire(self, trigger: ModeTrigger, conditions: Conditions | None = None) -> ModeDecision:
         """Ask the commander's table; enter the mode it gives (the only place the mode changes)."""

@@ -260,8 +260,6 @@ _NO_PATH_WORDS = {BreachKind.INSIDE_EXCLUSION_POLYGON: "no path round exclusion 
                   BreachKind.OUTSIDE_INCLUSION_CIRCLE: "no path inside inclusion circle"}
 
 
-
-
 _EXPECTED_WORDS = {ParamExpected.ZERO_OR_ONE: "use 0 or 1", ParamExpected.WHOLE_NUMBER: "use a whole number",
                    ParamExpected.FINITE: "use a finite number",
                    ParamExpected.CUSTOM_MODE_FLAG: "set the custom mode flag (1)"}
