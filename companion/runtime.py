@@ -429,7 +429,7 @@ class Runtime:
             for fix in self.gnss.feed(data):
                 self.ublox.on_fix(now)
                 self.vehicle.on_gps(fix.lat_deg, fix.lon_deg, fix.speed_mps, fix.course_deg, fix.valid, now,
-                                    hdop=fix.hdop)
+                                    hdop=fix.hdop, quality=fix.fix_quality)
                 self.gcs.on_gps_fix(RawFix(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.fix_quality, fix.num_sats,
                                            fix.hdop, fix.speed_mps, fix.course_deg, fix.valid, now))
             for frame in self.gnss.take_control_frames():

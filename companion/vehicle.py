@@ -435,8 +435,11 @@ class Vehicle:
 
     # ----- sensor and link inputs -----------------------------------------------------------
     def on_gps(self, lat_deg: float | None, lon_deg: float | None, speed_mps: float | None,
-               course_deg: float | None, valid: bool, now_s: float, hdop: float | None = None) -> None:
-        """One fix. A valid fix whose HDOP is over FS_GPS_HDOP is not used (as no fix)."""
+               course_deg: float | None, valid: bool, now_s: float, hdop: float | None = None,
+               quality: int | None = None) -> None:
+        """One fix. A valid fix whose HDOP is over FS_GPS_HDOP is not used (as no fix). ``quality``: the
+        receiver's solution (GGA quality: 1 standalone, 2 DGPS, 4 RTK fixed, 5 RTK float), which the
+        estimator weights the fix by."""
         self._now_s = max(self._now_s, now_s)
         reported_valid = valid
         self._last_hdop = hdop if valid else None
@@ -453,7 +456,7 @@ class Vehicle:
                 self.estimator.on_compass(self._heading_deg, now_s)
             if self.driving_reversed:  # the course is the heading's opposite: it would teach the compass 180 deg
                 speed_mps = course_deg = None
-            accepted = self.estimator.on_gps(lat_deg, lon_deg, speed_mps, course_deg, valid, now_s)
+            accepted = self.estimator.on_gps(lat_deg, lon_deg, speed_mps, course_deg, valid, now_s, quality)
             self.gps_health.on_fix(reported_valid, hdop, accepted, now_s)
         if self.follower is not None:
             self.follower.on_fix(lat_deg, lon_deg, valid, now_s)

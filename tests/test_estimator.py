@@ -1,6 +1,7 @@
 """Pose estimator: smoothing, glitch gate, re-acquisition, latency, compass bias, through real NMEA."""
 
 import math
+import random
 import statistics
 from dataclasses import replace
 
@@ -9,6 +10,7 @@ import pytest
 from companion.io.nmea import NmeaReader
 from companion.nav.estimator import EstimatorConfig, PoseEstimator
 from companion.nav.geo import LocalFrame
+from companion.params import RECEIVER_PRESETS, estimator_config_from
 from sitl.compass import Compass
 from sitl.gps import GPS_MODELS, GpsReceiver
 
@@ -106,3 +108,34 @@ def test_invalid_fix_is_not_used() -> None:
     est = PoseEstimator(FRAME)
     assert est.on_gps(None, None, None, None, False, 0.0) is False
     assert not est.has_position and not est.pose(0.0).valid
+
+
+def _rtk_then_standalone(quality_known: bool) -> PoseEstimator:
+    """The RTK preset's filter: 20 s of RTK fixed fixes at the truth, then 30 s of standalone fixes (the
+    corrections stopped) 1.2 m off with 0.5 m of white noise, as a ZED-F9P falls back."""
+    est = PoseEstimator(FRAME, estimator_config_from(RECEIVER_PRESETS["rtk"]))
+    rng = random.Random(7)
+    ve, vn = SPEED * math.sin(COURSE_RAD), SPEED * math.cos(COURSE_RAD)
+    course_deg = math.degrees(COURSE_RAD)
+    for k in range(1, 251):  # 5 Hz
+        t = k * 0.2
+        e, n = ve * t, vn * t
+        quality = 4
+        if t > 20.0:
+            e, n, quality = e + 1.2 + rng.gauss(0.0, 0.5), n + rng.gauss(0.0, 0.5), 1
+        est.on_gps(*FRAME.to_ll(e, n), SPEED, course_deg, True, t, quality if quality_known else None)
+    return est
+
+
+def test_a_worse_solution_is_weighted_by_its_own_noise_not_rejected() -> None:
+    """With the RTK preset (GPS_POS_SIGMA 0.015 m), standalone fixes after the corrections stop were
+    weighted as RTK fixed ones and the gate rejected nearly all of them (the rover held on 'GPS lost');
+    weighted by the standalone floor they are used, and the estimate does not jump to them."""
+    told = _rtk_then_standalone(quality_known=True)
+    untold = _rtk_then_standalone(quality_known=False)
+    assert untold.glitches_rejected > 100  # the fault this guards against, reproduced
+    assert told.glitches_rejected <= 5
+    assert told.fixes_used >= 245
+    pose = told.pose(50.0)
+    truth_e, truth_n = SPEED * math.sin(COURSE_RAD) * 50.0, SPEED * math.cos(COURSE_RAD) * 50.0
+    assert math.hypot(pose.e_m - truth_e, pose.n_m - truth_n) < 1.5

@@ -90,7 +90,7 @@ def test_model_table() -> None:
     for name, nominal in NOMINAL_CEP_M.items():
         assert GPS_MODELS[name].nominal_cep_m == pytest.approx(nominal, rel=0.01)
     assert GPS_MODELS["perfect"].nominal_cep_m == 0.0
-    assert [GPS_MODELS[m].fix_quality for m in ("neo6m", "neo6m-sbas", "rtk", "perfect")] == [1, 2, 4, 1]
+    assert [GPS_MODELS[m].fix_quality for m in ("neo6m", "neo6m-sbas", "rtk", "perfect")] == [1, 2, 4, 4]
     neo = GPS_MODELS["neo6m"]
     assert (neo.white_sigma_m, neo.bias_sigma_m, neo.bias_tau_s, neo.latency_s) == (0.7, 2.0, 120.0, 0.1)
     assert neo.multipath_rate_hz == pytest.approx(1 / 300) and neo.dropout_rate_hz == pytest.approx(1 / 600)
@@ -148,7 +148,7 @@ def test_perfect_model_has_zero_error_to_quantisation() -> None:
     assert len(fixes) == 300
     for fix in fixes:
         lat, lon, alt_m, ve, vn = _circle(_sim_t_s(fix))
-        assert fix.valid and fix.fix_quality == 1
+        assert fix.valid and fix.fix_quality == 4
         assert fix.lat_deg is not None and fix.lon_deg is not None and fix.speed_mps is not None
         e_m, n_m = FRAME.to_en(fix.lat_deg, fix.lon_deg)
         te_m, tn_m = FRAME.to_en(lat, lon)

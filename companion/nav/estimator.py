@@ -124,6 +124,21 @@ _H_VE = [0.0, 0.0, 1.0, 0.0]
 _H_VN = [0.0, 0.0, 0.0, 1.0]
 
 
+#: The least white position noise (m, per axis) of each receiver solution, by GGA quality: a fix is never
+#: weighted as more precise than its solution can be. GPS_POS_SIGMA is tuned for the receiver's best
+#: solution (0.015 m for an RTK fixed ZED-F9P); when the corrections stop, the receiver falls back to RTK
+#: float and then to a standalone fix, and weighting those at 0.015 m made the gate reject every one (the
+#: rover held, "GPS lost"). RTK float: about 0.3 m CEP; DGPS/SBAS and standalone: the NEO-6M's white part
+#: (GPS_POS_SIGMA's default). RTK fixed (4) and unknown solutions keep GPS_POS_SIGMA.
+SOLUTION_SIGMA_FLOOR_M: dict[int, float] = {1: 0.7, 2: 0.5, 5: 0.25}
+
+
+def position_sigma_m(gps_pos_sigma_m: float, quality: int | None) -> float:
+    """The position noise to weight a fix of this solution (GGA quality) by: GPS_POS_SIGMA, or the
+    solution's floor when that is larger."""
+    return max(gps_pos_sigma_m, SOLUTION_SIGMA_FLOOR_M.get(quality, 0.0)) if quality is not None else gps_pos_sigma_m
+
+
 def _update(kf: KalmanFilter, z: np.ndarray, r: np.ndarray, h: np.ndarray) -> None:
     """The filter's update with a measurement of any size (``dim_z`` follows the measurement)."""
     kf.dim_z = z.shape[0]
@@ -154,11 +169,14 @@ class PoseEstimator:
 
     # ----- inputs -------------------------------------------------------------------------
     def on_gps(self, lat_deg: float | None, lon_deg: float | None, speed_mps: float | None,
-               course_deg: float | None, valid: bool, now_s: float) -> bool:
-        """Feed one fix; returns True when it was used, False when absent, invalid or gated out."""
+               course_deg: float | None, valid: bool, now_s: float, quality: int | None = None) -> bool:
+        """Feed one fix; returns True when it was used, False when absent, invalid or gated out.
+        ``quality``: the receiver's solution (GGA quality); a worse one than GPS_POS_SIGMA was set for
+        is weighted by its own noise (``position_sigma_m``)."""
         if not valid or lat_deg is None or lon_deg is None:
             return False
         c = self.config
+        pos_sigma_m = position_sigma_m(c.gps_pos_sigma_m, quality)
         e_m, n_m = self.frame.to_en(lat_deg, lon_deg)
         vel = None
         if speed_mps is not None and course_deg is not None:
@@ -177,7 +195,7 @@ class PoseEstimator:
         ye = e_m - float(x[0, 0])
         yn = n_m - float(x[1, 0])
         p = kf.P
-        r_pos = c.gps_pos_sigma_m**2
+        r_pos = pos_sigma_m**2
         s_ee = p[0, 0] + r_pos
         s_nn = p[1, 1] + r_pos
         s_en = p[0, 1]
@@ -189,7 +207,7 @@ class PoseEstimator:
         self._rejected_last_en = None
         z = [e_m, n_m]
         rows = [_H_E, _H_N]
-        variances = [c.gps_pos_sigma_m**2] * 2
+        variances = [r_pos] * 2
         if vel is not None:
             z += [vel[0], vel[1]]
             rows += [_H_VE, _H_VN]
