@@ -127,7 +127,7 @@ _H_VN = [0.0, 0.0, 0.0, 1.0]
 #: The least white position noise (m, per axis) of each receiver solution, by GGA quality: a fix is never
 #: weighted as more precise than its solution can be. GPS_POS_SIGMA is tuned for the receiver's best
 #: solution (0.015 m for an RTK fixed ZED-F9P); when the corrections stop, the receiver falls back to RTK
-#: float and then to a standalone fix, and weighting those at 0.015 m made the gate reject every one (the
+#: float and then to a standalone fix, and weighting those at 0.015 m made the gate reject nearly all (the
 #: rover held, "GPS lost"). RTK float: about 0.3 m CEP; DGPS/SBAS and standalone: the NEO-6M's white part
 #: (GPS_POS_SIGMA's default). RTK fixed (4) and unknown solutions keep GPS_POS_SIGMA.
 SOLUTION_SIGMA_FLOOR_M: dict[int, float] = {1: 0.7, 2: 0.5, 5: 0.25}
