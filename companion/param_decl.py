@@ -21,7 +21,9 @@ declare beside its configs; the type numbers are MAVLink's MAV_PARAM_TYPE (a tes
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import types
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -40,6 +42,7 @@ __all__ = [
     "Param",
     "ParamDef",
     "config_from",
+    "config_from_values",
     "declared_defs",
     "declared_fields",
     "nested",
@@ -230,6 +233,17 @@ def config_from(config_type: type, value_of: Callable[[str], float], base: Any =
     for name, changes in members.items():
         top[name] = dataclasses.replace(getattr(b, name), **changes)
     return dataclasses.replace(b, **top)
+
+
+@functools.cache
+def _declared_defaults(config_type: type) -> Mapping[str, float]:
+    return types.MappingProxyType({d.name: d.default for d in declared_defs(config_type)})
+
+
+def config_from_values(config_type: type, params: Mapping[str, float]) -> Any:
+    """``config_from`` for a mapping of parameter values, where a name it lacks reads as its default."""
+    defaults = _declared_defaults(config_type)
+    return config_from(config_type, lambda name: float(params.get(name, defaults[name])))
 
 
 def values_from_config(config: Any) -> dict[str, float]:

@@ -24,6 +24,7 @@ from companion.mission.plan_files import load_mission
 from companion.mission.plan_zones import load_plan_zones
 from sitl.lockstep import FOLLOWERS, run_sim
 from sitl.rtk_bench import rtk_summary
+from sitl.stats import percentile
 
 POOLED_KEYS = (
     "final_stop_error_m",
@@ -33,17 +34,6 @@ POOLED_KEYS = (
     "estimate_rms_m",
     "gps_cep_m",
 )
-
-
-def percentile(values: list[float], q: float) -> float:
-    """Linear-interpolated percentile (numpy's default method), q in [0, 100]."""
-    if not values:
-        return math.nan
-    xs = sorted(values)
-    pos = (len(xs) - 1) * q / 100.0
-    lo = math.floor(pos)
-    hi = min(lo + 1, len(xs) - 1)
-    return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
 
 
 def _count(values: Iterable[str]) -> dict[str, int]:

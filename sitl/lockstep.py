@@ -44,15 +44,17 @@ from sitl.base_models import BASE_CHOICES, SimavrBase
 from sitl.base_standin import BaseStandin
 from sitl.compass import Compass
 from sitl.corner_score import CornerScore
+from sitl.gcs_client import QGC_STREAM_RATES_HZ
 from sitl.gps import DEFAULT_START_UTC, GPS_MODELS, gps_error_stats
 from sitl.heading_score import HeadingScore
-from sitl.lockstep_gcs import QGC_STREAM_RATES_HZ, LockstepGcs, Phase
+from sitl.lockstep_gcs import LockstepGcs, Phase
 from sitl.memline import MemoryLine
 from sitl.mpu9255_sim import SimMpu9255
 from sitl.physics import RoverParams
 from sitl.radio import Direction, RadioConfig, RadioLink
 from sitl.rtcm_base import QgcRtcmSender, RtcmBase, RtcmSpec, ecef_of
 from sitl.rtk import CarrierSolution, RtkEngine
+from sitl.stats import percentile
 from sitl.ublox_sim import ublox_for
 from sitl.world import World
 from sitl.zone_score import ZoneScore
@@ -503,8 +505,8 @@ def _rtk_stats(runtime: Runtime, rtk: RtkEngine, base: RtcmBase | None, spec: Rt
     return {
         "corrections": None if spec is None else {"rate_hz": spec.rate_hz, "bytes": spec.bytes},
         "base_bytes_per_s": round(base.bytes_sent / t_s, 1) if base is not None and t_s > 0 else 0.0,
-        "age_median_s": round(_percentile(ages, 50), 3) if ages else None,
-        "age_p95_s": round(_percentile(ages, 95), 3) if ages else None,
+        "age_median_s": round(percentile(ages, 50), 3) if ages else None,
+        "age_p95_s": round(percentile(ages, 95), 3) if ages else None,
         "fixed_fraction": round(sum(s is CarrierSolution.FIXED for s in rtk.solutions) / n, 4),
         "float_fraction": round(sum(s is CarrierSolution.FLOAT for s in rtk.solutions) / n, 4),
         "standalone_fraction": round(sum(s is CarrierSolution.NONE for s in rtk.solutions) / n, 4),
@@ -516,13 +518,6 @@ def _rtk_stats(runtime: Runtime, rtk: RtkEngine, base: RtcmBase | None, spec: Rt
         "radio_uplink_overflowed_bytes": link.stats(Direction.TO_VEHICLE).bytes_overflowed if link else 0,
         "radio_uplink_lost_bytes": link.stats(Direction.TO_VEHICLE).bytes_lost if link else 0,
     }
-
-
-def _percentile(xs: list[float], q: float) -> float:
-    pos = (len(xs) - 1) * q / 100.0
-    lo = math.floor(pos)
-    hi = min(lo + 1, len(xs) - 1)
-    return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
 
 
 def _telemetry_hz(gcs: LockstepGcs, t_s: float) -> dict[str, float]:

@@ -43,18 +43,6 @@ COUNT_RESEND_S = 1.5  # QGC's ack timeout
 ARM_RETRY_S = 1.0
 EMERGENCY_DISARM_MAGIC = 21196
 AUTO_MODE = 10
-# What QGroundControl asks an ArduPilot vehicle for on connecting (its APM stream-rate settings'
-# defaults as we read them: raw sensors, extended status and RC channels 2 Hz, position 3 Hz,
-# extra1 and extra2 10 Hz, extra3 3 Hz).
-QGC_STREAM_RATES_HZ = {
-    mavlink.MAV_DATA_STREAM_RAW_SENSORS: 2,
-    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: 2,
-    mavlink.MAV_DATA_STREAM_RC_CHANNELS: 2,
-    mavlink.MAV_DATA_STREAM_POSITION: 3,
-    mavlink.MAV_DATA_STREAM_EXTRA1: 10,
-    mavlink.MAV_DATA_STREAM_EXTRA2: 10,
-    mavlink.MAV_DATA_STREAM_EXTRA3: 3,
-}
 
 
 class Phase(enum.Enum):

@@ -7,20 +7,9 @@ telemetry rates the ground station got) and their lines under the bench's table.
 
 from __future__ import annotations
 
-import math
+from sitl.stats import percentile
 
 __all__ = ["format_rtk_lines", "rtk_summary"]
-
-def percentile(values: list[float], q: float) -> float:
-    """Linear-interpolated percentile (as ``sitl.bench.percentile``, which imports this module)."""
-    if not values:
-        return math.nan
-    xs = sorted(values)
-    pos = (len(xs) - 1) * q / 100.0
-    lo = math.floor(pos)
-    hi = min(lo + 1, len(xs) - 1)
-    return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
-
 
 WATCHED_STREAMS = ("ATTITUDE", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "VFR_HUD", "SYS_STATUS", "NAMED_VALUE_FLOAT")
 

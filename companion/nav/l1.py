@@ -43,7 +43,7 @@ from companion.nav.follower import FollowerConfig, FollowerOutput, Mode, build_l
 from companion.nav.geo import LocalFrame, wrap_180_deg
 from companion.nav.mixer import STOP, Setpoint, turn_rate_drive, turn_rate_pivot
 from companion.nav.peer_legs import PeerLegs
-from companion.param_decl import REAL32, config_from, declared_defs, param
+from companion.param_decl import REAL32, config_from_values, param
 
 SPEED_FLOOR_MPS = 0.1  # AP_L1_Control's floor on the ground speed
 SINE_NU1_MAX = 0.7071  # |xtrack / L1| is clamped here: Nu1 within 45 degrees
@@ -174,12 +174,9 @@ class L1Config:
         "ArduPilot L1: deceleration the approach to a stop waypoint is planned for."))
 
 
-_DEFAULTS = {d.name: d.default for d in declared_defs(L1Config)}
-
-
 def l1_config_from(params: Mapping[str, float]) -> L1Config:
     """The tuning for these parameter values (missing names read as defaults)."""
-    return config_from(L1Config, lambda name: float(params.get(name, _DEFAULTS[name])))
+    return config_from_values(L1Config, params)
 
 
 class L1Follower(PeerLegs):

@@ -39,7 +39,7 @@ from companion.nav.follower import FollowerConfig, FollowerOutput, Leg, Mode, bu
 from companion.nav.geo import LocalFrame, wrap_180_deg
 from companion.nav.mixer import STOP, Setpoint, turn_rate_drive, turn_rate_pivot
 from companion.nav.peer_legs import PeerLegs
-from companion.param_decl import REAL32, config_from, declared_defs, param
+from companion.param_decl import REAL32, config_from_values, param
 
 
 class AimRule(enum.Enum):
@@ -147,12 +147,9 @@ class PurePursuitConfig:
         "2). The effective track: a skid-steer rover turns as if its wheels were further apart (0.7 m x 1.5)."))
 
 
-_DEFAULTS = {d.name: d.default for d in declared_defs(PurePursuitConfig)}
-
-
 def pure_pursuit_config_from(params: Mapping[str, float]) -> PurePursuitConfig:
     """The tuning for these parameter values (missing names read as defaults)."""
-    return config_from(PurePursuitConfig, lambda name: float(params.get(name, _DEFAULTS[name])))
+    return config_from_values(PurePursuitConfig, params)
 
 
 class PurePursuitFollower(PeerLegs):
