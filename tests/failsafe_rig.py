@@ -78,6 +78,7 @@ class Rig:
         self.other: list[tuple[float, Any]] = []  # every other message the vehicle sent, with its time
         self.streams_requested = False
         self.gcs_silent = False  # True: nothing the ground station sends reaches the vehicle
+        self.compass_silent = False  # True: the compass's lines stop reaching the companion (a pulled cable)
 
     def close(self) -> None:
         self.runtime.close()
@@ -123,7 +124,9 @@ class Rig:
         world, lines = self.world, self.lines
         world.step(STEP_S)
         lines["gps"].feed(world.gps_bytes())
-        lines["compass"].feed(world.compass_bytes())
+        compass = world.compass_bytes()
+        if not self.compass_silent:
+            lines["compass"].feed(compass)
         lines["base"].feed(world.base_bytes())
         up = self.gcs.poll(t)
         if self.gcs.phase == Phase.ARM and not self._script_arms:

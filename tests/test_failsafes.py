@@ -8,6 +8,7 @@ SYS_STATUS the ground station receives, and the COMMAND_ACKs.
 
 * battery low and critical (BATT_LOW_VOLT, BATT_CRT_VOLT, BATT_LOW_TIMER, BATT_FS_LOW_ACT, BATT_FS_CRT_ACT);
 * the ground station lost (FS_GCS_ENABLE, FS_GCS_TIMEOUT, FS_ACTION) and its return;
+* the heading lost (the compass silent for 2 s while driving): HOLD, the rover stopped;
 * a mission whose legs cross the fence refused at arming, AUTO and MISSION_START (FENCE_ENABLE);
 * the base's hardware e-stop input: motors off, arming refused while it is held.
 
@@ -194,6 +195,20 @@ def test_battery_low_from_the_firmwares_adc_holds() -> None:
         assert abs(rig.last_sys_status().voltage_battery - 10200) < 60
         rig.run_for(3.0)
         assert rig.world.speed_mps < 0.05
+
+
+# ----- heading lost ---------------------------------------------------------------------------------------------
+def test_a_compass_that_goes_silent_while_driving_stops_the_rover() -> None:
+    """The heading failsafe, seen where a person sees it: the rover in the world stops, and the text."""
+    with Rig(NORTH, {}) as rig:
+        _start_driving(rig)
+        rig.compass_silent = True
+        cut_s = rig.t_s
+        hold_s = rig.run_until(lambda: rig.vehicle.mode == FlightMode.HOLD, 4.0, "HOLD on heading lost")
+        assert 2.0 <= hold_s - cut_s <= 2.2  # no heading for 2 s, at the next control cycle
+        assert rig.said("Heading lost")
+        rig.run_for(3.0)
+        assert rig.world.speed_mps < 0.05 and rig.world.outputs == (0.0, 0.0)
 
 
 # ----- ground station lost (lockstep; tests/test_sitl_failsafes.py has it with a real-time SITL) --------------
