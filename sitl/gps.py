@@ -34,6 +34,7 @@ from datetime import UTC, datetime, timedelta
 
 from companion.nav.geo import LocalFrame
 from sitl.rtk import RTK_ERROR_MODELS, CarrierSolution, RtkEngine
+from sitl.uart_wire import misread
 from sitl.ublox_sim import NAV_PVT, SimUbloxConfig, UbloxIdentity, UbxSplitter, ubx_epoch
 
 __all__ = [
@@ -425,7 +426,8 @@ class GpsReceiver:
         self._splitter = UbxSplitter()  # UBX written to the port, cut from the RTCM3
         self._answers: list[bytes] = []  # the receiver's answers to configuration, due at the next step
         self.line_baud: int | None = None  # the companion's port's baud, when the rig models it (None: any)
-        self.baud_mismatch_bytes = 0  # bytes either way at another baud than the receiver's (noise, lost)
+        self.baud_mismatch_bytes = 0  # bytes sent either way at another baud than the receiver's (misread)
+        self.framing_errors = 0  # of the bytes read at the wrong baud, those with a low stop bit (sitl.uart_wire)
         self._wire_rng = random.Random(f"gps-wire-{seed}")
         self._ublox_changes = 0
         self.rate_hz = float(rate_hz)
@@ -476,8 +478,7 @@ class GpsReceiver:
             return
         cfg = self.ublox
         if cfg is not None and self.line_baud is not None and self.line_baud != cfg.baud:
-            self.baud_mismatch_bytes += len(data)  # framing errors at the receiver's UART: nothing decodes
-            return
+            data = self._misread(data, self.line_baud, cfg.baud)  # what the receiver's UART makes of it
         frames, other = self._splitter.feed(data)
         if cfg is not None:
             for frame in frames:
@@ -535,17 +536,24 @@ class GpsReceiver:
         return self._on_the_wire(b"".join(out))
 
     def _on_the_wire(self, data: bytes) -> bytes:
-        """This step's bytes as the companion's port receives them: noise when its baud (``line_baud``, if
-        the rig sets it) is not the receiver's; then a CFG-PRT just acknowledged takes effect."""
+        """This step's bytes as the companion's port receives them: misread by its UART when its baud
+        (``line_baud``, if the rig sets it) is not the receiver's; then a CFG-PRT just acknowledged takes
+        effect."""
         cfg = self.ublox
         if cfg is None:
             return data
         if data and self.line_baud is not None and self.line_baud != cfg.baud:
-            self.baud_mismatch_bytes += len(data)
-            data = bytes(self._wire_rng.randrange(256) for _ in range(len(data)))
+            data = self._misread(data, cfg.baud, self.line_baud)
         if cfg.pending_baud is not None:  # the ACK went out at the old baud; now the UART switches
             cfg.baud, cfg.pending_baud = cfg.pending_baud, None
         return data
+
+    def _misread(self, data: bytes, tx_baud: int, rx_baud: int) -> bytes:
+        """``data`` sent at ``tx_baud`` as a UART at ``rx_baud`` reads it (``sitl.uart_wire``), counted."""
+        self.baud_mismatch_bytes += len(data)
+        wire = misread(data, tx_baud, rx_baud, self._wire_rng)
+        self.framing_errors += wire.framing_errors
+        return wire.data
 
     def _start(self, t_s: float) -> None:
         """First step: the first epoch is the first multiple of the period at or after t_s."""

@@ -17,8 +17,9 @@ real parts answer:
   as they are then are what a power cycle comes back to (``after_power_cycle``); without a save, the
   factory defaults.
 * CFG-PRT for UART1 (20 bytes) with a standard baud (9600 to 921600): ACK-ACK, sent at the old baud, and
-  then UART1 runs at the new one (``baud``; what the companion sends at another baud is lost, and what the
-  receiver sends reaches it as noise, when the rig sets ``GpsReceiver.line_baud``). Other ports: ACK
+  then UART1 runs at the new one (``baud``; while the companion's port is at another baud, when the rig
+  sets ``GpsReceiver.line_baud``, each end reads the other's bytes as a UART at the wrong baud does:
+  ``sitl.uart_wire``). Other ports: ACK
   without effect; another baud: NAK. A power cycle comes back at the saved or factory baud.
 * Anything else of class CFG: ACK-NAK. Other classes: no answer.
 
