@@ -132,6 +132,14 @@ def _add_physics_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--physics", choices=("drawn", "nominal"), default="drawn", help=PHYSICS_HELP)
 
 
+def _add_imu_cal_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--imu-cal", choices=("fit", "known", "none"), default="fit",
+                   help="with --heading mpu9255, the IMU's calibration before the mission: fit (default: the "
+                        "companion's six-position accelerometer and onboard compass calibrations run on the "
+                        "simulated chip's samples, as a user runs them from QGC), known (the values that undo the "
+                        "chip's errors exactly) or none")
+
+
 def _add_rtk_sim_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rtcm", default="on", metavar="off|on|rate_hz=R,bytes=B",
                    help="with --gps rtk: the simulated base's corrections, sent as QGC sends GPS_RTCM_DATA "
@@ -153,7 +161,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         result = run_sim(mission, zones=zones, seed=args.seed, follower=args.follower, gps_model=args.gps,
                          plan_name=Path(args.plan).stem, base=args.base, param_values=dict(args.param or []),
                          **_rtk_sim_kwargs(args),
-                         max_time_s=args.max_time, heading=args.heading, gps_start=args.gps_start)
+                         max_time_s=args.max_time, heading=args.heading, gps_start=args.gps_start,
+                         imu_cal=args.imu_cal)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -182,7 +191,8 @@ def cmd_bench_nav(args: argparse.Namespace) -> int:
 
         result = run_heading_bench(plans, args.seeds, headings=args.heading, gps_model=args.gps,
                                    workers=args.workers, progress=None if args.quiet else print_progress,
-                                   param_values=dict(args.param or []), physics=args.physics)
+                                   param_values=dict(args.param or []), physics=args.physics,
+                                   imu_cal=args.imu_cal)
         write_json_atomic(args.json, result)
         print(format_heading_table(result))
         return 0
@@ -351,7 +361,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
                         battery_ah=args.battery_ah,
                         gps_dropouts_s=tuple(args.gps_dropout or ()), rtcm_spec=args.rtcm,
                         heading=args.heading, gps_start=args.gps_start, sched=args.sched,
-                        physics=args.physics)
+                        physics=args.physics, imu_cal=args.imu_cal)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -369,7 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--gps", choices=GPS_CHOICES, default="neo6m")
     sim.add_argument("--heading", choices=("nmea-compass", "mpu9255"), default="nmea-compass",
                      help="the heading source: an NMEA compass ($HCHDT), or the MPU-9255 on I2C read by the "
-                          "companion's driver and AHRS (its simulated hard/soft iron calibrated by parameters)")
+                          "companion's driver and AHRS (calibrated as --imu-cal says)")
+    _add_imu_cal_arg(sim)
     sim.add_argument("--gps-start", choices=GPS_STARTS, default="by-hand",
                      help="the simulated receiver: set up by hand (5 Hz NMEA; it hears no UBX and the companion gets "
                           "GPS_AUTO_CONFIG 0), or a u-blox at its factory defaults (1 Hz NMEA: a NEO-6M, the ZED-F9P "
@@ -404,6 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
     nav.add_argument("--heading", action="append", choices=("nmea-compass", "mpu9255"),
                      help="compare heading sources instead of followers (repeatable: --heading nmea-compass "
                           "--heading mpu9255): our follower on the same seeds with each")
+    _add_imu_cal_arg(nav)
     nav.set_defaults(func=cmd_bench_nav)
     corners = bench_sub.add_parser("corners", help="corners as a step (CORNER_TYPE 0) vs planned arcs (1), "
                                                    "same seeds, NEO-6M and RTK")
@@ -501,6 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
     sitl.add_argument("--heading", choices=("nmea-compass", "mpu9255"), default="nmea-compass",
                       help="the heading source: the NMEA compass on a pty, or the simulated MPU-9255 served to the "
                            "companion's driver over a Unix socket carrying its I2C transactions")
+    _add_imu_cal_arg(sitl)
     sitl.add_argument("--rtcm", metavar="rate_hz=R,bytes=B",
                       help="with --gps rtk: a simulated base station's RTCM3 corrections, sent as QGC sends "
                            "GPS_RTCM_DATA, through --radio when given (default off: the receiver degrades to 3D)")

@@ -2,7 +2,8 @@
 
 ``rover-companion bench nav --heading nmea-compass --heading mpu9255`` runs our follower on identical
 seeds with the NMEA compass (``sitl.compass``: 2 degrees of noise, a 3-5 degree residual bias) and with
-the MPU-9255 (``sitl.mpu9255_sim`` read by the companion's driver and AHRS), and pools per heading source:
+the MPU-9255 (``sitl.mpu9255_sim`` read by the companion's driver and AHRS, calibrated before each run as
+``--imu-cal`` says: ``sitl.imu_calibration``), and pools per heading source:
 the heading's error against the truth during pivots and while driving (each run's RMS), how long pivots
 take (every pivot of every run), and the stop errors of the runs that completed. Runs go to a process pool;
 each is seeded on its own, so the figures do not depend on the number of workers.
@@ -29,10 +30,10 @@ STOP_KEYS = ("control_stop_error_m", "final_stop_error_m")
 
 
 def _one_run(plan_path: str, seed: int, heading: str, gps_model: str, param_values: dict[str, float] | None,
-             physics: str = "drawn") -> dict:
+             physics: str = "drawn", imu_cal: str = "fit") -> dict:
     return run_sim(load_mission(plan_path), zones=load_plan_zones(plan_path), seed=seed, gps_model=gps_model,
                    plan_name=Path(plan_path).stem, record_track=False, param_values=param_values,
-                   heading=heading, physics=physics).report
+                   heading=heading, physics=physics, imu_cal=imu_cal).report
 
 
 def _stats(values: list[float]) -> dict:
@@ -55,7 +56,8 @@ def summarize_heading(reports: list[dict]) -> dict:
 def run_heading_bench(plans: Iterable[str | Path], seeds: int, headings: Iterable[str] = HEADINGS,
                       gps_model: str = "neo6m", workers: int | None = None,
                       progress: Callable[[int, int, dict], None] | None = None,
-                      param_values: dict[str, float] | None = None, physics: str = "drawn") -> dict:
+                      param_values: dict[str, float] | None = None, physics: str = "drawn",
+                      imu_cal: str = "fit") -> dict:
     plan_paths = [str(p) for p in plans]
     headings = list(dict.fromkeys(headings))
     tasks = [(p, s, h) for p in plan_paths for s in range(seeds) for h in headings]
@@ -63,13 +65,13 @@ def run_heading_bench(plans: Iterable[str | Path], seeds: int, headings: Iterabl
     reports: list[dict] = []
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(_one_run, p, s, h, gps_model, param_values, physics) for p, s, h in tasks]
+        futures = [pool.submit(_one_run, p, s, h, gps_model, param_values, physics, imu_cal) for p, s, h in tasks]
         for done, fut in enumerate(as_completed(futures), start=1):
             reports.append(fut.result())
             if progress:
                 progress(done, len(tasks), reports[-1])
     result: dict = {"gps": gps_model, "seeds": seeds, "plans": [Path(p).stem for p in plan_paths],
-                    "follower": "companion", "physics": physics, "workers": workers,
+                    "follower": "companion", "physics": physics, "imu_cal": imu_cal, "workers": workers,
                     "wall_s": round(time.perf_counter() - t0, 2)}
     for h in headings:
         result[h] = summarize_heading([r for r in reports if r["heading"] == h])

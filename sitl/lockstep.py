@@ -47,6 +47,7 @@ from sitl.corner_score import CornerScore, outside_corner_zones
 from sitl.gcs_client import QGC_STREAM_RATES_HZ
 from sitl.gps import DEFAULT_START_UTC, GPS_MODELS, gps_error_stats
 from sitl.heading_score import HeadingScore
+from sitl.imu_calibration import IMU_CAL_CHOICES, imu_cal_params
 from sitl.lockstep_gcs import LockstepGcs, Phase
 from sitl.memline import MemoryLine
 from sitl.mpu9255_sim import SimMpu9255
@@ -214,6 +215,7 @@ def run_sim(
     param_sets: Mapping[str, float] | None = None,
     gps_start: str = "by-hand",
     physics: str = "drawn",
+    imu_cal: str = "fit",
 ) -> SimResult:
     """Run one mission on the rover's program until it ends (or a time limit) and score it.
 
@@ -235,9 +237,12 @@ def run_sim(
     :param radio: the ground-station link through the SiK radio model, both ways; None: direct.
     :param qgc_streams: the ground station asks for QGC's telemetry streams (else for none).
     :param heading: ``nmea-compass`` ($HCHDT at 20 Hz, ``sitl.compass``) or ``mpu9255`` (the register-level
-        chip, ``sitl.mpu9255_sim``, read by the companion's driver and AHRS; its per-seed hard and soft iron
-        are removed by COMPASS_OFS/DIA/ODI set to the known calibration, and COMPASS_DEC to the site's
-        declination, as a user who calibrated would have them; ``param_values`` may override them).
+        chip, ``sitl.mpu9255_sim``, read by the companion's driver and AHRS, calibrated before the mission as
+        ``imu_cal`` says; ``param_values`` may override the calibration's values).
+    :param imu_cal: with ``mpu9255``: ``fit`` (the product's accelerometer and compass calibrations run on the
+        chip's samples, their results set as parameters), ``known`` (the values that undo the seed's errors
+        exactly) or ``none`` (uncalibrated); COMPASS_DEC is the site's declination in each
+        (``sitl.imu_calibration``).
     :param param_sets: parameters the ground station sets by PARAM_SET before the upload (as a user does
         in QGC; ``param_values`` are the vehicle's stored values at start).
     :param gps_start: ``by-hand`` (the receiver as ``gps_model`` and ``gps_rate_hz`` set it, hearing no UBX,
@@ -251,6 +256,8 @@ def run_sim(
         raise ValueError(f"unknown base {base!r}: choose one of {', '.join(BASES)}")
     if heading not in HEADINGS:
         raise ValueError(f"unknown heading source {heading!r}: choose one of {', '.join(HEADINGS)}")
+    if imu_cal not in IMU_CAL_CHOICES:
+        raise ValueError(f"unknown IMU calibration {imu_cal!r}: choose one of {', '.join(IMU_CAL_CHOICES)}")
     values = sim_param_values(follower, gps_model, param_values)
     ublox = ublox_for("perfect" if follower == "oracle" else gps_model, gps_start)
     if ublox is None:  # set up by hand (5 Hz NMEA), hearing no UBX: its owner sets GPS_AUTO_CONFIG 0
@@ -269,8 +276,10 @@ def run_sim(
     compass = Compass(seed, noise_deg=0.0, bias_deg=0.0) if follower == "oracle" else Compass(seed)
     imu = SimMpu9255(seed, perfect=follower == "oracle", start_heading_deg=start_heading) \
         if heading == "mpu9255" else None
-    if imu is not None:  # the stand-in for a user's calibration (issue 9, item 2, not built yet)
-        values = {**imu.calibration_params(), "COMPASS_DEC": math.radians(imu.field.declination_deg), **values}
+    imu_cal_result = None
+    if imu is not None:  # calibrated before the mission as ``imu_cal`` says (sitl.imu_calibration)
+        cal_values, imu_cal_result = imu_cal_params(imu, seed, imu_cal)
+        values = {**cal_values, **values}
     gps_spec = dataclasses.replace(GPS_MODELS[gps_model], scheduled_dropouts_s=tuple(gps_dropouts_s))
     rtk = RtkEngine(seed) if gps_model == "rtk" else None
     world = World(home.lat_deg, home.lon_deg, seed=seed, gps_model=gps_spec, gps_rate_hz=gps_rate_hz,
@@ -455,6 +464,10 @@ def run_sim(
         "follower": follower,
         "gps": gps_model,
         "heading": heading,
+        "imu_cal": imu_cal if imu is not None else None,
+        "imu_cal_fit": ({"mag_fitness_mgauss": imu_cal_result.mag_fitness_mgauss,
+                         "mag_completion": round(imu_cal_result.mag_completion or 0.0, 3),
+                         "compass_turned_s": imu_cal_result.compass_s} if imu_cal_result is not None else None),
         "seed": seed,
         "physics": physics,
         "rover_draw": world.rover_draw.report(),

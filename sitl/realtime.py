@@ -29,7 +29,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import math
 import os
 import random
 import signal
@@ -203,6 +202,7 @@ def run_sitl(
     gps_start: str = "by-hand",
     sched: str | None = None,
     physics: str = "drawn",
+    imu_cal: str = "fit",
 ) -> int:
     """Run the world and the companion until Ctrl-C or SIGTERM (or the companion exits).
 
@@ -222,8 +222,10 @@ def run_sitl(
     ``battery_ah``: the base measures a pack of this capacity that the motors drain (``sitl.battery``;
     None: a full pack all along).
     ``heading`` ``mpu9255``: instead of the NMEA compass, the simulated MPU-9255 (``sitl.mpu9255_sim``),
-    served to the companion's driver over a Unix socket (``sitl.i2c_socket``), with its per-seed
-    calibration and the site's declination given as parameter defaults (stored values win).
+    served to the companion's driver over a Unix socket (``sitl.i2c_socket``), calibrated before the start as
+    ``imu_cal`` says (``sitl.imu_calibration``: ``fit``, the product's calibrations on the chip's samples;
+    ``known``; ``none``), the results and the site's declination given as parameter defaults (stored values
+    win).
     ``gps_start`` ``factory``: the receiver is a u-blox at its factory defaults (``sitl.ublox_sim``: 1 Hz NMEA,
     a NEO-6M, the ZED-F9P for rtk) that the companion configures; ``by-hand`` (default): as ``gps_protocol``
     says, hearing no UBX, and the companion gets GPS_AUTO_CONFIG 0 as a parameter default.
@@ -286,11 +288,12 @@ def run_sitl(
     companion_params: dict[str, float] = {} if ublox is not None else {"GPS_AUTO_CONFIG": 0}
     if heading == "mpu9255":
         from sitl.i2c_socket import I2CSocketServer
+        from sitl.imu_calibration import imu_cal_params
         from sitl.mpu9255_sim import SimMpu9255
 
         world.imu = SimMpu9255(seed, start_heading_deg=world.heading_deg)
         imu_server = I2CSocketServer(world.imu, state.resolve() / "sitl-imu.sock", lock=world.imu.lock).start()
-        calibration = {**world.imu.calibration_params(), "COMPASS_DEC": math.radians(world.imu.field.declination_deg)}
+        calibration, _fit = imu_cal_params(world.imu, seed, imu_cal)  # before the mission, as a user does
         companion_params.update(calibration)
     elif heading != "nmea-compass":
         raise ValueError(f"unknown heading source {heading!r}: nmea-compass or mpu9255")

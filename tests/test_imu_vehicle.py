@@ -11,6 +11,7 @@ from companion.mavlink.texts import prearm_text
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
 from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
 from companion.vehicle import ACCEPTED, DENIED, FailsafeTriggered, PrearmFailed, PrearmProblem
+from sitl.imu_calibration import calibrate_imu
 from sitl.lockstep import IMU_URL, run_sim
 from sitl.memline import MemoryLine
 from sitl.mpu9255_sim import SimMpu9255
@@ -28,6 +29,10 @@ def _l_mission() -> Mission:
 def test_a_lockstep_mission_on_the_mpu9255() -> None:
     report = run_sim(_l_mission(), seed=4, heading="mpu9255", record_track=False, max_time_s=240.0).report
     assert report["heading"] == "mpu9255"
+    fitted = calibrate_imu(4).params  # calibrated before the mission by the companion's own fits, not the truth
+    assert report["imu_cal"] == "fit" and report["imu_cal_fit"]["mag_fitness_mgauss"] < 16.0
+    assert all(report["params"][name] == value for name, value in fitted.items())
+    assert report["params"]["INS_ACCOFFS_X"] != SimMpu9255(4).accel_calibration_params()["INS_ACCOFFS_X"]
     assert report["end_reason"] == "completed", report["gcs_texts"]
     assert "PreArm: IMU starting, keep still" in report["gcs_texts"]  # the gyro offset is measured first
     assert report["control_stop_error_m"] < 1.0
