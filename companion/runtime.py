@@ -475,7 +475,7 @@ class Runtime:
                 if fix.valid:
                     self._last_fix = fix
                 self.vehicle.on_gps(fix.lat_deg, fix.lon_deg, fix.speed_mps, fix.course_deg, fix.valid, now,
-                                    hdop=fix.hdop, quality=fix.fix_quality)
+                                    hdop=fix.hdop, quality=fix.fix_quality, utc_s_of_day=fix.utc_time_s)
                 self.gcs.on_gps_fix(RawFix(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.fix_quality, fix.num_sats,
                                            fix.hdop, fix.speed_mps, fix.course_deg, fix.valid, now))
             for frame in self.gnss.take_control_frames():

@@ -57,6 +57,7 @@ from companion.mission.items import (
     MissionItem,
 )
 from companion.mission.runner import (
+    S_PER_DAY,
     SPEED_DEFAULT,
     CurrentChanged,
     Cursor,
@@ -69,6 +70,7 @@ from companion.mission.runner import (
     RunnerEvent,
     ServoOutput,
     Visit,
+    delays_until_time_of_day,
     wait_s,
     waits,
 )
@@ -223,6 +225,15 @@ class GoalArrived:
 
 
 @dataclass(frozen=True, slots=True)
+class DelayUntilUtc:
+    """A NAV_DELAY (``seq``) holds the rover until a UTC time of day, ``delay_s`` from now; ``delay_s`` None:
+    the time of day is not known yet (no GPS time), so it does not wait, as ArduPilot without a clock."""
+
+    seq: int
+    delay_s: float | None
+
+
+@dataclass(frozen=True, slots=True)
 class GotoReached:
     """GUIDED arrived at the go-to point."""
 
@@ -306,7 +317,7 @@ class BaseKillCleared:
 
 
 VehicleEvent = (Armed | Disarmed | PrearmFailed | BaseLinkUp | EstopPressed | MissionComplete | RtlTarget | RtlArrived
-                | GotoReached | GoalArrived | ItemReached | CurrentChanged | MissionItemFailed
+                | GotoReached | GoalArrived | DelayUntilUtc | ItemReached | CurrentChanged | MissionItemFailed
                 | ModeChanged | FailsafeTriggered | FailsafeCleared
                 | GpsDegraded | GpsRecovered
                 | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared | LegsCrossFence)
@@ -384,6 +395,7 @@ class Vehicle:
         self._rtl_goal: PreviousGoal | None = None  # the previous goal the current RTL drives to (RTL_TARGET 3)
         self.previous_goal: PreviousGoal | None = None  # the last goal reached: RTL_TARGET 3 drives back to it
         self._waiting_at: int | None = None  # the mission item holding the rover at its goal (set_waiting_at_goal)
+        self._utc_at: tuple[float, float] | None = None  # (UTC s of day, vehicle time) of the latest fix with a time
         self._goto_arrived = False  # GUIDED stopped at its go-to point, until the next one or a mode change
         self._now_s = 0.0  # the latest time the vehicle was told of (GPS fix or step)
         self.fence_breach: FenceBreach | None = None  # what is wrong while the rover is outside the fence
@@ -441,11 +453,13 @@ class Vehicle:
     # ----- sensor and link inputs -----------------------------------------------------------
     def on_gps(self, lat_deg: float | None, lon_deg: float | None, speed_mps: float | None,
                course_deg: float | None, valid: bool, now_s: float, hdop: float | None = None,
-               quality: int | None = None) -> None:
+               quality: int | None = None, utc_s_of_day: float | None = None) -> None:
         """One fix. A valid fix whose HDOP is over FS_GPS_HDOP is not used (as no fix). ``quality``: the
         receiver's solution (GGA quality: 1 standalone, 2 DGPS, 4 RTK fixed, 5 RTK float), which the
-        estimator weights the fix by."""
+        estimator weights the fix by. ``utc_s_of_day``: the fix's UTC time (the vehicle's time of day)."""
         self._now_s = max(self._now_s, now_s)
+        if utc_s_of_day is not None and math.isfinite(utc_s_of_day):
+            self._utc_at = (utc_s_of_day, now_s)
         reported_valid = valid
         self._last_hdop = hdop if valid else None
         self._last_quality = quality if valid else None
@@ -1141,6 +1155,13 @@ class Vehicle:
             return
         self._start_follower(FlightMode.AUTO, from_seq)
 
+    def utc_s_of_day(self, now_s: float) -> float | None:
+        """The UTC time of day at ``now_s``, from the latest fix that carried one; None before any did."""
+        if self._utc_at is None:
+            return None
+        utc_s, at_s = self._utc_at
+        return (utc_s + now_s - at_s) % S_PER_DAY
+
     def _begin_wait(self, visit: Visit) -> None:
         """Hold the rover where it is (motors neutral) for the visit's time, the light flashing green."""
         self._wait = _Wait(visit)
@@ -1149,10 +1170,13 @@ class Vehicle:
     def _check_wait(self, now_s: float) -> None:
         wait = self._wait
         assert wait is not None
-        if wait.since_s is None:
-            wait.since_s = now_s  # the first control cycle held
+        if wait.since_s is None:  # the first control cycle held: the wait starts now
+            utc_s = self.utc_s_of_day(now_s)
+            wait.since_s, wait.duration_s = now_s, wait_s(wait.visit.nav, utc_s)
+            if delays_until_time_of_day(wait.visit.nav):
+                self._events.append(DelayUntilUtc(wait.visit.nav.seq, None if utc_s is None else wait.duration_s))
         self.runner.tick(now_s, 0.0)
-        if now_s - wait.since_s < wait_s(wait.visit.nav):
+        if now_s - wait.since_s < wait.duration_s:
             return
         self._wait = None
         self.set_waiting_at_goal(None)
@@ -1354,11 +1378,12 @@ class Vehicle:
 
 @dataclass(slots=True)
 class _Wait:
-    """AUTO holds the rover at ``visit`` for its wait (runner.wait_s; NAV_LOITER_UNLIM for ever), from the
-    first control cycle it held (``since_s``)."""
+    """AUTO holds the rover at ``visit`` for its wait, ``duration_s`` (runner.wait_s; NAV_LOITER_UNLIM for
+    ever), from the first control cycle it held (``since_s``), when the duration is worked out."""
 
     visit: Visit
     since_s: float | None = None
+    duration_s: float = 0.0
 
 
 def _backwards(heading_deg: float) -> float:

@@ -55,6 +55,7 @@ GOOD = [
     pytest.param(_at(2, mi.MAV_CMD_NAV_LOITER_TIME, B, param1=30.0, param2=math.nan), id="loiter-time"),
     pytest.param(_at(2, mi.MAV_CMD_NAV_LOITER_UNLIM, B, param3=5.0, param4=math.nan), id="loiter-unlim"),
     pytest.param(_do(2, mi.MAV_CMD_NAV_DELAY, 10.0), id="nav-delay"),
+    pytest.param(_do(2, mi.MAV_CMD_NAV_DELAY, -1.0, 14, 30, -1), id="nav-delay-until-utc"),
     pytest.param(_do(2, mi.MAV_CMD_CONDITION_DELAY, 4.0), id="condition-delay"),
     pytest.param(_do(2, mi.MAV_CMD_CONDITION_DISTANCE, 5.0), id="condition-distance"),
     pytest.param(_do(2, mi.MAV_CMD_DO_JUMP, 1, 3), id="jump"),
@@ -91,8 +92,16 @@ BAD = [
                  "latitude 91.0 is outside -90..90", id="loiter-latitude"),
     pytest.param(dataclasses.replace(_at(2, mi.MAV_CMD_NAV_LOITER_UNLIM), frame=mi.MAV_FRAME_MISSION),
                  MAV_MISSION_UNSUPPORTED_FRAME, "frame 2 is not supported for NAV_LOITER_UNLIM (17)", id="unlim-frame"),
-    pytest.param(_do(2, mi.MAV_CMD_NAV_DELAY, -1.0, 12, 30), MAV_MISSION_INVALID_PARAM1,
-                 "a delay until a time of day (param1 -1", id="delay-time-of-day"),
+    pytest.param(_do(2, mi.MAV_CMD_NAV_DELAY, -1.0, 24, 0, 0), MAV_MISSION_INVALID_PARAM2,
+                 "hour (UTC) (param2) 24 is outside -1..23", id="delay-hour-24"),
+    pytest.param(_do(2, mi.MAV_CMD_NAV_DELAY, -1.0, -1, 60, 0), MAV_MISSION_INVALID_PARAM3,
+                 "minute (UTC) (param3) 60 is outside -1..59", id="delay-minute-60"),
+    pytest.param(_do(2, mi.MAV_CMD_NAV_DELAY, -1.0, -1, -1, 1.5), MAV_MISSION_INVALID_PARAM4,
+                 "second (UTC) (param4) 1.5 is not a whole number (-1 leaves it out)", id="delay-second-half"),
+    pytest.param(_do(2, mi.MAV_CMD_NAV_DELAY, -1.0, -1, -1, -1), MAV_MISSION_INVALID_PARAM2,
+                 "needs an hour, a minute or a second in param2-4; all three are -1", id="delay-no-time"),
+    pytest.param(_do(2, mi.MAV_CMD_NAV_DELAY, -2.0), MAV_MISSION_INVALID_PARAM1,
+                 "delay (param1) -2 s is outside 0..65535 s", id="delay-negative"),
     pytest.param(_do(2, mi.MAV_CMD_NAV_DELAY, math.nan), MAV_MISSION_INVALID_PARAM1,
                  "delay (param1) nan is not a finite number", id="delay-nan"),
     pytest.param(_do(2, mi.MAV_CMD_CONDITION_DELAY, 1e9), MAV_MISSION_INVALID_PARAM1,
@@ -383,3 +392,73 @@ def test_do_change_speed_minus_2_goes_back_to_the_default_speed_for_the_legs_aft
     assert v.follower is not None
     default_mps = v.follower_config.cruise_speed_mps
     assert [leg.speed_mps for leg in v.follower.legs] == [default_mps, 0.5, default_mps]
+
+
+@pytest.mark.parametrize(("hms", "now", "expected_s"), [
+    ((12, 0, 0), (11, 0, 0), 3600.0),               # later today
+    ((12, 0, 0), (13, 0, 0), 23 * 3600.0),          # passed: tomorrow
+    ((12, 0, 0), (12, 0, 0), 0.0),                  # now
+    ((-1, 10, -1), (11, 5, 30), 270.0),             # 10 past the hour, second left out: 10:00
+    ((-1, 10, -1), (11, 15, 0), 55 * 60.0),         # 10 past the next hour
+    ((-1, -1, 0), (11, 5, 30), 30.0),               # the next whole minute
+    ((0, 0, 0), (23, 59, 59.5), 0.5),               # midnight across the day's end
+])
+def test_seconds_until_a_utc_time_of_day_as_ardupilots_rtc(hms: tuple[int, int, int], now: tuple[float, ...],
+                                                           expected_s: float) -> None:
+    from companion.mission.runner import seconds_until_utc
+    now_s = now[0] * 3600.0 + now[1] * 60.0 + now[2]
+    assert seconds_until_utc(*hms, now_s) == pytest.approx(expected_s)
+
+
+def test_nav_delay_until_a_utc_time_holds_the_rover_until_then_by_the_gps_clock() -> None:
+    """The fixes say 11:59:50 UTC at t=0: a delay until 12:00:00 holds about 10 s less the time armed."""
+    from companion.vehicle import DelayUntilUtc
+    clock = ManualClock()
+    v = make_vehicle(mission=_mission(_do(1, mi.MAV_CMD_NAV_DELAY, -1.0, 12, 0, 0), _at(2, mi.MAV_CMD_NAV_WAYPOINT)))
+    utc0_s = 11 * 3600.0 + 59 * 60.0 + 50.0
+    v.on_gps(HOME[0], HOME[1], 0.0, 0.0, True, 0.0, utc_s_of_day=utc0_s)
+    clock.set(feed_sensors(v, 0.0, 3.0))
+    assert v.set_mode(int(FlightMode.AUTO), clock.now_s()).ok and v.arm(clock.now_s()).ok
+    held = _run(v, clock, 10.0 - clock.now_s() - 0.1)
+    first_s, first = held[0]
+    delays = [e for e in first.events if isinstance(e, DelayUntilUtc)]
+    assert len(delays) == 1 and delays[0].seq == 1 and delays[0].delay_s == pytest.approx(10.0 - first_s)
+    assert all(out.command == MotorCommand(0.0, 0.0) for _, out in held) and v.current_seq == 1
+    after = _run(v, clock, 0.3)
+    reached = [t for t, out in after for e in out.events if isinstance(e, ItemReached) and e.seq == 1]
+    assert reached and 10.0 - 0.06 <= reached[0] <= 10.0 + 0.1  # 12:00:00 by the fixes' clock
+    assert v.current_seq == 2 and v.follower is not None
+
+
+def test_nav_delay_until_a_utc_time_without_a_gps_time_does_not_wait_and_says_so() -> None:
+    from companion.mavlink.texts import event_text
+    from companion.vehicle import DelayUntilUtc
+    clock = ManualClock()
+    v = _armed_in_auto(_mission(_do(1, mi.MAV_CMD_NAV_DELAY, -1.0, 12, 0, 0), _at(2, mi.MAV_CMD_NAV_WAYPOINT)), clock)
+    outputs = _run(v, clock, 0.2)
+    delays = [e for _, out in outputs for e in out.events if isinstance(e, DelayUntilUtc)]
+    assert delays == [DelayUntilUtc(1, None)]
+    assert "no UTC time from the GPS yet" in event_text(delays[0])[1]
+    assert v.current_seq == 2 and v.follower is not None
+
+
+def test_nav_delay_until_a_utc_time_in_lockstep_waits_for_the_receivers_clock() -> None:
+    """The simulated receiver's clock starts at 12:00:00 UTC at sim time 0: a NAV_DELAY until minute 1 (hour
+    and second left out) after waypoint 1 holds the rover there until 12:01:00, sim time 60 s, then goes on;
+    the ground station hears ArduPilot's "Delaying N sec"."""
+    from sitl.lockstep import run_sim
+
+    lat, lon = FRAME.to_ll(0.0, 10.0)
+    wp1 = MissionItem(seq=1, command=mi.MAV_CMD_NAV_WAYPOINT, lat_deg=lat, lon_deg=lon)
+    lat, lon = FRAME.to_ll(0.0, 16.0)
+    wp3 = MissionItem(seq=3, command=mi.MAV_CMD_NAV_WAYPOINT, lat_deg=lat, lon_deg=lon)
+    result = run_sim(_mission(wp1, _do(2, mi.MAV_CMD_NAV_DELAY, -1.0, -1, 1, -1), wp3), seed=2, gps_model="rtk",
+                     record_track=False)
+    report = result.report
+    assert report["end_reason"] == "completed" and report["reached"]
+    reached = dict((seq, t) for t, seq in report["gcs_items_reached"])
+    assert reached[1] < 50.0  # at waypoint 1 well before 12:01
+    assert 60.0 <= reached[2] <= 60.5
+    assert reached[3] > reached[2] + 5.0
+    delaying = [t for t in report["gcs_texts"] if t.startswith("Delaying ")]
+    assert len(delaying) == 1 and 10 <= int(delaying[0].split()[1]) <= 60 - reached[1] + 1

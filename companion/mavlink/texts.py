@@ -47,6 +47,7 @@ from companion.vehicle import (
     BaseKillCleared,
     BaseKillLatched,
     BaseLinkUp,
+    DelayUntilUtc,
     Disarmed,
     EstopPressed,
     FailsafeCleared,
@@ -213,6 +214,11 @@ def event_text(event: VehicleEvent) -> tuple[int, str] | None:
         return mavlink.MAV_SEVERITY_INFO, where
     if isinstance(event, GoalArrived):
         return mavlink.MAV_SEVERITY_INFO, _GOAL_WORDS[event.state].format(goal=_goal_words(event.seq))
+    if isinstance(event, DelayUntilUtc):
+        if event.delay_s is None:
+            return mavlink.MAV_SEVERITY_WARNING, (f"Mission item {event.seq}: no UTC time from the GPS yet, "
+                                                  "not delaying")
+        return mavlink.MAV_SEVERITY_INFO, f"Delaying {int(event.delay_s)} sec"  # ArduPilot's words
     if isinstance(event, MissionItemFailed):
         return mavlink.MAV_SEVERITY_WARNING, f"Mission item {event.seq}: {output_refusal_text(event.refusal)}"
     if isinstance(event, KillRequested | BaseKillLatched | BaseKillCleared):

@@ -47,7 +47,9 @@ from companion.mission.items import Mission, MissionItem
 from companion.mission.validate import MissionError
 
 __all__ = ["CurrentChanged", "Cursor", "HomeRequest", "ItemReached", "MemoryCursor", "MissionRunner", "Plan",
-           "RelayOutput", "ServoOutput", "Visit", "wait_s"]
+           "RelayOutput", "ServoOutput", "Visit", "delays_until_time_of_day", "seconds_until_utc", "wait_s"]
+
+S_PER_DAY = 86400.0
 
 SEGMENT_VISITS = 32  # visits one follower is built for; a longer run (a lap repeated forever) is planned again
 WALK_STEPS_MAX = 100_000  # items a walk reads before it gives up on finding a navigation item (nested DO laps)
@@ -126,14 +128,40 @@ class Plan:
     reverse: bool = False  # DO_SET_REVERSE in effect while its visits are driven (a plan never changes it)
 
 
-def wait_s(item: MissionItem) -> float:
+def wait_s(item: MissionItem, utc_s_of_day: float | None = None) -> float:
     """How long a navigation item holds the rover at its goal once there: a waypoint's hold time,
-    NAV_LOITER_TIME's and NAV_DELAY's time, NAV_LOITER_UNLIM for ever; 0 for one driven through."""
+    NAV_LOITER_TIME's and NAV_DELAY's time, NAV_LOITER_UNLIM for ever; 0 for one driven through.
+    A NAV_DELAY until a time of day waits until then from ``utc_s_of_day`` (now), and not at all
+    when the time is not known (as ArduPilot without a clock)."""
     if item.command == mi.MAV_CMD_NAV_LOITER_UNLIM:
         return math.inf
+    if delays_until_time_of_day(item):
+        if utc_s_of_day is None:
+            return 0.0
+        return seconds_until_utc(item.param2, item.param3, item.param4, utc_s_of_day)
     if item.command in (mi.MAV_CMD_NAV_WAYPOINT, mi.MAV_CMD_NAV_LOITER_TIME, mi.MAV_CMD_NAV_DELAY):
         return max(0.0, item.param1)
     return 0.0
+
+
+def delays_until_time_of_day(item: MissionItem) -> bool:
+    """NAV_DELAY with param1 -1: wait until the UTC time of day in param2-4 (hour, minute, second)."""
+    return item.command == mi.MAV_CMD_NAV_DELAY and item.param1 == -1.0
+
+
+def seconds_until_utc(hour: float, minute: float, second: float, utc_s_of_day: float) -> float:
+    """Seconds from ``utc_s_of_day`` until the next time of day matching hour:minute:second, where -1
+    leaves a field out, as ArduPilot's AP_RTC::get_time_utc: the largest field given sets the period
+    (hour: a day; minute: the next hour; second: the next minute). A field below the largest given
+    that is -1 counts as 0 (ArduPilot adds the -1 in, a second or a minute early). 0 when it is now."""
+    fields = (hour, minute, second)
+    largest = next((k for k, v in enumerate(fields) if v != -1.0), None)
+    if largest is None:
+        return 0.0
+    period_s = (S_PER_DAY, 3600.0, 60.0)[largest]
+    target_s = sum(max(0.0, v) * unit for v, unit in zip(fields[largest:], (3600.0, 60.0, 1.0)[largest:],
+                                                               strict=True))
+    return (target_s - utc_s_of_day % period_s) % period_s
 
 
 def waits(item: MissionItem) -> bool:

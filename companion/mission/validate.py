@@ -18,8 +18,9 @@ Rules (MAVLink common.xml semantics; ArduPilot Rover behaviour where MAVLink lea
   most ``MAX_RADIUS_M`` (8 bits of metres): a 3.4e38 m radius (a float's largest) would "reach" every
   waypoint at once. NAV_LOITER_TIME: the time (param1) 0..``MAX_HOLD_S`` s; the rest is ignored, as
   ArduPilot Rover does.
-* NAV_DELAY and CONDITION_DELAY: a delay (param1) of 0..``MAX_HOLD_S`` s (NAV_DELAY's time of day,
-  param1 -1, is refused); CONDITION_DISTANCE: 0..``MAX_CONDITION_DISTANCE_M`` m (param1).
+* NAV_DELAY and CONDITION_DELAY: a delay (param1) of 0..``MAX_HOLD_S`` s; NAV_DELAY's time of day,
+  param1 -1, with a UTC hour 0..23, minute and second 0..59 in param2-4, each -1 to leave it out (not all
+  three); CONDITION_DISTANCE: 0..``MAX_CONDITION_DISTANCE_M`` m (param1).
 * DO_JUMP: the target (param1) a whole seq of this mission other than its own; the repeat count
   (param2) -1 (forever) or 0..``MAX_JUMP_REPEAT``; a lap repeated forever must hold a navigation item.
 * DO_SET_HOME: param1 1 (the rover's position) or 0 with a valid latitude and longitude (not 0, 0).
@@ -397,10 +398,15 @@ def _validate_loiter_time(item: mi.MissionItem, source: str, where: str | None) 
 
 
 def _validate_nav_delay(item: mi.MissionItem, source: str, where: str | None) -> None:
-    if item.param1 == -1.0:
-        raise _bad(item, source, where, "a delay until a time of day (param1 -1, hour/minute/second in param2-4) is "
-                   "not supported: give the delay in seconds in param1", MAV_MISSION_INVALID_PARAM1)
-    _finite_within(item, source, where, 1, "delay", " s", 0.0, MAX_HOLD_S)
+    if item.param1 != -1.0:
+        _finite_within(item, source, where, 1, "delay", " s", 0.0, MAX_HOLD_S)
+        return
+    # param1 -1: until a UTC time of day (MAVLink common.xml), each field -1 to leave it out.
+    for index, name, high in ((2, "hour", 23), (3, "minute", 59), (4, "second", 59)):
+        _whole_within(item, source, where, index, f"{name} (UTC)", -1, high, " (-1 leaves it out)")
+    if (item.param2, item.param3, item.param4) == (-1.0, -1.0, -1.0):
+        raise _bad(item, source, where, "a delay until a time of day (param1 -1) needs an hour, a minute or a "
+                   "second in param2-4; all three are -1", MAV_MISSION_INVALID_PARAM2)
 
 
 def _validate_condition_delay(item: mi.MissionItem, source: str, where: str | None) -> None:
