@@ -361,7 +361,8 @@ def cmd_sitl(args: argparse.Namespace) -> int:
                         battery_ah=args.battery_ah,
                         gps_dropouts_s=tuple(args.gps_dropout or ()), rtcm_spec=args.rtcm,
                         heading=args.heading, gps_start=args.gps_start, sched=args.sched,
-                        physics=args.physics, imu_cal=args.imu_cal)
+                        physics=args.physics, imu_cal=args.imu_cal, gps_baud=args.gps_baud,
+                        params=dict(args.param or []))
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -526,6 +527,12 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the simulated receiver: set up by hand (5 Hz, --gps-protocol; it hears no UBX and the "
                            "companion gets GPS_AUTO_CONFIG 0), or a u-blox at its factory defaults (1 Hz NMEA: a "
                            "NEO-6M, the ZED-F9P for rtk) that the companion configures at start")
+    sitl.add_argument("--gps-baud", type=int, metavar="BAUD",
+                      help="with --gps-start factory: the u-blox's UART baud at power-on (default its factory baud: "
+                           "the NEO-6M 9600, the ZED-F9P 38400); the companion's port opens at 9600 and searches")
+    sitl.add_argument("--param", action="append", type=parse_param_assignment, metavar="NAME=VALUE",
+                      help="a vehicle parameter's default for the companion (repeatable), as in the rover's config "
+                           "[params]: a value stored in --state-dir wins")
     sitl.add_argument("--base", choices=("sim", "simavr"), default="sim",
                       help="the base on its pty: the Python stand-in, or the real firmware in simavr (speed-up <= 5)")
     sitl.add_argument("--battery-ah", type=float, metavar="AH",

@@ -468,7 +468,7 @@ class Runtime:
         if t is self.gps_transport:
             data = t.read()
             if data:
-                self.ublox.heard()
+                self._carry_out_ublox(self.ublox.on_bytes(data, now))  # the baud search's detector
             nmea_dropped = self.gnss.nmea_fixes_dropped
             for fix in self.gnss.feed(data):
                 self.ublox.on_fix(now)
@@ -561,12 +561,14 @@ class Runtime:
             self.gps_transport.set_baud(out.baud)
         if out.send:
             self.gps_transport.write(out.send)
+        if self.vehicle.gps_receiver_missing != self.ublox.receiver_missing:
+            self.vehicle.on_gps_receiver(self.ublox.receiver_missing)
         if out.events:
             texts = [_Text(*ublox_text(event)) for event in out.events]
             for event, text in zip(out.events, texts, strict=True):
                 warning = text.severity <= mavlink.MAV_SEVERITY_WARNING
                 log.log(logging.WARNING if warning else logging.INFO, "%s", text.text)
-                if event.kind in (ConfigEventKind.DETECTED, ConfigEventKind.RECEIVER_RESET):
+                if event.kind in (ConfigEventKind.FOUND, ConfigEventKind.DETECTED, ConfigEventKind.RECEIVER_RESET):
                     self._ublox_warnings.clear()  # the texts of this receiver's configuration start again
                 if warning:
                     self._ublox_warnings.append(text)

@@ -114,6 +114,7 @@ class PrearmProblem(enum.Enum):
     """Why arming is refused (ARMING_CHECK), in the order they are told."""
 
     NO_GPS_FIX = "no_gps_fix"
+    GPS_NOT_FOUND = "gps_not_found"  # no fix, and the u-blox baud search heard no receiver at any baud
     GPS_DEGRADED = "gps_degraded"  # fixes arrive but the GPS health is not OK (companion.gps_health)
     GPS_HDOP_HIGH = "gps_hdop_high"  # the last fix's HDOP over GPS_HDOP_GOOD
     POSITION_NOT_SETTLED = "position_not_settled"
@@ -406,6 +407,7 @@ class Vehicle:
         self._heading_deg: float | None = None
         self._heading_s: float | None = None  # when the last heading arrived
         self._heading_failsafe = False
+        self.gps_receiver_missing = False  # the runtime's u-blox baud search found nothing (on_gps_receiver)
         self.imu_configured = False  # an IMU is the heading source (the runtime says so, and how it is)
         self.imu_ready = False
         self.imu_fault: ImuFault | None = None
@@ -494,6 +496,10 @@ class Vehicle:
         """The IMU's gyro turn rate (clockwise positive), for the estimator."""
         if self.estimator is not None:
             self.estimator.on_yaw_rate(yaw_rate_dps, now_s)
+
+    def on_gps_receiver(self, missing: bool) -> None:
+        """The u-blox baud search's verdict: ``missing`` while no receiver was heard at any baud."""
+        self.gps_receiver_missing = missing
 
     def on_imu_status(self, ready: bool, fault: ImuFault | None) -> None:
         """The configured IMU's state: ``fault`` while it is missing or failed; not ``ready`` while starting."""
@@ -633,7 +639,7 @@ class Vehicle:
     def prearm_failures(self, now_s: float) -> list[PrearmProblem]:
         problems = []
         if not self._gps_ok(now_s):
-            problems.append(PrearmProblem.NO_GPS_FIX)
+            problems.append(PrearmProblem.GPS_NOT_FOUND if self.gps_receiver_missing else PrearmProblem.NO_GPS_FIX)
         elif not self.gps_health.healthy:
             problems.append(PrearmProblem.GPS_DEGRADED)
         elif self._last_hdop is not None and self._last_hdop > hdop_good_limit(self.params):
@@ -641,7 +647,7 @@ class Vehicle:
         elif not self._position_settled(now_s):
             problems.append(PrearmProblem.POSITION_NOT_SETTLED)
         rtk_required = self.params.get("ARMING_RTK", 0.0)
-        if rtk_required and problems[-1:] != [PrearmProblem.NO_GPS_FIX]:
+        if rtk_required and problems[-1:] not in ([PrearmProblem.NO_GPS_FIX], [PrearmProblem.GPS_NOT_FOUND]):
             if rtk_required >= 2 and self._last_quality != 4:
                 problems.append(PrearmProblem.RTK_NOT_FIXED)
             elif self._last_quality not in (4, 5):

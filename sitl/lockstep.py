@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 from companion.clock import ManualClock
 from companion.commander import ModeReason
+from companion.io.transports import parse_url
 from companion.mission.items import Mission
 from companion.mission.plan_zones import PlanZones
 from companion.nav.follower import FollowerConfig, Leg, Mode, build_legs
@@ -335,10 +336,13 @@ def run_sim(
         runtime.start()
         vehicle = runtime.vehicle
         lines = (gps_line, compass_line, base_line, gcs_line)
+        # The GPS line at the URL's baud until the companion sets another; a u-blox model's UART has its own.
+        gps_line.baud = parse_url(config.gps_url).baud
         while t < max_time_s:
             step += 1
             t = step * STEP_S
             clock.set(t)
+            world.gps.line_baud = gps_line.baud
             world.step(STEP_S)
             gps_line.feed(world.gps_bytes())
             compass_line.feed(world.compass_bytes())
@@ -353,6 +357,7 @@ def run_sim(
             base_line.up = base_outage_s is None or not base_outage_s[0] <= t < base_outage_s[1]
             runtime.service(t, {line for line in lines if line.readable})
             world.base_receive(base_line.take())
+            world.gps.line_baud = gps_line.baud  # what the companion wrote, it wrote at its port's baud of now
             world.gps_receive(gps_line.take())
             downlink = gcs_line.take()
             if link is not None:

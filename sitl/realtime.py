@@ -38,6 +38,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Mapping
 from pathlib import Path
 
 from companion.io.simclock import SharedSimClock
@@ -52,7 +53,7 @@ from sitl.radio import RadioLink, parse_radio_spec
 from sitl.rtcm_base import QgcRtcmSender, RtcmBase, ecef_of, parse_rtcm_spec
 from sitl.rtk import RtkEngine
 from sitl.truth import TruthWriter
-from sitl.ublox_sim import ublox_for
+from sitl.ublox_sim import STANDARD_BAUDS, ublox_for
 from sitl.world import PtyLine, RealtimeStats, World, make_pty, run_world_realtime
 
 DEFAULT_HOME = (38.40645, -110.79192)  # MDRS, Utah
@@ -203,6 +204,8 @@ def run_sitl(
     sched: str | None = None,
     physics: str = "drawn",
     imu_cal: str = "fit",
+    gps_baud: int | None = None,
+    params: Mapping[str, float] | None = None,
 ) -> int:
     """Run the world and the companion until Ctrl-C or SIGTERM (or the companion exits).
 
@@ -234,6 +237,11 @@ def run_sitl(
     says so and runs on. At the end the world's own figures (its effective speed-up, the time it ran late) go
     to ``STATE_DIR/sitl-world.json``.
     ``physics``: ``drawn`` (this seed's rover, ``sitl.rover_draw``) or ``nominal`` (the old fixed rover).
+    ``gps_baud`` (``gps_start`` ``factory`` only): the u-blox's UART baud at power-on instead of its factory
+    baud; the companion's port opens at the URL's 9600, and the world follows the baud the companion sets on
+    its pty (``sitl.world.pty_baud``): at another baud each end reads garbage (``sitl.uart_wire``).
+    ``params``: parameter defaults for the companion (its config's ``[params]``; values stored in the state
+    directory win), after the ones the options imply.
     """
     if not gcs_urls or not state_dir:
         # Only for the defaults: companion.runtime brings the estimator's filterpy and scipy, seconds of
@@ -274,6 +282,12 @@ def run_sitl(
     if rtcm is not None and gps_model != "rtk":
         raise ValueError("--rtcm needs --gps rtk (the simulated ZED-F9P): the other receivers take no corrections")
     ublox = ublox_for(gps_model, gps_start)
+    if gps_baud is not None:
+        if ublox is None:
+            raise ValueError("--gps-baud needs --gps-start factory (a receiver set up by hand has no baud modelled)")
+        if gps_baud not in STANDARD_BAUDS:
+            raise ValueError(f"--gps-baud must be one of {', '.join(map(str, sorted(STANDARD_BAUDS)))}: {gps_baud}")
+        ublox = dataclasses.replace(ublox, factory_baud=gps_baud)
     world = World(home[0], home[1], seed=seed, gps_model=gps_spec, gps_protocol=gps_protocol,
                   gps_ublox=ublox, gps_factory_start=ublox is not None,
                   rtk=RtkEngine(seed) if gps_model == "rtk" else None,
@@ -297,6 +311,7 @@ def run_sitl(
         companion_params.update(calibration)
     elif heading != "nmea-compass":
         raise ValueError(f"unknown heading source {heading!r}: nmea-compass or mpu9255")
+    companion_params.update(params or {})
     # The base under a stable name, so that it can be unplugged and come back as /dev/ttyACM0 does.
     base_line = PtyLine(state.resolve() / "sitl-base.tty")
     truth = TruthWriter(truth_path) if truth_path else None

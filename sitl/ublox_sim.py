@@ -5,7 +5,8 @@ which messages to send and at what rate) and its answers to the UBX the companio
 real parts answer:
 
 * MON-VER polled: the model's software and hardware versions and extensions (``NEO_6M``:
-  ``7.03 (45969)``, HW ``00040007``; ``ZED_F9P``: HW ``00190000``, ``MOD=ZED-F9P``).
+  ``7.03 (45969)``, HW ``00040007``; ``NEO_M8N``: ``ROM CORE 3.01 (107888)``, HW ``00080000``;
+  ``ZED_F9P``: HW ``00190000``, ``MOD=ZED-F9P``).
 * CFG-MSG (3- or 8-byte form; 2 bytes is a poll, answered with the rates): ACK-ACK for a message
   the model has, ACK-NAK for one it has not (NAV-PVT on the NEO-6M, NAV-SOL on the F9P).
 * CFG-RATE: ACK-ACK within the model's range (the NEO-6M 200-1000 ms, 5 Hz at most; the F9P
@@ -16,7 +17,7 @@ real parts answer:
 * CFG-CFG with a save mask and battery-backed RAM or flash among its devices: ACK-ACK, and the settings
   as they are then are what a power cycle comes back to (``after_power_cycle``); without a save, the
   factory defaults.
-* CFG-PRT for UART1 (20 bytes) with a standard baud (9600 to 921600): ACK-ACK, sent at the old baud, and
+* CFG-PRT for UART1 (20 bytes) with a standard baud (4800 to 921600): ACK-ACK, sent at the old baud, and
   then UART1 runs at the new one (``baud``; while the companion's port is at another baud, when the rig
   sets ``GpsReceiver.line_baud``, each end reads the other's bytes as a UART at the wrong baud does:
   ``sitl.uart_wire``). Other ports: ACK
@@ -37,7 +38,7 @@ from dataclasses import dataclass, field
 from pyubx2 import GET, SET, UBXMessage, UBXReader
 from pyubx2.exceptions import UBXMessageError, UBXParseError, UBXTypeError
 
-__all__ = ["GPS_STARTS", "NEO_6M", "ZED_F9P", "SimUbloxConfig", "UbloxIdentity", "UbxSplitter", "ublox_for",
+__all__ = ["GPS_STARTS", "NEO_6M", "NEO_M8N", "ZED_F9P", "SimUbloxConfig", "UbloxIdentity", "UbxSplitter", "ublox_for",
            "ubx_epoch"]
 
 UBX_SYNC = b"\xb5\x62"
@@ -47,7 +48,7 @@ CLASS_NAV, CLASS_ACK, CLASS_CFG, CLASS_MON, CLASS_NMEA = 0x01, 0x05, 0x06, 0x0A,
 NAV_POSLLH, NAV_SOL, NAV_PVT, NAV_VELNED, NAV_DOP = 0x02, 0x06, 0x07, 0x12, 0x04
 NMEA_IDS = {"GGA": 0x00, "GLL": 0x01, "GSA": 0x02, "GSV": 0x03, "RMC": 0x04, "VTG": 0x05}
 _FIXED_LENGTHS = {0x00: 20, 0x08: 6, 0x16: 8}  # CFG-PRT, CFG-RATE, CFG-SBAS: another length is refused
-STANDARD_BAUDS = frozenset({9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600})
+STANDARD_BAUDS = frozenset({4800, 9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600})
 _PARSE_ERRORS = (UBXParseError, UBXMessageError, UBXTypeError, ValueError, KeyError, IndexError, TypeError,
                  AttributeError)
 
@@ -76,6 +77,11 @@ class UbloxIdentity:
 NEO_6M = UbloxIdentity("neo-6m", "7.03 (45969)", "00040007", ("PROTVER 14.00",),
                        frozenset({NAV_POSLLH, NAV_SOL, NAV_VELNED, NAV_DOP}), valset=False, sbas_msg=True,
                        min_rate_ms=200, rtcm_in_default=False)
+#: A NEO-M8N (u-blox 8, protocol 18): NAV-PVT and CFG-MSG, no CFG-VALSET; 10 Hz with concurrent GNSS.
+NEO_M8N = UbloxIdentity("neo-m8n", "ROM CORE 3.01 (107888)", "00080000",
+                        ("FWVER=SPG 3.01", "PROTVER=18.00", "GPS;GLO;GAL;BDS", "SBAS;IMES;QZSS"),
+                        frozenset({NAV_POSLLH, NAV_SOL, NAV_PVT, NAV_VELNED, NAV_DOP}), valset=False, sbas_msg=True,
+                        min_rate_ms=100, rtcm_in_default=False)
 ZED_F9P = UbloxIdentity("zed-f9p", "EXT CORE 1.00 (0fa0ae)", "00190000",
                         ("ROM BASE 0x118B2060", "FWVER=HPG 1.32", "PROTVER=27.31", "MOD=ZED-F9P",
                          "GPS;GLO;GAL;BDS", "SBAS;QZSS"),

@@ -31,6 +31,7 @@ import errno
 import math
 import os
 import select
+import termios
 import time
 import tty
 from collections.abc import Callable
@@ -327,6 +328,20 @@ def _current_ca(duty: float) -> int:
 # real time
 
 
+_TERMIOS_BAUDS = {getattr(termios, f"B{b}"): b for b in (1200, 2400, 4800, 9600, 19200, 38400, 57600, 115200, 230400,
+                                                         460800, 921600) if hasattr(termios, f"B{b}")}
+
+
+def pty_baud(master_fd: int) -> int | None:
+    """The baud the companion set on a pty's slave (pyserial's termios), read at the master: Linux keeps one
+    termios for the pair and answers the master's tcgetattr with the slave's. None: not a standard baud, or
+    the descriptor is gone."""
+    try:
+        return _TERMIOS_BAUDS.get(termios.tcgetattr(master_fd)[5])  # ospeed
+    except (termios.error, OSError):
+        return None
+
+
 def make_pty(link: str | os.PathLike[str] | None = None) -> tuple[int, str]:
     """A pty pair for one simulated serial line: (master fd, slave path).
 
@@ -496,8 +511,16 @@ def run_world_realtime(
     base_open = True  # False after EIO (no slave open): polled once per step instead of selected
     end_sim_s = math.inf if max_sim_s is None else sim0 + max_sim_s
 
+    models_baud = world.gps.ublox is not None  # a u-blox model has a UART baud; the others take any
+
+    def follow_baud() -> None:
+        """The companion's port's baud, as the receiver's line sees it (sitl.uart_wire at another baud)."""
+        if models_baud:
+            world.gps.line_baud = pty_baud(gps_fd)
+
     def read_gps() -> None:
         """What the companion wrote to the receiver's port (RTCM3 corrections), to the receiver."""
+        follow_baud()
         try:
             data = os.read(gps_fd, 4096)
         except OSError:  # nothing there (EAGAIN), or no companion has the port open (EIO)
@@ -542,6 +565,7 @@ def run_world_realtime(
             step_now = False
         if step_now:
             base_open = read_base()
+            follow_baud()
             world.step(step_s)
             if on_step is not None:
                 on_step(world)

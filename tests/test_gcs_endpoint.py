@@ -315,7 +315,8 @@ def test_command_int_reposition_reads_degrees_from_x_and_y() -> None:
     (PrearmFailed((PrearmProblem.NO_GPS_FIX, PrearmProblem.BASE_LINK_DOWN)),
      (mavlink.MAV_SEVERITY_CRITICAL, "PreArm: no GPS fix, base link down")),
     (PrearmFailed(tuple(PrearmProblem), FenceBreach(BreachKind.INSIDE_EXCLUSION_CIRCLE, 2)),
-     (mavlink.MAV_SEVERITY_CRITICAL, "PreArm: no GPS fix, GPS degraded, GPS HDOP over GPS_HDOP_GOOD, position "
+     (mavlink.MAV_SEVERITY_CRITICAL, "PreArm: no GPS fix, GPS not found at any baud, GPS degraded, GPS HDOP over "
+      "GPS_HDOP_GOOD, position "
       "estimate not settled, no compass, IMU not found on I2C, IMU starting, keep still, compass calibration "
       "running, accel calibration running, GPS not RTK (ARMING_RTK 1), GPS not RTK fixed (ARMING_RTK 2), "
       "base link down, "

@@ -17,6 +17,7 @@ from companion.clock import ManualClock
 from companion.io.ublox_config import (
     ConfigEvent,
     ConfigEventKind,
+    ConfigOutput,
     ConfigState,
     Generation,
     UbloxConfigurator,
@@ -34,6 +35,7 @@ from sitl.ublox_sim import (
     NAV_SOL,
     NAV_VELNED,
     NEO_6M,
+    NEO_M8N,
     ZED_F9P,
     SimUbloxConfig,
     UbxSplitter,
@@ -328,12 +330,13 @@ def test_the_splitter_passes_rtcm3_whole_and_cuts_ubx_out() -> None:
 
 # ----- lockstep: the real runtime against the simulated receiver ---------------------------------------
 def _lockstep(ident, seconds: float, params: dict[str, float] | None = None, companion_start_s: float = 2.0,
-              at_s: float | None = None, action=None, baud: int | None = None):
+              at_s: float | None = None, action=None, baud: int | None = None, silent: bool = False):
     """Step the companion's Runtime and the world (no mission) at 50 ms; return what the receiver sent,
     by 50 ms step, the runtime, and the STATUSTEXTs the ground station line carried. The receiver is
     powered from 0; the companion starts at ``companion_start_s`` (the Pi boots after the GPS);
     ``action(world, gcs_line, t)`` runs once at ``at_s``. ``baud``: the companion's port opens at it (the
-    gps URL's) and the line models the baud (bytes at another baud than the receiver's are noise)."""
+    gps URL's) and the line models the baud (each end reads the other's bytes at another baud as a UART
+    does: sitl.uart_wire). ``silent``: nothing of the receiver reaches the port (not powered, not wired)."""
     world = World(*HOME, seed=3, gps_model="rtk" if ident is ZED_F9P else "neo6m", gps_ublox=ident,
                   gps_factory_start=True)
     gps, compass, base, gcs = (MemoryLine(n) for n in ("gps", "compass", "base", "gcs"))
@@ -364,7 +367,8 @@ def _lockstep(ident, seconds: float, params: dict[str, float] | None = None, com
                     continue
                 if at_s is not None and abs(t - at_s) < 0.025:
                     action(world, gcs, t)
-                gps.feed(data)
+                if not silent:
+                    gps.feed(data)
                 compass.feed(world.compass_bytes())
                 base.feed(world.base_bytes())
                 runtime.service(t)
@@ -511,6 +515,32 @@ def test_sitl_gps_start_factory_the_companion_process_configures_the_f9p(tmp_pat
         finally:
             gcs.close()
     assert "GPS: ZED-F9P HW 00190000 SW EXT CORE 1.00 (0fa0ae)" in gcs.texts and raw.satellites_visible >= 4
+    # it ships at 38400 and the companion's port opens at 9600: found by the search (its pty's termios baud)
+    assert "GPS: receiver found at 38400 baud (NMEA)" in gcs.texts, gcs.texts
+
+
+@pytest.mark.sitl
+def test_sitl_a_neo6m_at_38400_is_found_from_9600_and_moved_to_gps_ubx_baud(tmp_path) -> None:
+    """rover-companion sitl with a NEO-6M whose UART is at 38400 and the companion's port at the URL's 9600:
+    the world reads the baud the companion sets on the pty (termios) and each end reads the other's bytes as
+    a UART at the wrong baud would; the companion process goes round the bauds, finds the receiver at 38400,
+    moves it to GPS_UBX_BAUD 115200, and a pymavlink ground station then sees a 3D fix."""
+    from tests.sitl_gcs import Gcs, free_udp_port, sitl_process
+
+    port = free_udp_port()
+    extra = ["--gps-start", "factory", "--gps-baud", "38400", "--param", "GPS_UBX_BAUD=115200"]
+    with sitl_process(tmp_path / "state", port, speedup=5.0, extra=extra):
+        gcs = Gcs(port)
+        try:
+            gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "GPS: u-blox 6 configured at 5 Hz", 60,
+                     "the receiver configured")
+            raw = gcs.wait_type("GPS_RAW_INT", 30, lambda m: m.fix_type >= 3)
+        finally:
+            gcs.close()
+    said = list(gcs.texts)
+    found = said.index("GPS: receiver found at 38400 baud (NMEA)")
+    assert found < said.index("GPS: u-blox 6 moved to 115200 baud") < said.index("GPS: u-blox 6 configured at 5 Hz")
+    assert raw.satellites_visible >= 4
 
 
 # ----- GPS_RATE_MS, GPS_SBAS_MODE, GPS_SAVE_CFG ---------------------------------------------------------
@@ -585,13 +615,16 @@ def test_lockstep_without_gps_ubx_baud_the_port_stays_and_a_bad_baud_is_refused(
 
 
 def test_lockstep_a_moved_receiver_that_restarts_at_9600_is_found_and_moved_again() -> None:
-    """Power-cycled, the NEO-6M is back at 9600 and the companion at 115200 hears noise: after 3 s without a
-    fix the port goes back to 9600, the receiver is detected and moved again, and UBX at 5 Hz resumes."""
+    """Power-cycled, the NEO-6M is back at 9600 and the companion at 115200 reads its NMEA as garbage: 4 s
+    after the last fix (ArduPilot's GPS_TIMEOUT_MS) the search begins again at the URL's 9600, finds it
+    there, and it is detected and moved again, and UBX at 5 Hz resumes."""
     sent, runtime, texts, world = _lockstep(NEO_6M, 18.0, {"GPS_UBX_BAUD": 115200}, baud=9600, at_s=6.0,
                                             action=lambda w, _g, t: w.gps.power_cycle(t))
-    reset = [t for t, _, x in texts if x == "GPS: receiver lost its settings: configuring again"]
-    assert len(reset) == 1 and 8.5 < reset[0] < 10.5, texts  # 3 s after the last fix
+    silent = [t for t, _, x in texts if x == "GPS: receiver silent 4 s: searching bauds"]
+    assert len(silent) == 1 and 9.5 < silent[0] < 10.5, texts  # 4 s after the last fix
+    assert [x for _, _, x in texts].count("GPS: receiver found at 9600 baud (NMEA)") == 2
     assert [x for _, _, x in texts].count("GPS: u-blox 6 moved to 115200 baud") == 2
+    assert world.gps.framing_errors > 0  # its NMEA at 9600 read at 115200 in between
     assert world.gps.ublox.baud == 115200 and runtime.gps_transport.baud == 115200
     assert _count(sent, 14.0, 18.0) == (0, 20, 0)
 
@@ -636,11 +669,112 @@ def test_lockstep_a_companion_restarted_finds_its_receiver_still_at_115200() -> 
     assert _count(sent, 10.0, 14.0) == (0, 20, 0)
 
 
-def test_a_silent_receiver_is_asked_at_both_bauds_then_said_once() -> None:
+def _probe_bauds(cfg: UbloxConfigurator, until_s: float) -> tuple[list[tuple[float, int]], list, bytes]:
+    """Poll a configurator hearing nothing every 0.1 s: the (time, baud) of each baud change, the events
+    and every byte it asked to send."""
+    changes, events, sent = [], [], b""
+    for k in range(round(until_s * 10) + 1):
+        out = cfg.poll(k / 10)
+        if out.baud is not None:
+            changes.append((round(k / 10, 1), out.baud))
+        events += [(round(k / 10, 1), e.kind) for e in out.events]
+        sent += out.send
+    return changes, events, sent
+
+
+def test_the_search_listens_at_the_urls_baud_then_round_ardupilots_list_1_2_s_each() -> None:
+    cfg = UbloxConfigurator(port_baud=38400, move_to_baud=115200)
+    assert cfg.state is ConfigState.SEARCHING and cfg.baud == 38400
+    changes, events, sent = _probe_bauds(cfg, 30.0)
+    # AP_GPS::_baudrates from its second after the port's own baud, ArduPilot's GPS_BAUD_TIME_MS (1.2 s) each
+    order = [115200, 4800, 19200, 38400, 57600, 230400, 460800, 9600]
+    assert changes[:8] == [(round(1.2 * (k + 1), 1), b) for k, b in enumerate(order)]
+    assert [b for _, b in changes[8:16]] == order  # and round again
+    assert events == [(10.8, ConfigEventKind.NOT_FOUND)]  # said once, after every baud was listened to
+    assert cfg.receiver_missing and sent == b""  # nothing is written to a port nobody is heard on
+    assert ublox_text(ConfigEvent(ConfigEventKind.NOT_FOUND)) == (
+        mavlink.MAV_SEVERITY_WARNING, "GPS: no receiver at any baud 4800-460800")
+
+
+def test_garbage_finds_nothing_and_a_valid_frame_finds_the_receiver_at_that_baud() -> None:
+    from sitl.gps import format_gga
+    from sitl.uart_wire import misread
+
+    gga = format_gga("120000.00", ("3824.37800", "11047.50800"), 1, 8, 0.9, 1400.0)
     cfg = UbloxConfigurator(port_baud=9600, move_to_baud=115200)
-    cfg.heard()
-    outs = [cfg.poll(float(k)) for k in range(12)]
-    assert all(o.send[:4] == b"\xb5\x62\x0a\x04" for o in outs[:11])  # MON-VER each second, then every 10 s
-    assert [o.baud for o in outs][:6] == [None] * 5 + [115200]
-    assert outs[10].baud == 9600 and _kinds(outs[10].events) == [ConfigEventKind.NO_RECEIVER]
-    assert cfg.state is ConfigState.NO_RECEIVER and cfg.baud == 9600
+    cfg.poll(0.0)
+    for k in range(1, 5):  # a receiver at 38400 read at the URL's 9600: its GGA misread
+        assert cfg.on_bytes(misread(gga * 3, 38400, 9600, random.Random(k)).data, k * 0.2) == ConfigOutput()
+    changes, _events, _sent = _probe_bauds(cfg, 5.0)
+    assert cfg.baud == 38400 and changes[-1] == (4.8, 38400)
+    out = cfg.on_bytes(gga[:30], 5.0)  # half a sentence is not yet a frame
+    assert out == ConfigOutput() and cfg.state is ConfigState.SEARCHING
+    out = cfg.on_bytes(gga[30:], 5.05)
+    assert _kinds(out.events) == [ConfigEventKind.FOUND] and out.events[0].baud == 38400
+    assert out.send == UBXMessage("MON", "MON-VER", 2).serialize() and cfg.state is ConfigState.DETECTING
+    assert ublox_text(out.events[0]) == (mavlink.MAV_SEVERITY_INFO, "GPS: receiver found at 38400 baud (NMEA)")
+    assert not cfg.receiver_missing and cfg.found_baud == 38400
+    # MON-VER's answer: the u-blox 6 is moved from where it was found to GPS_UBX_BAUD
+    sent = cfg.on_frame(NEO6M_VER, 5.1).send
+    assert UBXReader.parse(sent, msgmode=1).identity == "CFG-PRT" and cfg.steps[0].baud == 115200
+
+
+def test_without_a_uart_or_with_gps_auto_config_0_nothing_is_searched() -> None:
+    for cfg in (UbloxConfigurator(enabled=False, port_baud=9600), UbloxConfigurator(port=UbxPort.USB, port_baud=9600),
+                UbloxConfigurator()):
+        changes, events, _sent = _probe_bauds(cfg, 15.0)
+        assert changes == [] and events == [] and cfg.baud in (9600, None) and not cfg.receiver_missing
+    assert UbloxConfigurator(enabled=False, port_baud=9600).state is ConfigState.OFF
+
+
+# ----- the baud search in lockstep: receivers at another baud than the URL's, none at all, a u-blox 8 -----
+@pytest.mark.parametrize("receiver_baud", [38400, 4800])
+def test_lockstep_a_neo6m_at_another_baud_is_found_moved_to_gps_ubx_baud_and_gives_fixes(receiver_baud: int) -> None:
+    """A NEO-6M whose UART runs at 38400 (or 4800: saved so by hand) with the URL saying 9600: the companion
+    reads garbage at 9600, goes round ArduPilot's bauds, finds it by a valid NMEA sentence, moves it to
+    GPS_UBX_BAUD 115200 and configures it there; its UBX fixes at 5 Hz reach the vehicle."""
+    neo = dataclasses.replace(NEO_6M, factory_baud=receiver_baud)
+    sent, runtime, texts, world = _lockstep(neo, 16.0, {"GPS_UBX_BAUD": 115200}, baud=9600)
+    said = [x for _, _, x in texts]
+    assert f"GPS: receiver found at {receiver_baud} baud (NMEA)" in said, said
+    assert "GPS: u-blox 6 moved to 115200 baud" in said and "GPS: u-blox 6 configured at 5 Hz" in said, said
+    found_s = next(t for t, _, x in texts if x.startswith("GPS: receiver found"))
+    probe = 1 + [115200, 4800, 19200, 38400].index(receiver_baud)  # 9600 first, then the list
+    assert 2.0 + 1.2 * probe < found_s < 2.0 + 1.2 * (probe + 1) + 0.05, texts
+    assert world.gps.framing_errors > 0  # what it sent while the port was at other bauds, misread
+    assert world.gps.ublox.baud == 115200 and runtime.gps_transport.baud == 115200 and not runtime.ublox.failed
+    assert _count(sent, 12.0, 16.0) == (0, 20, 0)  # UBX at 5 Hz, read right at 115200
+    assert runtime._last_fix is not None and runtime._last_fix.valid and runtime.vehicle.estimator is not None
+    assert not runtime.ublox.receiver_missing
+
+
+def _arm(_world, gcs_line: MemoryLine, _t: float) -> None:
+    mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    gcs_line.feed(mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+                  .pack(mav))
+
+
+def test_lockstep_a_silent_port_is_searched_at_every_baud_and_arming_says_gps_not_found() -> None:
+    _sent, runtime, texts, world = _lockstep(NEO_6M, 16.0, baud=9600, silent=True, at_s=15.0, action=_arm)
+    warned = [(round(t, 2), x) for t, sev, x in texts if sev == mavlink.MAV_SEVERITY_WARNING and x.startswith("GPS:")]
+    # the companion's start at 2 s, then nine bauds of 1.2 s; said again to the ground station heard at 15 s
+    assert warned == [(12.8, "GPS: no receiver at any baud 4800-460800"),
+                      (15.0, "GPS: no receiver at any baud 4800-460800")], texts
+    prearm = [x for _, sev, x in texts if x.startswith("PreArm:")]
+    assert prearm and prearm[0].startswith("PreArm: GPS not found at any baud"), texts
+    assert runtime.ublox.receiver_missing and runtime.ublox.state is ConfigState.SEARCHING
+    assert runtime.gps_transport.bytes_out == 0 and world.gps.ublox.acks == 0  # nothing sent to nobody
+    assert not runtime.vehicle.armed
+
+
+def test_lockstep_a_neo_m8n_is_configured_with_nav_pvt_at_5_hz() -> None:
+    sent, runtime, texts, world = _lockstep(NEO_M8N, 8.0, baud=9600)
+    said = [x for _, _, x in texts]
+    assert "GPS: u-blox 7/M8 HW 00080000 SW ROM CORE 3.01 (107" in said, said  # 50 characters
+    assert "GPS: u-blox 7/M8 configured at 5 Hz" in said and not runtime.ublox.failed, said
+    assert runtime.ublox.version.generation is Generation.U7_M8
+    assert [s.what for s in runtime.ublox.steps][:2] == ["NAV-PVT output", "NMEA GGA off"]
+    assert world.gps.ublox.ubx_out == {NAV_PVT} and not world.gps.ublox.nmea_out and world.gps.ublox.sbas
+    assert _count(sent, 4.0, 8.0) == (0, 0, 20)  # NAV-PVT alone at 5 Hz, no NMEA
+    assert runtime.ublox.measured_rate_hz == pytest.approx(5.0, abs=0.34)
+    assert runtime._last_fix is not None and runtime._last_fix.valid and runtime.vehicle.estimator is not None

@@ -64,6 +64,8 @@ from dataclasses import dataclass
 from pyubx2 import GET, POLL, SET, UBXMessage, UBXReader
 from pyubx2.exceptions import UBXMessageError, UBXParseError, UBXTypeError
 
+from companion.io.gnss_detect import FrameKind, GnssDetector
+
 __all__ = [
     "ConfigEvent",
     "ConfigEventKind",
@@ -92,8 +94,11 @@ RATE_SETTLE_S = 2.0  # after the rate's ACK, before its fixes are counted
 RATE_CHECK_S = 3.0  # fixes counted over this long
 RATE_LOW_SHARE = 0.8  # fewer than this share of the rate's fixes is said
 MAX_FRAME_BYTES = 8 + 1024
-BAUD_SILENCE_S = 3.0  # moved to another baud, no fix for this long: the receiver is back at its own
 VALSET_LAYER_RAM = 1
+#: ArduPilot's AP_GPS::_baudrates, in its order: after the port's own baud, the search goes on from the second.
+SEARCH_BAUDS = (9600, 115200, 4800, 19200, 38400, 57600, 230400, 460800)
+BAUD_PROBE_S = 1.2  # ArduPilot's GPS_BAUD_TIME_MS: how long each baud is listened to
+SILENCE_S = 4.0  # ArduPilot's GPS_TIMEOUT_MS: configured, then nothing from the receiver this long: search again
 
 
 class Generation(enum.Enum):
@@ -176,6 +181,12 @@ class ConfigStep:
 
 
 class ConfigEventKind(enum.Enum):
+    FOUND = "found"
+    """The baud search heard a valid frame (``baud``, ``frame``)."""
+    NOT_FOUND = "not_found"
+    """Every baud of the search listened to, no valid frame: no receiver (a pre-arm failure until found)."""
+    SILENT = "silent"
+    """Configured, then silent for SILENCE_S (a power cycle back at its own baud, a cable): searched again."""
     DETECTED = "detected"
     NAK = "nak"
     NO_ANSWER = "no_answer"
@@ -201,7 +212,9 @@ class ConfigEvent:
     set_rate_hz: float = 1000.0 / RATE_MS
     """CONFIGURED, RATE_LOW: the rate asked for (GPS_RATE_MS)."""
     baud: int | None = None
-    """BAUD_CHANGED: the port's new baud."""
+    """BAUD_CHANGED: the port's new baud; FOUND: the baud the receiver was found at."""
+    frame: FrameKind | None = None
+    """FOUND: what was heard there."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,8 +227,10 @@ class ConfigOutput:
 
 class ConfigState(enum.Enum):
     OFF = "off"
+    SEARCHING = "searching"
+    """A UART: listening at one baud after the other (SEARCH_BAUDS) for a valid frame."""
     WAITING = "waiting"
-    """Nothing heard from the receiver yet."""
+    """Not a UART (the receiver's USB, an unknown baud): nothing heard from the receiver yet."""
     DETECTING = "detecting"
     CONFIGURING = "configuring"
     DONE = "done"
@@ -317,21 +332,23 @@ MON_VER_POLL = UBXMessage("MON", "MON-VER", POLL).serialize()
 
 
 class UbloxConfigurator:
-    """Detect and configure one u-blox receiver: ``poll(now)`` and ``on_frame(frame, now)``.
+    """Find, detect and configure one u-blox receiver: ``poll(now)``, ``on_bytes(data, now)``, ``on_frame``.
 
-    :param enabled: False (GPS_AUTO_CONFIG 0): nothing is ever sent; the state stays ``OFF``.
+    :param enabled: False (GPS_AUTO_CONFIG 0): nothing is ever sent and the baud never changes; state ``OFF``.
     :param port: the receiver's port the companion is on (CFG-VALSET keys name it).
     :param ack_timeout_s: how long each request waits for its ACK (or MON-VER for its answer).
     :param tries: sends of one request before it is reported unanswered.
-    :param detect_tries: MON-VER polls before the receiver is said to be silent.
+    :param detect_tries: MON-VER polls before the receiver is said not to answer.
     :param redetect_s: after that, how often MON-VER is polled again.
     :param rate_ms: GPS_RATE_MS, the measurement period asked for.
     :param sbas: GPS_SBAS_MODE.
     :param save: GPS_SAVE_CFG 1: the configuration saved to the receiver's flash (CFG-CFG) at the end.
-    :param port_baud: the baud the companion's port is opened at (the ``gps`` URL's); None: not a UART.
-    :param move_to_baud: GPS_UBX_BAUD: a receiver found at a slower ``port_baud`` is moved there (0: never).
+    :param port_baud: the baud the companion's port is opened at (the ``gps`` URL's), where the search
+        begins; None: not a UART (nothing to search: detection waits for any byte, ``WAITING``).
+    :param move_to_baud: GPS_UBX_BAUD: a receiver found at another baud is moved there (0: left where found).
 
-    Counters: ``frames`` (UBX frames looked at), ``bad_frames`` (not a frame pyubx2 accepts).
+    Counters: ``frames`` (UBX frames looked at), ``bad_frames`` (not a frame pyubx2 accepts), ``probes``
+    (bauds listened to), ``searches`` (searches begun).
     """
 
     def __init__(self, enabled: bool = True, port: UbxPort = UbxPort.UART1, ack_timeout_s: float = 1.0,
@@ -342,20 +359,20 @@ class UbloxConfigurator:
             raise ValueError("ack_timeout_s and redetect_s must be > 0, tries and detect_tries >= 1")
         if not 25 <= rate_ms <= 1000:
             raise ValueError(f"rate_ms must be 25..1000: {rate_ms}")
+        if port_baud is not None and port_baud <= 0:
+            raise ValueError(f"port_baud must be positive: {port_baud}")
         self.rate_ms = rate_ms
         self.sbas = sbas
         self.save = save
         self.port_baud = port_baud
         self.move_to_baud = move_to_baud
         self.baud = port_baud  # the baud the port is at now
-        self._last_fix_s: float | None = None
         self.enabled = enabled
         self.port = port
         self.ack_timeout_s = ack_timeout_s
         self.tries = tries
         self.detect_tries = detect_tries
         self.redetect_s = redetect_s
-        self.state = ConfigState.WAITING if enabled else ConfigState.OFF
         self.version: ReceiverVersion | None = None
         self.steps: tuple[ConfigStep, ...] = ()
         self.acked: list[str] = []
@@ -369,6 +386,25 @@ class UbloxConfigurator:
         self._rate_check_s: float | None = None  # when the fixes' count began (the rate was acknowledged)
         self._rate_fixes = 0
         self.measured_rate_hz: float | None = None
+        self._detector = GnssDetector()
+        self._probe_end_s: float | None = None  # when the baud listened to now is given up; None: not begun
+        self._probes_this_search = 0
+        self._next_search_index = 1  # ArduPilot's: the port's baud first, then the list from its second
+        self.probes = 0
+        self.searches = 0
+        self.found_baud: int | None = None
+        self.receiver_missing = False
+        """Every baud was listened to and nothing valid heard (cleared when found): a pre-arm failure."""
+        self._last_heard_s: float | None = None  # a fix, an ACK or MON-VER: the receiver is there
+        self.state = ConfigState.OFF
+        if enabled:
+            self.state = ConfigState.SEARCHING if self.searches_bauds else ConfigState.WAITING
+            self.searches = int(self.searches_bauds)
+
+    @property
+    def searches_bauds(self) -> bool:
+        """A UART at a known baud: the receiver's baud is searched (its own USB port has none)."""
+        return self.enabled and self.port_baud is not None and self.port is not UbxPort.USB
 
     @property
     def nmea_off(self) -> bool:
@@ -381,14 +417,8 @@ class UbloxConfigurator:
         if self.state is ConfigState.OFF:
             return ConfigOutput()
         self.restarts += 1
+        self._forget()
         self.state = ConfigState.DETECTING
-        self.version = None
-        self.steps = ()
-        self.acked.clear()
-        self.failed.clear()
-        self._index = self._sent = 0
-        self._deadline_s = float("-inf")
-        self._rate_check_s = None
         out = self.poll(now_s)
         return ConfigOutput(out.send, (ConfigEvent(ConfigEventKind.RECEIVER_RESET), *out.events))
 
@@ -400,24 +430,54 @@ class UbloxConfigurator:
 
     # ----- inputs -----------------------------------------------------------------------------
     def heard(self) -> None:
-        """The receiver sent something: detection may begin (at the next ``poll``)."""
+        """The receiver sent something: detection may begin (at the next ``poll``). Searching, only a valid
+        frame counts (``on_bytes``)."""
         if self.state is ConfigState.WAITING:
             self.state = ConfigState.DETECTING
 
+    def on_bytes(self, data: bytes, now_s: float) -> ConfigOutput:
+        """Bytes read from the port, at ``baud``: searching, a valid UBX or NMEA frame in them finds the
+        receiver here (and MON-VER is asked at once); waiting, any byte is the receiver heard."""
+        if not data:
+            return ConfigOutput()
+        if self.state is ConfigState.WAITING:
+            self.heard()
+            return ConfigOutput()
+        if self.state is not ConfigState.SEARCHING:
+            return ConfigOutput()
+        kind = self._detector.feed(data)
+        if kind is None:
+            return ConfigOutput()
+        self.found_baud = self.baud
+        self.receiver_missing = False
+        self._last_heard_s = now_s
+        self._probe_end_s = None
+        self.state = ConfigState.DETECTING
+        self._sent = 0
+        self._deadline_s = float("-inf")
+        out = self.poll(now_s)
+        return ConfigOutput(out.send, (ConfigEvent(ConfigEventKind.FOUND, baud=self.baud, frame=kind),
+                                       *out.events), out.baud)
+
     def on_fix(self, now_s: float) -> None:
         """A fix arrived from the receiver (counted to check the rate it was given)."""
-        self._last_fix_s = now_s
+        self._last_heard_s = now_s
         start = self._rate_check_s
         if start is not None and start <= now_s < start + RATE_CHECK_S:
             self._rate_fixes += 1
 
     def poll(self, now_s: float) -> ConfigOutput:
-        """What is due at ``now_s``: a first request, a repeat after a timeout, the next step, the rate's check."""
-        if self.baud != self.port_baud and self.state is ConfigState.DONE and \
-                now_s - (self._last_fix_s if self._last_fix_s is not None else now_s) > BAUD_SILENCE_S:
-            self.baud = self.port_baud  # moved, and silent since: it restarted at the URL's baud
-            out = self.restart(now_s)
-            return ConfigOutput(out.send, out.events, baud=self.port_baud)
+        """What is due at ``now_s``: the next baud, a first request, a repeat after a timeout, the next step,
+        the rate's check, a search again after a configured receiver fell silent."""
+        if self.state is ConfigState.SEARCHING:
+            return self._search(now_s)
+        if self.state in (ConfigState.DONE, ConfigState.NO_RECEIVER) and self.searches_bauds and \
+                self._last_heard_s is not None and now_s - self._last_heard_s > SILENCE_S:
+            self._forget()
+            self._begin_search()
+            out = self._search(now_s)
+            return ConfigOutput(out.send, (ConfigEvent(ConfigEventKind.SILENT, version=self.version), *out.events),
+                                out.baud)
         start = self._rate_check_s
         if start is not None and now_s >= start + RATE_CHECK_S:
             self._rate_check_s = None
@@ -430,20 +490,13 @@ class UbloxConfigurator:
             return ConfigOutput()
         if self.state in (ConfigState.DETECTING, ConfigState.NO_RECEIVER):
             events: tuple[ConfigEvent, ...] = ()
-            baud: int | None = None
             if self.state is ConfigState.DETECTING and self._sent >= self.detect_tries:
-                if self.baud == self.port_baud and self._moves_to(self.port_baud):  # still at GPS_UBX_BAUD?
-                    self.baud = baud = self.move_to_baud
-                    self._sent = 0
-                else:
-                    if self.baud != self.port_baud:
-                        self.baud = baud = self.port_baud
-                    self.state = ConfigState.NO_RECEIVER
-                    events = (ConfigEvent(ConfigEventKind.NO_RECEIVER, "MON-VER"),)
+                self.state = ConfigState.NO_RECEIVER
+                events = (ConfigEvent(ConfigEventKind.NO_RECEIVER, "MON-VER"),)
             self._sent += 1
             wait = self.ack_timeout_s if self.state is ConfigState.DETECTING else self.redetect_s
             self._deadline_s = now_s + wait
-            return ConfigOutput(MON_VER_POLL, events, baud=baud)
+            return ConfigOutput(MON_VER_POLL, events)
         step = self.current
         assert step is not None
         if self._sent >= self.tries:
@@ -469,11 +522,55 @@ class UbloxConfigurator:
         except (UBXParseError, UBXMessageError, UBXTypeError, ValueError, KeyError, IndexError, TypeError):
             self.bad_frames += 1
             return ConfigOutput()
+        self._last_heard_s = now_s
         if cls == CLASS_MON:
             return self._on_version(parse_version(msg), now_s)
         return self._on_ack(mid == ACK_ACK, frame, now_s)
 
     # ----- private ----------------------------------------------------------------------------
+    def _forget(self) -> None:
+        """What was learnt of the receiver and asked of it: gone (it is detected again)."""
+        self.version = None
+        self.steps = ()
+        self.acked.clear()
+        self.failed.clear()
+        self._index = self._sent = 0
+        self._deadline_s = float("-inf")
+        self._rate_check_s = None
+
+    def _begin_search(self) -> None:
+        self.state = ConfigState.SEARCHING
+        self.searches += 1
+        self._probe_end_s = None
+        self._probes_this_search = 0
+        self._next_search_index = 1
+
+    def _search(self, now_s: float) -> ConfigOutput:
+        """Listen at the port's baud first, then at each of SEARCH_BAUDS in turn, BAUD_PROBE_S each; once
+        all were listened to without a valid frame, say so (once) and go on round them."""
+        if self._probe_end_s is None:  # the search begins at the URL's baud
+            self._probe_end_s = now_s + BAUD_PROBE_S
+            self._probes_this_search = 1
+            self.probes += 1
+            self._detector.reset()
+            if self.baud != self.port_baud:
+                self.baud = self.port_baud
+                return ConfigOutput(baud=self.baud)
+            return ConfigOutput()
+        if now_s < self._probe_end_s:
+            return ConfigOutput()
+        events: tuple[ConfigEvent, ...] = ()
+        if self._probes_this_search == len(SEARCH_BAUDS) + 1 and not self.receiver_missing:
+            self.receiver_missing = True  # the URL's baud and every one of the list: nothing there
+            events = (ConfigEvent(ConfigEventKind.NOT_FOUND),)
+        self.baud = SEARCH_BAUDS[self._next_search_index]
+        self._next_search_index = (self._next_search_index + 1) % len(SEARCH_BAUDS)
+        self._probes_this_search += 1
+        self.probes += 1
+        self._probe_end_s = now_s + BAUD_PROBE_S
+        self._detector.reset()
+        return ConfigOutput(events=events, baud=self.baud)
+
     def _on_version(self, version: ReceiverVersion, now_s: float) -> ConfigOutput:
         if self.state not in (ConfigState.DETECTING, ConfigState.NO_RECEIVER):
             return ConfigOutput()  # an answer to a repeated poll: already detected
@@ -481,9 +578,7 @@ class UbloxConfigurator:
         if version.generation is None:
             self.state = ConfigState.DONE
             return ConfigOutput(events=(ConfigEvent(ConfigEventKind.UNKNOWN_RECEIVER, version=version),))
-        move = self.move_to_baud if self._moves_to(self.baud) else None
-        if self.baud != self.port_baud:
-            self._last_fix_s = now_s  # found at the moved baud: its silence is counted from here
+        move = self.move_to_baud if self._moves_from(self.baud) else None
         self.steps = steps_for(version, self.port, self.rate_ms, self.sbas, self.save, move)
         self.state = ConfigState.CONFIGURING
         self._index = 0
@@ -503,7 +598,6 @@ class UbloxConfigurator:
                 self._rate_check_s, self._rate_fixes = now_s + RATE_SETTLE_S, 0
             if step.baud is not None:  # acknowledged at the old baud; it has switched: follow it
                 self.baud = step.baud
-                self._last_fix_s = now_s
                 out = self._advance(now_s, (ConfigEvent(ConfigEventKind.BAUD_CHANGED, step.what, self.version,
                                                         baud=step.baud),))
                 return ConfigOutput(out.send, out.events, baud=step.baud)
@@ -511,9 +605,10 @@ class UbloxConfigurator:
         self.failed.append(step.what)
         return self._advance(now_s, (ConfigEvent(ConfigEventKind.NAK, step.what),))
 
-    def _moves_to(self, baud: int | None) -> bool:
-        """A receiver at ``baud`` is to be moved to GPS_UBX_BAUD (a UART at a slower, known baud)."""
-        return self.port is UbxPort.UART1 and baud is not None and 0 < baud < self.move_to_baud
+    def _moves_from(self, baud: int | None) -> bool:
+        """A receiver at ``baud`` is to be moved to GPS_UBX_BAUD (on UART1, at a known other baud)."""
+        return self.port is UbxPort.UART1 and baud is not None and self.move_to_baud > 0 and \
+            baud != self.move_to_baud
 
     def _advance(self, now_s: float, events: tuple[ConfigEvent, ...]) -> ConfigOutput:
         self._index += 1

@@ -17,7 +17,7 @@ from companion.gps_rtcm import CorrectionsEvent
 from companion.io.mpu9255 import ImuFault
 from companion.io.ntrip import NtripRefusal
 from companion.io.storage import WriteFailed
-from companion.io.ublox_config import ConfigEvent, ConfigEventKind
+from companion.io.ublox_config import SEARCH_BAUDS, SILENCE_S, ConfigEvent, ConfigEventKind
 from companion.mavlink.base import BasePortEvent
 from companion.mavlink.signing import SetupOutcome, SetupResult, SigningCounts
 from companion.nav.fence import BreachKind, FenceBreach
@@ -88,7 +88,8 @@ _CLEARED_WORDS = {FailsafeKind.GCS_LOST: "Ground station link regained", Failsaf
                   FailsafeKind.BATTERY_CRITICAL: "Battery no longer critical",
                   FailsafeKind.HEADING_LOST: "Heading regained"}
 
-_PREARM_WORDS = {PrearmProblem.NO_GPS_FIX: "no GPS fix", PrearmProblem.POSITION_NOT_SETTLED: "position estimate not "
+_PREARM_WORDS = {PrearmProblem.NO_GPS_FIX: "no GPS fix", PrearmProblem.GPS_NOT_FOUND: "GPS not found at any baud",
+                 PrearmProblem.POSITION_NOT_SETTLED: "position estimate not "
                  "settled", PrearmProblem.NO_COMPASS: "no compass", PrearmProblem.BASE_LINK_DOWN: "base link down",
                  PrearmProblem.ESTOP_ENGAGED: "hardware e-stop engaged",
                  PrearmProblem.NO_MISSION: "no mission with a waypoint", PrearmProblem.FENCE_BREACH: "fence",
@@ -384,6 +385,13 @@ def ublox_text(event: ConfigEvent) -> tuple[int, str]:
     version = event.version
     model = version.model if version is not None else "u-blox"
     kind = event.kind
+    if kind is ConfigEventKind.FOUND:
+        frame = event.frame.value if event.frame is not None else "data"
+        return mavlink.MAV_SEVERITY_INFO, f"GPS: receiver found at {event.baud} baud ({frame})"
+    if kind is ConfigEventKind.NOT_FOUND:
+        return mavlink.MAV_SEVERITY_WARNING, f"GPS: no receiver at any baud {min(SEARCH_BAUDS)}-{max(SEARCH_BAUDS)}"
+    if kind is ConfigEventKind.SILENT:
+        return mavlink.MAV_SEVERITY_WARNING, f"GPS: receiver silent {SILENCE_S:g} s: searching bauds"
     if kind is ConfigEventKind.DETECTED and version is not None:
         return mavlink.MAV_SEVERITY_INFO, f"GPS: {model} HW {version.hw_version} SW {version.sw_version}"[:50]
     if kind is ConfigEventKind.NAK:
