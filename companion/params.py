@@ -188,11 +188,13 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
             "The IMU board's pitch on the rover (nose up positive), turned out of every sample, as ArduPilot's. "
             "Set by the level calibration (param5 2) or the six-position one."),
     _direct("GPS_AUTO_CONFIG", INT8, 1, 0, 1, "", "gps", "companion.runtime",
-            "Configure a u-blox receiver at start, as ArduPilot's: detect it (MON-VER), then NAV-PVT (u-blox 7 "
-            "and later) or NAV-POSLLH/VELNED/SOL/DOP (u-blox 6) at GPS_RATE_MS, NMEA off, SBAS as GPS_SBAS_MODE, "
+            "Configure a u-blox receiver at start, as ArduPilot's: on a UART find its baud (the gps URL's, then "
+            "ArduPilot's list 115200, 4800, 19200, 38400, 57600, 230400, 460800, 9600, 1.2 s each, until a valid "
+            "UBX or NMEA frame is read; none at any: a pre-arm failure), detect it (MON-VER), then NAV-PVT (u-blox "
+            "7 and later) or NAV-POSLLH/VELNED/SOL/DOP (u-blox 6) at GPS_RATE_MS, NMEA off, SBAS as GPS_SBAS_MODE, "
             "and on a ZED-F9P RTCM3 input (CFG-VALSET), each acknowledged or said in a STATUSTEXT; in RAM at every "
-            "start (and saved to flash with GPS_SAVE_CFG 1), at the port's baud rate. 0 sends the receiver "
-            "nothing (one set up by hand). ArduPilot's 2 (DroneCAN as "
+            "start (and saved to flash with GPS_SAVE_CFG 1). 0 sends the receiver nothing and keeps the gps URL's "
+            "baud (one set up by hand). ArduPilot's 2 (DroneCAN as "
             "well) is not offered. Takes effect when the companion restarts.",
             values="0:Disabled,1:Enabled", reboot=True),
     _direct("GPS_RATE_MS", INT16, 200, 50, 200, "ms", "gps", "companion.runtime",
@@ -205,9 +207,9 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
             "u-blox 9 keeps its own. Takes effect when the companion restarts.",
             values="0:Disabled,1:Enabled,2:NoChange", reboot=True),
     _direct("GPS_UBX_BAUD", INT32, 0, 0, 460800, "", "gps", "companion.runtime",
-            "0 (default): the GPS port stays at the gps URL's baud. A baud (115200): a u-blox on a UART found at the "
-            "URL's slower baud is moved to it first (CFG-PRT, acknowledged at the old baud), and the port follows, "
-            "as ArduPilot moves its u-blox to the port's rate; said ('GPS: ... moved to 115200 baud'). Takes "
+            "0 (default): the receiver stays at the baud GPS_AUTO_CONFIG's search found it at. A baud (115200): a "
+            "u-blox on a UART found at another baud is moved to it first (CFG-PRT, acknowledged at the old baud), "
+            "and the port follows, as ArduPilot moves its u-blox; said ('GPS: ... moved to 115200 baud'). Takes "
             "effect when the companion restarts.", values="0:Keep,38400:38400,57600:57600,115200:115200,"
             "230400:230400", reboot=True),
     _direct("GPS_SAVE_CFG", INT8, 0, 0, 1, "", "gps", "companion.runtime",

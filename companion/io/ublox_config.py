@@ -1,15 +1,23 @@
 """Sans-IO configuration of a u-blox receiver at start, as ArduPilot's GPS_AUTO_CONFIG does.
 
 This module owns what the companion asks of a u-blox receiver on its port, in which order, and how
-it decides that each request took: ``UbloxConfigurator`` is fed the UBX frames the port delivered
-(``on_frame``) and the clock (``poll``) and returns the bytes to write and typed events
+it decides that each request took: ``UbloxConfigurator`` is fed the port's bytes (``on_bytes``, for the
+baud search), the UBX frames the port delivered (``on_frame``) and the clock (``poll``) and returns the
+bytes to write, the baud to set the port to, and typed events
 (``ConfigEvent``) for the runtime to say. Messages are built and parsed by pyubx2.
 
 The sequence:
 
-1. **Detect**, once the receiver has sent anything (``heard``; a u-blox at its factory defaults sends
-   NMEA every second; ArduPilot too starts its u-blox driver only once the port carries u-blox
-   bytes): poll UBX-MON-VER; its hardware version gives the generation (ArduPilot and PX4 read
+0. **Find the baud** (``SEARCHING``; a UART whose baud the ``gps`` URL gives, as ArduPilot's
+   AP_GPS::detect_instance does): listen at the URL's baud, then at each of ``SEARCH_BAUDS``
+   (AP_GPS::_baudrates) from its second, round and round, ``BAUD_PROBE_S`` (GPS_BAUD_TIME_MS) each, until
+   the bytes read there (``on_bytes``) hold a checksum-valid UBX or NMEA frame (``companion.io.gnss_detect``;
+   at a wrong baud a UART reads garbage): ``FOUND`` at that baud. Nothing is written meanwhile (a factory
+   u-blox sends NMEA every second on its own; ArduPilot sends its init blobs, we do not). Once every baud was
+   listened to, ``NOT_FOUND`` is said once and ``receiver_missing`` holds (a pre-arm failure) until one is
+   found. A receiver on its own USB port (no baud) or a link that is not a UART is not searched: detection
+   begins once anything was heard (``WAITING``, ``heard``).
+1. **Detect**: poll UBX-MON-VER; its hardware version gives the generation (ArduPilot and PX4 read
    the same field): ``00040005``/``00040007`` u-blox 5/6 (the NEO-6M: no NAV-PVT), ``00070000``
    u-blox 7, ``00080000`` M8, ``00190000`` F9 and M9, ``000A0000`` M10. Unanswered, the poll is
    repeated every ``ack_timeout_s`` ``detect_tries`` times, then said once (``NO_RECEIVER``) and
@@ -39,21 +47,19 @@ The sequence:
 4. **Again** (``restart``) when the receiver shows it lost its settings: NMEA arrives after it was
    turned off (a power cycle or brown-out of the receiver alone; its RAM settings are gone).
 
-**The baud rate** (GPS_UBX_BAUD, ours; 0 by default: not changed): a receiver on a UART found at the
-``gps`` URL's slower baud (a factory NEO-6M at 9600) is moved to GPS_UBX_BAUD first, as ArduPilot moves
-its u-blox to the port's configured rate: CFG-PRT on UART1 (8N1, UBX + NMEA + RTCM3 in, UBX + NMEA out) at
-the new baud; the receiver answers ACK-ACK at the old one and then switches, and on that ACK the output
-says ``baud`` (the runtime sets its port to it before writing anything else) and the rest follows at the
-new rate. An unanswered or refused CFG-PRT is reported and the rest goes on at the old baud. Once moved, a
-receiver that gives no fix for ``BAUD_SILENCE_S`` (it restarted at its factory baud: the companion now
-hears it as noise) sends the port back to the URL's baud and configures again from detection; and a
-receiver that does not answer MON-VER at the URL's baud is asked at GPS_UBX_BAUD too (the companion
-restarted, the receiver still at the baud it was moved to), then said silent at the URL's. Without it
-the companion talks at the configured ``gps`` baud, which must carry the solution at 5 Hz (the NEO-6M's
-set is 830 bytes a second, 86 % of 9600 baud; NAV-PVT 500).
+**The baud rate** (GPS_UBX_BAUD, ours; 0 by default: the receiver stays at the baud it was found at): a
+receiver on UART1 found at another baud is moved to GPS_UBX_BAUD first, as ArduPilot moves its u-blox (to
+230400, by its init blob): CFG-PRT on UART1 (8N1, UBX + NMEA + RTCM3 in, UBX + NMEA out) at the new baud; the
+receiver answers ACK-ACK at the old one and then switches, and on that ACK the output says ``baud`` (the
+runtime sets its port to it before writing anything else) and the rest follows at the new rate. An
+unanswered or refused CFG-PRT is reported and the rest goes on at the old baud. A configured receiver that
+then sends nothing for ``SILENCE_S`` (GPS_TIMEOUT_MS; it restarted at its own baud and is read as garbage, or
+its cable came off) is said ``SILENT`` and searched for again from the URL's baud. The baud must carry the
+solution at 5 Hz (the NEO-6M's set is 830 bytes a second, 86 % of 9600 baud; NAV-PVT 500): too slow shows
+as ``RATE_LOW``.
 Without GPS_SAVE_CFG the settings go to RAM only (VALSET layer RAM), so they are made again at every
 start and a receiver set up by hand keeps its own saved configuration. ``enabled`` False
-(GPS_AUTO_CONFIG 0) sends nothing at all.
+(GPS_AUTO_CONFIG 0) sends nothing at all and never changes the port's baud (receivers set up by hand).
 """
 
 from __future__ import annotations
