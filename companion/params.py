@@ -187,6 +187,25 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
     _direct("AHRS_TRIM_Y", REAL32, 0.0, -0.1745, 0.1745, "rad", "ahrs", "companion.io.mpu9255",
             "The IMU board's pitch on the rover (nose up positive), turned out of every sample, as ArduPilot's. "
             "Set by the level calibration (param5 2) or the six-position one."),
+    _direct("COMPASS_MOT_TYPE", INT8, 0, 0, 1, "", "compass", "companion.nav.compass_mot",
+            "IMU compass motor interference compensation, as ArduPilot's: 0 off, 1 by throttle (COMPASS_MOT times "
+            "the mean of the two motors' duties, added to the corrected field). COMPASS_PMOT_EN 1 takes precedence. "
+            "Set by the compass/motor calibration (MAV_CMD_PREFLIGHT_CALIBRATION param6 1).",
+            values="0:Disabled,1:Use Throttle"),
+    *(_direct(f"COMPASS_MOT_{a}", REAL32, 0.0, -1000.0, 1000.0, "mGauss", "compass", "companion.nav.compass_mot",
+              f"IMU compass motor interference at full throttle, body {a}: multiplied by the throttle (the mean "
+              "duty, -1..1) and added to the corrected field, as ArduPilot's (COMPASS_MOT_TYPE 1).")
+      for a in "XYZ"),
+    _direct("COMPASS_PMOT_EN", INT8, 0, 0, 1, "", "compass", "companion.nav.compass_mot",
+            "Per-motor compass interference compensation (ArduPilot's Compass_PerMotor, with a signed, linear "
+            "duty: the motors reverse in pivots): COMPASS_PMOT1 times the left duty plus COMPASS_PMOT2 times the "
+            "right, added to the corrected field instead of COMPASS_MOT's. Set by the compass/motor calibration.",
+            values="0:Disabled,1:Enabled"),
+    *(_direct(f"COMPASS_PMOT{m}_{a}", REAL32, 0.0, -1000.0, 1000.0, "mGauss", "compass",
+              "companion.nav.compass_mot",
+              f"IMU compass interference of the {side} motor at full forward duty, body {a} (negated: added to "
+              "the corrected field, times the motor's signed duty).")
+      for m, side in ((1, "left"), (2, "right")) for a in "XYZ"),
     _direct("GPS_AUTO_CONFIG", INT8, 1, 0, 1, "", "gps", "companion.runtime",
             "Configure a u-blox receiver at start, as ArduPilot's: on a UART find its baud (the gps URL's, then "
             "ArduPilot's list 115200, 4800, 19200, 38400, 57600, 230400, 460800, 9600, 1.2 s each, until a valid "
@@ -347,6 +366,8 @@ _INDEX_ORDER = (
     "COMPASS_DIA_Z", "COMPASS_ODI_X", "COMPASS_ODI_Y", "COMPASS_ODI_Z",
     "INS_ACCOFFS_X", "INS_ACCOFFS_Y", "INS_ACCOFFS_Z", "INS_ACCSCAL_X", "INS_ACCSCAL_Y", "INS_ACCSCAL_Z",
     "AHRS_TRIM_X", "AHRS_TRIM_Y",
+    "COMPASS_MOT_TYPE", "COMPASS_MOT_X", "COMPASS_MOT_Y", "COMPASS_MOT_Z", "COMPASS_PMOT_EN",
+    "COMPASS_PMOT1_X", "COMPASS_PMOT1_Y", "COMPASS_PMOT1_Z", "COMPASS_PMOT2_X", "COMPASS_PMOT2_Y", "COMPASS_PMOT2_Z",
     "FS_ACTION", "FS_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FENCE_ENABLE", "FENCE_ACTION",
     "OA_TYPE", "OA_MARGIN_MAX",
     "FS_DR_TIMEOUT", "FS_GPS_RESUME", "FS_GPS_HDOP", "FS_GPS_GLITCH", "FS_EST_SIGMA", "GPS_HDOP_GOOD",

@@ -63,6 +63,7 @@ from companion.mavlink.texts import (
 )
 from companion.mission.protocol import MissionProtocol, MissionTiming
 from companion.mission.store import MissionStore
+from companion.nav.compass_mot import MotorCompensation
 from companion.params import (
     ParamFile,
     Params,
@@ -324,7 +325,8 @@ class Runtime:
             self.imu = ImuPort(config.imu_url, compass_declination_deg(self.params),
                                MagCalibration.from_params(self.params), bus=links.imu,
                                sleep=None if math.isfinite(self.clock.speedup) else (lambda _s: None),
-                               accel_calibration=AccelCalibration.from_params(self.params))
+                               accel_calibration=AccelCalibration.from_params(self.params),
+                               motor_compensation=MotorCompensation.from_params(self.params))
             self.vehicle.on_imu_status(False, self.imu.fault)
         self.mag_cal = MagCalService(imu_configured=self.imu is not None)
         self.accel_cal = AccelCalService()  # QGC's accelerometer and level calibrations
@@ -623,7 +625,8 @@ class Runtime:
             self._compass_params_version = self.params.version
             self.heading.declination_deg = compass_declination_deg(self.params)
             self.imu.set_calibration(self.heading.declination_deg, MagCalibration.from_params(self.params),
-                                     AccelCalibration.from_params(self.params))
+                                     AccelCalibration.from_params(self.params),
+                                     MotorCompensation.from_params(self.params))
         out = self.imu.poll(now)
         if self.accel_cal.active:
             result, said = self.accel_cal.on_samples(self.imu.last_samples, now)
@@ -872,6 +875,8 @@ class Runtime:
         left = int(round(out.command.left * 1000))
         right = int(round(out.command.right * 1000))
         self.base_link.set_motors(left, right, armed=out.armed)
+        if self.imu is not None:  # the compass's motor compensation follows the duty commanded
+            self.imu.motor_duty = (out.command.left, out.command.right)
         self._carry_out(out.base_action, now)
         self.gcs.on_motor_outputs(out.command.left, out.command.right)
         self._send_all(self.gcs.on_vehicle_events(out.events, now))

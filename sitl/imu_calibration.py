@@ -10,10 +10,14 @@ MPU-9255, chosen by ``ImuCal``:
   in each of QGC's positions, level, left, right, nose down, nose up, back), then the onboard compass
   calibration (the rover turned once about the vertical with each side down in turn, tumbled from one to
   the next; then with each corner and each edge down, and on through seeded random orientations, as a
-  user who watches the progress bar does, until the service reports success), and their results (INS_ACCOFFS/ACCSCAL,
-  AHRS_TRIM, COMPASS_OFS/DIA/ODI) are the parameters.
-* ``known``: the values that undo this seed's errors exactly (``SimMpu9255.calibration_params`` and
-  ``accel_calibration_params``): the comparison, what a perfect calibration would give.
+  user who watches the progress bar does, until the service reports success), then the compass/motor
+  calibration (``companion.mavlink.compass_mot.CompassMotService``: the rover level with its wheels off the
+  ground while the service runs each motor through its profile, the chip's motor field following the duty
+  as the world's does); and their results (INS_ACCOFFS/ACCSCAL, AHRS_TRIM, COMPASS_OFS/DIA/ODI, COMPASS_MOT*,
+  COMPASS_PMOT*) are the parameters.
+* ``known``: the values that undo this seed's errors exactly (``SimMpu9255.calibration_params``,
+  ``accel_calibration_params`` and ``motor_compensation_params``): the comparison, what a perfect
+  calibration would give.
 * ``none``: no IMU calibration at all (the parameters' defaults).
 
 COMPASS_DEC is the site's declination in every case (a user sets it, or ArduPilot's COMPASS_AUTODEC finds it
@@ -36,8 +40,9 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.io.mpu9255 import AccelCalibration, Mpu9255
+from companion.io.mpu9255 import AccelCalibration, MagCalibration, Mpu9255
 from companion.mavlink.accel_cal import AccelCalKind, AccelCalService
+from companion.mavlink.compass_mot import CompassMotService, CompassMotStop
 from companion.mavlink.mag_cal import MagCalService, MagCalState
 from companion.nav.accel_cal import Position
 from sitl.mpu9255_sim import FieldModel, SimMpu9255
@@ -72,6 +77,7 @@ class ImuCalResult:
     mag_fitness_mgauss: float | None = None
     mag_completion: float | None = None
     compass_s: float | None = None  # how long the user turned the rover
+    motor_interference_pct: float | None = None  # COMPASSMOT_STATUS's last figure
 
 
 Matrix = np.ndarray
@@ -156,6 +162,17 @@ class _Bench:
         self._steps += 1
         self.t_s = self._steps * STEP_S
         self.chip.advance(self.t_s, 0.0, 0.0, (0.0, 0.0))
+        return self._read()
+
+    def stand(self, duty: tuple[float, float]):  # noqa: ANN201 - as ``hold``
+        """Level and still (wheels off the ground), the motors at ``duty``."""
+        self.chip.held_attitude = None
+        self._steps += 1
+        self.t_s = self._steps * STEP_S
+        self.chip.advance(self.t_s, 0.0, 0.0, duty)
+        return self._read()
+
+    def _read(self):  # noqa: ANN202
         if self._steps % POLL_EVERY:
             return None
         return self.driver.read_fifo(), self.driver.read_mag()
@@ -211,15 +228,39 @@ def _compass_calibration(bench: _Bench, seed: int) -> tuple[dict[str, float], Ma
     return params, service, bench.t_s - start_s
 
 
+def _motor_calibration(bench: _Bench, compass_params: dict[str, float]) -> tuple[dict[str, float], float]:
+    service = CompassMotService()
+    result, refusal, out = service.command(0, bench.t_s, armed=False, imu_running=True, moving=False,
+                                           other_calibration=False, base_ready=True,
+                                           calibration=MagCalibration.from_params(compass_params))
+    if result != mavlink.MAV_RESULT_ACCEPTED:
+        raise ImuCalibrationFailed(f"compass/motor calibration refused: {refusal}")
+    params: dict[str, float] = {}
+    interference = math.nan
+    while service.running:
+        got = bench.stand(service.duty(bench.t_s) or (0.0, 0.0))
+        if got is not None and got[1] is not None:
+            service.on_mag(got[1].field_ut, bench.t_s)
+        out = service.tick(bench.t_s)
+        params.update(out.params)
+        for _link, msg in out.messages:
+            if msg.get_type() == "COMPASSMOT_STATUS":
+                interference = float(msg.interference)
+    if out.stopped is not CompassMotStop.DONE or not params:
+        raise ImuCalibrationFailed(f"compass/motor calibration: {out.stopped}, {out.texts}")
+    return params, interference
+
+
 def calibrate_imu(seed: int, *, perfect: bool = False, field: FieldModel | None = None) -> ImuCalResult:
     """The fit: the accelerometer's six positions, then the compass's turns, on this seed's chip."""
     bench = _Bench(seed, perfect, field if field is not None else FieldModel())
     accel = _accel_calibration(bench)
     mag, service, compass_s = _compass_calibration(bench, seed)
+    motors, interference = _motor_calibration(bench, mag)
     fit = service.fit
-    return ImuCalResult({**accel, **mag}, fit.fitness_mgauss if fit is not None else None,
+    return ImuCalResult({**accel, **mag, **motors}, fit.fitness_mgauss if fit is not None else None,
                         service.calibrator.completion if service.calibrator is not None else None,
-                        round(compass_s, 2))
+                        round(compass_s, 2), interference)
 
 
 def imu_cal_params(imu: SimMpu9255, seed: int, how: ImuCal | str) -> tuple[dict[str, float], ImuCalResult | None]:
@@ -230,6 +271,7 @@ def imu_cal_params(imu: SimMpu9255, seed: int, how: ImuCal | str) -> tuple[dict[
     if how is ImuCal.NONE:
         return declination, None
     if how is ImuCal.KNOWN:
-        return {**imu.calibration_params(), **imu.accel_calibration_params(), **declination}, None
+        return {**imu.calibration_params(), **imu.accel_calibration_params(), **imu.motor_compensation_params(),
+                **declination}, None
     result = calibrate_imu(seed, perfect=imu.perfect, field=imu.field)
     return {**result.params, **declination}, result

@@ -472,7 +472,9 @@ def run_sim(
         "imu_cal": imu_cal if imu is not None else None,
         "imu_cal_fit": ({"mag_fitness_mgauss": imu_cal_result.mag_fitness_mgauss,
                          "mag_completion": round(imu_cal_result.mag_completion or 0.0, 3),
-                         "compass_turned_s": imu_cal_result.compass_s} if imu_cal_result is not None else None),
+                         "compass_turned_s": imu_cal_result.compass_s,
+                         "motor_interference_pct": imu_cal_result.motor_interference_pct}
+                        if imu_cal_result is not None else None),
         "seed": seed,
         "physics": physics,
         "rover_draw": world.rover_draw.report(),

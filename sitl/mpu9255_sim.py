@@ -23,8 +23,8 @@ Errors (one ``random.Random`` per device, seeded):
 
 ``calibration_params()`` gives the COMPASS_OFS/DIA/ODI values that remove this device's hard and soft iron,
 and ``accel_calibration_params()`` the INS_ACCOFFS/ACCSCAL values that remove its accelerometer's bias and
-sensitivity error: the truth the onboard calibrations are tested against. The motor interference is not in
-it (ArduPilot removes that with COMPASS_MOT, which we do not have).
+sensitivity error, and ``motor_compensation_params()`` the COMPASS_MOT / COMPASS_PMOT values that cancel its
+motors' field: the truth the calibrations are tested against.
 
 ``held_attitude`` holds the chip in a body-to-NED rotation (a person holding the rover on its side for the
 accelerometer calibration, or turning it for the compass's): the accelerometer feels gravity and the
@@ -155,6 +155,18 @@ class SimMpu9255:
         p = {f"COMPASS_OFS_{a}": -10.0 * h for a, h in zip("XYZ", self.hard_iron_ut, strict=True)}
         p.update({"COMPASS_DIA_X": m[0][0], "COMPASS_DIA_Y": m[1][1], "COMPASS_DIA_Z": m[2][2],
                   "COMPASS_ODI_X": m[0][1], "COMPASS_ODI_Y": m[0][2], "COMPASS_ODI_Z": m[1][2]})
+        return p
+
+    def motor_compensation_params(self) -> dict[str, float]:
+        """COMPASS_MOT_TYPE 1, COMPASS_PMOT_EN 1 and the vectors (mGauss at full duty) that cancel this device's
+        motor interference in the corrected field: the soft iron's inverse turns each motor's raw field."""
+        m = _inverse_3x3(self.soft_iron)
+        left, right = (_mat_vec(m, f) for f in self.motor_field_ut)
+        p = {"COMPASS_MOT_TYPE": 1.0, "COMPASS_PMOT_EN": 1.0}
+        for a, lv, rv in zip("XYZ", left, right, strict=True):
+            p[f"COMPASS_MOT_{a}"] = -10.0 * (lv + rv)
+            p[f"COMPASS_PMOT1_{a}"] = -10.0 * lv
+            p[f"COMPASS_PMOT2_{a}"] = -10.0 * rv
         return p
 
     def accel_calibration_params(self) -> dict[str, float]:

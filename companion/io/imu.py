@@ -30,6 +30,7 @@ from companion.io.mpu9255 import (
     parse_imu_url,
 )
 from companion.nav.ahrs import Ahrs, AhrsConfig, AhrsOutput
+from companion.nav.compass_mot import MotorCompensation
 
 __all__ = ["ImuPort", "open_smbus"]
 
@@ -58,7 +59,8 @@ class ImuPort:
     def __init__(self, url: str, declination_deg: float, calibration: MagCalibration, *,
                  bus: I2CBus | None = None, sleep: Callable[[float], None] | None = None,
                  opener: Callable[[str], I2CBus] = open_smbus,
-                 accel_calibration: AccelCalibration | None = None) -> None:
+                 accel_calibration: AccelCalibration | None = None,
+                 motor_compensation: MotorCompensation | None = None) -> None:
         self.url = url
         self.device, self.address = parse_imu_url(url)
         self._bus = bus
@@ -67,6 +69,9 @@ class ImuPort:
         self._declination_deg = declination_deg
         self._calibration = calibration
         self._accel_calibration = accel_calibration if accel_calibration is not None else AccelCalibration()
+        self._motor_compensation = motor_compensation if motor_compensation is not None else MotorCompensation()
+        self.motor_duty: tuple[float, float] = (0.0, 0.0)
+        """The (left, right) duty the motors are commanded: the compass's motor compensation follows it."""
         self.driver: Mpu9255 | None = None
         self.ahrs: Ahrs | None = None
         self.fault: ImuFault | None = ImuFault.NO_DEVICE
@@ -90,16 +95,21 @@ class ImuPort:
         return True
 
     def set_calibration(self, declination_deg: float, calibration: MagCalibration,
-                        accel_calibration: AccelCalibration | None = None) -> None:
-        """COMPASS_DEC, COMPASS_OFS/DIA/ODI and INS_ACC* / AHRS_TRIM_* changed: they apply from the next sample."""
+                        accel_calibration: AccelCalibration | None = None,
+                        motor_compensation: MotorCompensation | None = None) -> None:
+        """COMPASS_DEC, COMPASS_OFS/DIA/ODI, INS_ACC* / AHRS_TRIM_* and COMPASS_MOT* / COMPASS_PMOT* changed: they
+        apply from the next sample."""
         self._declination_deg = declination_deg
         self._calibration = calibration
         if accel_calibration is not None:
             self._accel_calibration = accel_calibration
+        if motor_compensation is not None:
+            self._motor_compensation = motor_compensation
         if self.ahrs is not None:
             self.ahrs.declination_deg = declination_deg
             self.ahrs.calibration = calibration
             self.ahrs.accel_calibration = self._accel_calibration
+            self.ahrs.motor_compensation = self._motor_compensation
 
     def poll(self, now_s: float) -> AhrsOutput | None:
         if self.driver is None:
@@ -123,7 +133,7 @@ class ImuPort:
             return None
         if not samples:
             return None
-        return self.ahrs.update(samples, mag)
+        return self.ahrs.update(samples, mag, self.motor_duty)
 
     def _start(self, now_s: float) -> None:
         self._retry_at_s = now_s + RETRY_S
@@ -141,7 +151,7 @@ class ImuPort:
             return
         self.driver = driver
         self.ahrs = Ahrs(AhrsConfig(rate_hz=driver.rate_hz), self._declination_deg, self._calibration,
-                         self._accel_calibration)
+                         self._accel_calibration, self._motor_compensation)
         self.fault = None
         self.detail = model
         self._last_sample_s = now_s

@@ -9,7 +9,8 @@ is ignored for up to ``rejection_timeout_s``, as motor currents and steel nearby
 tilt-compensated (Fusion's attitude knows which way is down), magnetic, then made true with COMPASS_DEC.
 
 Every sample is corrected before Fusion sees it: the accelerometer by INS_ACCOFFS/ACCSCAL, the compass by
-COMPASS_OFS/DIA/ODI, and all three (gyro, accelerometer, compass) turned from the board's axes into the
+COMPASS_OFS/DIA/ODI and then the motors' interference at the duty they ran at (COMPASS_MOT / COMPASS_PMOT,
+``companion.nav.compass_mot``), and all three (gyro, accelerometer, compass) turned from the board's axes into the
 vehicle's by the mounting trim AHRS_TRIM_X/Y (``companion.io.mpu9255.AccelCalibration``), so the tilt
 compensation works with the calibrated accelerometer and a board mounted off level reads the vehicle level.
 A new calibration applies from the next sample.
@@ -30,6 +31,7 @@ import imufusion
 import numpy as np
 
 from companion.io.mpu9255 import AccelCalibration, ImuSample, MagCalibration, MagSample
+from companion.nav.compass_mot import MotorCompensation
 
 __all__ = ["Ahrs", "AhrsConfig", "AhrsOutput"]
 
@@ -66,15 +68,18 @@ class Ahrs:
     :param declination_deg: COMPASS_DEC in degrees (east positive), added to the magnetic heading.
     :param calibration: hard and soft iron (COMPASS_OFS/DIA/ODI), applied to every compass reading.
     :param accel_calibration: accelerometer offsets and scales and the mounting trim (INS_ACC*, AHRS_TRIM_*).
+    :param motor_compensation: the motors' interference on the compass (COMPASS_MOT*, COMPASS_PMOT*).
     """
 
     def __init__(self, config: AhrsConfig | None = None, declination_deg: float = 0.0,
                  calibration: MagCalibration | None = None,
-                 accel_calibration: AccelCalibration | None = None) -> None:
+                 accel_calibration: AccelCalibration | None = None,
+                 motor_compensation: MotorCompensation | None = None) -> None:
         self.config = c = config if config is not None else AhrsConfig()
         self.declination_deg = declination_deg
         self.calibration = calibration if calibration is not None else MagCalibration()
         self.accel_calibration = accel_calibration if accel_calibration is not None else AccelCalibration()
+        self.motor_compensation = motor_compensation if motor_compensation is not None else MotorCompensation()
         self._ahrs = imufusion.Ahrs()
         self._ahrs.set_settings(imufusion.AhrsSettings(
             sample_rate=c.rate_hz, convention=imufusion.CONVENTION_NWU, gain=c.gain,
@@ -117,10 +122,15 @@ class Ahrs:
     def output(self) -> AhrsOutput | None:
         return self._last
 
-    def update(self, samples: Sequence[ImuSample], mag: MagSample | None) -> AhrsOutput | None:
-        """Run the filter over a batch (oldest first). Returns the output after it, or None while starting."""
+    def update(self, samples: Sequence[ImuSample], mag: MagSample | None,
+               duty: tuple[float, float] = (0.0, 0.0)) -> AhrsOutput | None:
+        """Run the filter over a batch (oldest first), ``duty`` the motors' (left, right) while the compass
+        reading was taken. Returns the output after it, or None while starting."""
         if mag is not None:
-            mx, my, mz = self._trim @ np.array(self.calibration.apply(mag.field_ut))
+            field = np.array(self.calibration.apply(mag.field_ut))
+            if self.motor_compensation.active:
+                field = field + np.array(self.motor_compensation.offset_ut(*duty))
+            mx, my, mz = self._trim @ field
             self._mag = np.array([mx, -my, -mz])
         for s in samples:
             self._one(s)
