@@ -46,6 +46,7 @@ from companion.io.ubx import GnssReader
 from companion.loop_timing import LoopTiming
 from companion.mavlink.accel_cal import AccelCalOutput, AccelCalService, accel_calibration_kind
 from companion.mavlink.base import BaseLink, BasePortEvent, BaseStatus
+from companion.mavlink.compass_mot import CompassMotOutput, CompassMotService, CompassMotStop, is_compassmot
 from companion.mavlink.gcs import COMPONENT_ID, GcsEndpoint, Outbound, RawFix
 from companion.mavlink.mag_cal import MAG_CAL_COMMANDS, MagCalService, MagCalState, gyro_calibration
 from companion.mavlink.signing import DEFAULT_KEY_FILE, SetupOutcome, Signing, kill_request_of, load_key_file
@@ -78,6 +79,8 @@ from companion.status_light import status_light
 from companion.vehicle import BaseState, Vehicle
 
 log = logging.getLogger(__name__)
+COMPASSMOT_MAX_SPEED_MPS = 0.3  # faster, or turning faster, and the rover's wheels are on the ground
+COMPASSMOT_MAX_TURN_DPS = 5.0
 
 CONTROL_HZ = 20.0
 # Mission transfers over a lossy SiK radio with QGroundControl (1.5 s ack timeout, no repeat of
@@ -330,6 +333,7 @@ class Runtime:
             self.vehicle.on_imu_status(False, self.imu.fault)
         self.mag_cal = MagCalService(imu_configured=self.imu is not None)
         self.accel_cal = AccelCalService()  # QGC's accelerometer and level calibrations
+        self.compass_mot = CompassMotService()  # Mission Planner's compass/motor calibration (compassmot)
         self.base_link = BaseLink()  # system BASE_SYSTEM_ID whatever SYSID_THISMAV: the firmware accepts no other
         self._base_state: BaseState | None = None  # what the vehicle was told of the base, and from which status
         self._base_state_status: BaseStatus | None = None
@@ -526,12 +530,16 @@ class Runtime:
                     if self.imu is not None and _is_preflight_calibration(msg, self.system_id):
                         answer = self._gyro_calibration(msg, id(t))
                         if answer is None:
+                            answer = self._compass_mot_command(msg, id(t), now)
+                        if answer is None:
                             answer = self._accel_calibration(msg, id(t), now)
                         if answer is not None:
                             self._send_all(answer)
                             continue
                     if self.accel_cal.running and self._accel_cal_reply(msg, id(t), now):
                         continue
+                    if self.compass_mot.running and msg.get_type() == "COMMAND_ACK":  # Mission Planner's Finish
+                        self._carry_out_compass_mot(self.compass_mot.stop(CompassMotStop.GCS_ACK))
                     if msg.get_type() in RTCM_MESSAGES:
                         self._inject_rtcm(msg, id(t), now)
                         continue
@@ -633,7 +641,11 @@ class Runtime:
             self._carry_out_accel_cal(said.extend(self.accel_cal.tick(now)), result)
         self.vehicle.accel_calibrating = self.accel_cal.running
         self.vehicle.on_imu_status(self.imu.ready, self.imu.fault)
-        self.vehicle.compass_calibrating = self.mag_cal.state is not MagCalState.IDLE
+        self.vehicle.compass_calibrating = self.mag_cal.state is not MagCalState.IDLE or self.compass_mot.running
+        if self.compass_mot.running:
+            if self.imu.last_mag is not None:
+                self.compass_mot.on_mag(self.imu.last_mag.field_ut, now)
+            self._carry_out_compass_mot(self.compass_mot.tick(now))
         if self.mag_cal.state is not MagCalState.IDLE:
             if self.mag_cal.running and self.imu.last_mag is not None:
                 self.mag_cal.on_mag(self.imu.last_mag.field_ut, now)
@@ -665,6 +677,66 @@ class Runtime:
             self.imu.calibrate_gyro()
         out = [Outbound(mavlink.MAVLink_command_ack_message(int(msg.command), result), link_id)]
         return out + self.gcs.on_param_texts([_Text(severity, text) for severity, text in texts])
+
+    def _compass_mot_command(self, msg: Any, link_id: int, now: float) -> list[Outbound] | None:
+        """MAV_CMD_PREFLIGHT_CALIBRATION param6 = 1, the compass/motor calibration (companion.mavlink.compass_mot),
+        and the cancel (all params 0) while it runs; None for the others."""
+        assert self.imu is not None
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        if self.compass_mot.running and all(p == 0.0 for p in params):
+            self._carry_out_compass_mot(self.compass_mot.stop(CompassMotStop.CANCELLED))
+            return [Outbound(mavlink.MAVLink_command_ack_message(int(msg.command), mavlink.MAV_RESULT_ACCEPTED),
+                             link_id)]
+        if not is_compassmot(params):
+            return None
+        status = self.base_link.status
+        result, _refusal, said = self.compass_mot.command(
+            link_id, now, armed=self.vehicle.armed, imu_running=self.imu.ready, moving=self._moving(now),
+            other_calibration=self.accel_cal.running or self.mag_cal.state is not MagCalState.IDLE,
+            base_ready=self.base_link.connected(now) and status is not None and not status.killed
+            and self.vehicle.kill_request is None,
+            calibration=MagCalibration.from_params(self.params))
+        self._carry_out_compass_mot(said)
+        return [Outbound(mavlink.MAVLink_command_ack_message(int(msg.command), result), link_id)]
+
+    def _moving(self, now: float) -> bool:
+        """The rover moves or turns (the estimate's speed, the gyro's turn rate): its wheels are on the ground."""
+        pose = self.vehicle.pose(now)
+        out = self.imu.ahrs.output if self.imu is not None and self.imu.ahrs is not None else None
+        return (pose is not None and math.hypot(pose.ve_mps, pose.vn_mps) > COMPASSMOT_MAX_SPEED_MPS) or \
+            (out is not None and abs(out.yaw_rate_dps) > COMPASSMOT_MAX_TURN_DPS)
+
+    def _compass_mot_cycle(self, now: float, armed: bool, killing: bool) -> tuple[float, float] | None:
+        """While the compass/motor calibration runs: its duty for the base, or it stops (a kill, the base link
+        lost or killed, the IMU failed, the rover moving, armed meanwhile) and the vehicle's command stands."""
+        status = self.base_link.status
+        stop = None
+        if killing or self.vehicle.kill_request is not None or (status is not None and status.killed):
+            stop = CompassMotStop.KILLED
+        elif not self.base_link.connected(now):
+            stop = CompassMotStop.BASE_LOST
+        elif self.imu is None or self.imu.fault is not None:
+            stop = CompassMotStop.IMU_FAILED
+        elif self._moving(now) or armed:
+            stop = CompassMotStop.MOVED
+        if stop is not None:
+            self._carry_out_compass_mot(self.compass_mot.stop(stop))
+            return None
+        return self.compass_mot.duty(now)
+
+    def _carry_out_compass_mot(self, said: CompassMotOutput) -> None:
+        """The compass/motor calibration's messages, texts and parameters (set, saved and broadcast)."""
+        out = [Outbound(m, link) for link, m in said.messages]
+        out += self.gcs.on_param_texts([_Text(severity, text) for severity, text in said.texts])
+        for name, value in said.params.items():
+            try:
+                set_result = self.param_service.set_local(name, value)
+            except ValueError as exc:  # outside the parameter's range: not set, said
+                out += self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_ERROR, f"Compassmot: {exc}"[:50])])
+                continue
+            out += [Outbound(o.message, o.link) for o in set_result.messages]
+        if out:
+            self._send_all(out)
 
     def _accel_calibration(self, msg: Any, link_id: int, now: float) -> list[Outbound] | None:
         """MAV_CMD_PREFLIGHT_CALIBRATION's accelerometer calibrations (companion.mavlink.accel_cal); None for
@@ -872,13 +944,17 @@ class Runtime:
         out = self.vehicle.step(now)
         self.base_link.set_led(status_light(self.vehicle.mode, out.armed, self.vehicle.goal_state))
         self.base_link.set_outputs(out.aux.servo_pwm_us, out.aux.relay_mask)
-        left = int(round(out.command.left * 1000))
-        right = int(round(out.command.right * 1000))
-        self.base_link.set_motors(left, right, armed=out.armed)
+        duty = (out.command.left, out.command.right)
+        mot = self._compass_mot_cycle(now, out.armed, out.base_action is BaseAction.KILL) \
+            if self.compass_mot.running else None
+        if mot is not None:  # the compass/motor calibration runs the motors, the vehicle disarmed
+            duty = mot
+        self.base_link.set_motors(int(round(duty[0] * 1000)), int(round(duty[1] * 1000)),
+                                  armed=out.armed or mot is not None)
         if self.imu is not None:  # the compass's motor compensation follows the duty commanded
-            self.imu.motor_duty = (out.command.left, out.command.right)
+            self.imu.motor_duty = duty
         self._carry_out(out.base_action, now)
-        self.gcs.on_motor_outputs(out.command.left, out.command.right)
+        self.gcs.on_motor_outputs(*duty)
         self._send_all(self.gcs.on_vehicle_events(out.events, now))
 
 

@@ -106,3 +106,161 @@ def test_the_command_is_refused_typed() -> None:
     service = CompassMotService()
     assert service.command(0, 0.0, **ok)[1] is None and service.duty(0.1) == PROFILE[0]
     assert service.command(0, 0.2, **ok)[1] is CompassMotRefusal.CALIBRATING  # twice
+
+
+class Stand:
+    """The rover's program on a manual clock with its wheels off the ground: the base's stand-in applies the
+    motor commands, the simulated chip stands level and still and feels the field of the duty the base
+    applied; a Mission Planner-like pymavlink client on the ground-station line."""
+
+    def __init__(self, tmp_path, seed: int, base: bool = True) -> None:  # noqa: ANN001
+        from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+        from companion.clock import ManualClock
+        from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
+        from sitl.base_standin import BaseStandin
+        from sitl.lockstep import IMU_URL
+        from sitl.memline import MemoryLine
+
+        self.mavlink = mavlink
+        self.chip = SimMpu9255(seed)
+        cal = {**self.chip.calibration_params(), **self.chip.accel_calibration_params()}  # calibrated before
+        self.base = BaseStandin() if base else None
+        self.gcs_line, self.base_line = MemoryLine("gcs"), MemoryLine("base")
+        self.clock = ManualClock()
+        self.runtime = Runtime(RuntimeConfig(gcs_urls=[], state_dir=tmp_path, tlog=False, imu_url=IMU_URL,
+                                             param_defaults=cal),
+                               clock=self.clock, links=RuntimeLinks(gcs=[self.gcs_line], gps=MemoryLine("gps"),
+                                                                    base=self.base_line, imu=self.chip))
+        self.mp = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.t = 0.0
+        self.heard: list = []
+        self.outputs: list[tuple[float, float]] = []
+
+    def run(self, seconds: float) -> list:
+        new = []
+        for _ in range(int(round(seconds / 0.05))):
+            self.t += 0.05
+            self.clock.set(self.t)
+            duty = self.base.outputs if self.base is not None else (0.0, 0.0)
+            self.outputs.append(duty)
+            self.chip.advance(self.t, 30.0, 0.0, duty)
+            if self.base is not None:
+                self.base_line.feed(self.base.tick(self.t))
+            self.runtime.service(self.t)
+            if self.base is not None:
+                self.base.receive(self.base_line.take(), self.t)
+            new += [m for m in self.parser.parse_buffer(self.gcs_line.take()) or [] if m.get_type() != "BAD_DATA"]
+        self.heard += new
+        return new
+
+    def send(self, msg) -> None:  # noqa: ANN001
+        self.gcs_line.feed(msg.pack(self.mp))
+
+    def compassmot(self) -> None:
+        """Mission Planner's "Start" of Compass/Motor Calib: MAV_CMD_PREFLIGHT_CALIBRATION, param6 = 1."""
+        m = self.mavlink
+        self.send(m.MAVLink_command_long_message(1, 1, m.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 0, 0, 1, 0))
+
+    def acks(self, heard: list) -> list[int]:
+        return [m.result for m in heard if m.get_type() == "COMMAND_ACK"
+                and m.command == self.mavlink.MAV_CMD_PREFLIGHT_CALIBRATION]
+
+    def texts(self, heard: list) -> list[str]:
+        return [m.text for m in heard if m.get_type() == "STATUSTEXT"]
+
+
+def test_mission_planners_compassmot_runs_the_motors_and_saves_the_compensation(tmp_path) -> None:  # noqa: ANN001
+    from companion.vehicle import PrearmProblem
+
+    stand = Stand(tmp_path, 0)
+    try:
+        stand.run(6.0)  # the IMU's start-up (gyro offset, Fusion), the base link up
+        assert stand.runtime.imu.ready and stand.outputs[-1] == (0.0, 0.0)
+        stand.compassmot()
+        heard = stand.run(1.0)
+        assert stand.acks(heard) == [stand.mavlink.MAV_RESULT_ACCEPTED]
+        assert "Starting calibration" in stand.texts(heard)
+        assert PrearmProblem.COMPASS_CALIBRATING in stand.runtime.vehicle.prearm_failures(stand.t)
+        assert not stand.runtime.vehicle.armed
+        heard += stand.run(len(PROFILE) * 1.5 + 1.0)
+        ran = {d for d in stand.outputs if d != (0.0, 0.0)}
+        assert (0.75, 0.0) in ran and (0.0, -0.75) in ran and (0.75, 0.75) in ran  # the base applied the profile
+        status = [m for m in heard if m.get_type() == "COMPASSMOT_STATUS"]
+        assert len(status) >= 2 * len(PROFILE) * 1.5 * 0.8 and max(m.throttle for m in status) == 750
+        assert "Calibration successful" in stand.texts(heard)
+        assert stand.acks(heard) == [stand.mavlink.MAV_RESULT_ACCEPTED] * 2  # at the start, and when done
+        assert stand.outputs[-1] == (0.0, 0.0)  # neutral again
+        params = stand.runtime.params
+        known = stand.chip.motor_compensation_params()  # the compass calibration is the known one: same scale
+        for name in ("COMPASS_PMOT1_X", "COMPASS_PMOT1_Y", "COMPASS_PMOT2_Z", "COMPASS_MOT_X"):
+            assert params[name] == pytest.approx(known[name], abs=3.0), name
+        assert params["COMPASS_PMOT_EN"] == 1 and params["COMPASS_MOT_TYPE"] == 1
+        assert any(m.get_type() == "PARAM_VALUE" and m.param_id == "COMPASS_PMOT1_X" for m in heard)
+        assert PrearmProblem.COMPASS_CALIBRATING not in stand.runtime.vehicle.prearm_failures(stand.t)
+    finally:
+        stand.runtime.close()
+
+
+def test_a_ground_stations_ack_stops_it_and_nothing_is_saved(tmp_path) -> None:  # noqa: ANN001
+    stand = Stand(tmp_path, 3)
+    try:
+        stand.run(6.0)
+        stand.compassmot()
+        stand.run(4.0)
+        assert any(d != (0.0, 0.0) for d in stand.outputs[-20:])
+        stand.send(stand.mavlink.MAVLink_command_ack_message(0, 1))  # Mission Planner's "Finish"
+        heard = stand.run(1.0)
+        assert "Compassmot stopped by the ground station" in stand.texts(heard)
+        assert stand.acks(heard) == [stand.mavlink.MAV_RESULT_FAILED]
+        assert stand.outputs[-1] == (0.0, 0.0) and stand.runtime.params["COMPASS_PMOT_EN"] == 0
+    finally:
+        stand.runtime.close()
+
+
+def test_refused_without_a_base_and_while_turning(tmp_path) -> None:  # noqa: ANN001
+    stand = Stand(tmp_path / "a", 3, base=False)
+    try:
+        stand.run(6.0)
+        stand.compassmot()
+        heard = stand.run(0.5)
+        assert stand.acks(heard) == [stand.mavlink.MAV_RESULT_TEMPORARILY_REJECTED]
+        assert "Compassmot: base not connected or killed" in stand.texts(heard)
+    finally:
+        stand.runtime.close()
+    stand = Stand(tmp_path / "b", 3)
+    try:
+        stand.run(6.0)
+        heading = [30.0]
+
+        def turning(t: float, _h: float, speed: float, duty: tuple[float, float]) -> None:
+            heading[0] += 1.0  # 20 deg/s: carried round, or on the ground
+            SimMpu9255.advance(stand.chip, t, heading[0], speed, duty)
+
+        stand.chip.advance = turning  # type: ignore[method-assign]
+        stand.run(1.0)
+        stand.compassmot()
+        heard = stand.run(0.5)
+        assert stand.acks(heard) == [stand.mavlink.MAV_RESULT_TEMPORARILY_REJECTED]
+        assert any("rover moving" in t for t in stand.texts(heard))
+    finally:
+        stand.runtime.close()
+
+
+def test_a_kill_stops_it_at_once(tmp_path) -> None:  # noqa: ANN001
+    stand = Stand(tmp_path, 4)
+    try:
+        stand.run(6.0)
+        stand.compassmot()
+        stand.run(3.0)
+        assert stand.outputs[-1] != (0.0, 0.0)
+        m = stand.mavlink  # QGC's Emergency Stop
+        stand.send(m.MAVLink_command_long_message(1, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0))
+        heard = stand.run(1.0)
+        assert "Compassmot stopped: kill" in stand.texts(heard)
+        assert stand.outputs[-1] == (0.0, 0.0) and stand.base.logic.killed
+        assert not stand.runtime.compass_mot.running and stand.runtime.params["COMPASS_PMOT_EN"] == 0
+    finally:
+        stand.runtime.close()

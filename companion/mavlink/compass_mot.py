@@ -75,20 +75,20 @@ class CompassMotStop(enum.Enum):
     MOVED = "moved"  # the rover moved: its wheels are on the ground
 
 
-REFUSAL_TEXT = {
-    CompassMotRefusal.ARMED: "Compass/motor calibration: disarm first",
-    CompassMotRefusal.NO_IMU: "Compass/motor calibration: no IMU running",
-    CompassMotRefusal.MOVING: "Compass/motor calibration: rover moving; lift its wheels off the ground, hold still",
-    CompassMotRefusal.CALIBRATING: "Compass/motor calibration: another calibration is running",
-    CompassMotRefusal.NO_BASE: "Compass/motor calibration: base not connected or killed",
+REFUSAL_TEXT = {  # a STATUSTEXT carries 50 characters
+    CompassMotRefusal.ARMED: "Compassmot: disarm first",
+    CompassMotRefusal.NO_IMU: "Compassmot: no IMU running",
+    CompassMotRefusal.MOVING: "Compassmot: rover moving; lift wheels, hold still",
+    CompassMotRefusal.CALIBRATING: "Compassmot: another calibration is running",
+    CompassMotRefusal.NO_BASE: "Compassmot: base not connected or killed",
 }
 STOP_TEXT = {
-    CompassMotStop.GCS_ACK: "Compass/motor calibration stopped by the ground station",
-    CompassMotStop.CANCELLED: "Compass/motor calibration cancelled",
-    CompassMotStop.KILLED: "Compass/motor calibration stopped: kill",
-    CompassMotStop.IMU_FAILED: "Compass/motor calibration stopped: IMU failed",
-    CompassMotStop.BASE_LOST: "Compass/motor calibration stopped: base link lost",
-    CompassMotStop.MOVED: "Compass/motor calibration stopped: the rover moved (wheels on the ground?)",
+    CompassMotStop.GCS_ACK: "Compassmot stopped by the ground station",
+    CompassMotStop.CANCELLED: "Compassmot cancelled",
+    CompassMotStop.KILLED: "Compassmot stopped: kill",
+    CompassMotStop.IMU_FAILED: "Compassmot stopped: IMU failed",
+    CompassMotStop.BASE_LOST: "Compassmot stopped: base link lost",
+    CompassMotStop.MOVED: "Compassmot stopped: rover moved (wheels down?)",
 }
 
 
@@ -142,8 +142,8 @@ class CompassMotService:
         self._next_status_s = now_s
         self.last_stop = None
         out.texts += [(mavlink.MAV_SEVERITY_INFO, "Starting calibration"), (mavlink.MAV_SEVERITY_INFO, "Throttle"),
-                      (mavlink.MAV_SEVERITY_INFO, "Compass/motor calibration: wheels off the ground, motors run "
-                                                  f"for {len(PROFILE) * STEP_S:.0f} s")]
+                      (mavlink.MAV_SEVERITY_INFO, f"Compassmot: wheels off ground; motors run "
+                                                  f"{len(PROFILE) * STEP_S:.0f} s")]
         return mavlink.MAV_RESULT_ACCEPTED, None, out
 
     def duty(self, now_s: float) -> tuple[float, float] | None:
@@ -204,7 +204,7 @@ class CompassMotService:
         out.params.update(fit.params())
         out.messages.append((self.link, self._status_of(fit)))
         out.texts.append((mavlink.MAV_SEVERITY_INFO,
-                          f"Compass/motor interference {fit.interference_pct():.0f}% at full throttle"))
+                          f"Motor interference {fit.interference_pct():.0f}% at full throttle"))
         out.texts.append((mavlink.MAV_SEVERITY_INFO, "Calibration successful"))
         out.messages.append((self.link, self._ack(mavlink.MAV_RESULT_ACCEPTED)))
         return out
