@@ -778,3 +778,22 @@ def test_lockstep_a_neo_m8n_is_configured_with_nav_pvt_at_5_hz() -> None:
     assert _count(sent, 4.0, 8.0) == (0, 0, 20)  # NAV-PVT alone at 5 Hz, no NMEA
     assert runtime.ublox.measured_rate_hz == pytest.approx(5.0, abs=0.34)
     assert runtime._last_fix is not None and runtime._last_fix.valid and runtime.vehicle.estimator is not None
+
+
+def test_lockstep_gps_auto_config_0_keeps_the_urls_baud_whatever_the_receiver_is_at() -> None:
+    neo = dataclasses.replace(NEO_6M, factory_baud=38400)
+    _sent, runtime, texts, world = _lockstep(neo, 14.0, {"GPS_AUTO_CONFIG": 0}, baud=9600)
+    assert runtime.gps_transport.baud == 9600 and runtime.ublox.probes == 0 and runtime.gps_transport.bytes_out == 0
+    assert not [x for _, _, x in texts if x.startswith("GPS:")] and not runtime.ublox.receiver_missing
+    assert world.gps.framing_errors > 0 and runtime._last_fix is None  # set up by hand wrongly: garbage, no fix
+
+
+def test_fuzz_random_bytes_never_end_the_search_and_never_write() -> None:
+    rng = random.Random(11)
+    cfg = UbloxConfigurator(port_baud=9600, move_to_baud=115200)
+    t = 0.0
+    for _ in range(3000):  # 30 s of reads of up to 200 random bytes every 10 ms
+        t += 0.01
+        assert cfg.on_bytes(rng.randbytes(rng.randrange(1, 200)), t).send == b""
+        assert cfg.poll(t).send == b""
+    assert cfg.state is ConfigState.SEARCHING and cfg.receiver_missing and cfg.probes == 25
