@@ -140,6 +140,22 @@ def _add_imu_cal_arg(p: argparse.ArgumentParser) -> None:
                         "chip's errors exactly) or none")
 
 
+def _add_imu_mount_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--imu-mount", default="none", type=_imu_mount, metavar="none|yaw90|roll180|...",
+                   help="with --heading mpu9255, how the simulated chip's board is fitted on the rover: an "
+                        "AHRS_ORIENTATION label (yaw90: its arrow to the right, roll180: upside down, pitch180, "
+                        "roll180yaw90, ...; default none); tell the companion with --param AHRS_ORIENTATION=N")
+
+
+def _imu_mount(text: str) -> str:
+    from companion.nav.board_orientation import Rotation
+
+    try:
+        return Rotation.from_label(text).label.lower()
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _add_rtk_sim_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rtcm", default="on", metavar="off|on|rate_hz=R,bytes=B",
                    help="with --gps rtk: the simulated base's corrections, sent as QGC sends GPS_RTCM_DATA "
@@ -162,7 +178,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                          plan_name=Path(args.plan).stem, base=args.base, param_values=dict(args.param or []),
                          **_rtk_sim_kwargs(args),
                          max_time_s=args.max_time, heading=args.heading, gps_start=args.gps_start,
-                         imu_cal=args.imu_cal)
+                         imu_cal=args.imu_cal, imu_mount=args.imu_mount)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -362,7 +378,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
                         gps_dropouts_s=tuple(args.gps_dropout or ()), rtcm_spec=args.rtcm,
                         heading=args.heading, gps_start=args.gps_start, sched=args.sched,
                         physics=args.physics, imu_cal=args.imu_cal, gps_baud=args.gps_baud,
-                        params=dict(args.param or []))
+                        params=dict(args.param or []), imu_mount=args.imu_mount)
     except RuntimeError as exc:  # --base simavr: no AVR toolchain, or the firmware build failed
         print(f"rover-companion: error: {exc}", file=sys.stderr)
         return 2
@@ -382,6 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the heading source: an NMEA compass ($HCHDT), or the MPU-9255 on I2C read by the "
                           "companion's driver and AHRS (calibrated as --imu-cal says)")
     _add_imu_cal_arg(sim)
+    _add_imu_mount_arg(sim)
     sim.add_argument("--gps-start", choices=GPS_STARTS, default="by-hand",
                      help="the simulated receiver: set up by hand (5 Hz NMEA; it hears no UBX and the companion gets "
                           "GPS_AUTO_CONFIG 0), or a u-blox at its factory defaults (1 Hz NMEA: a NEO-6M, the ZED-F9P "
@@ -515,6 +532,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="the heading source: the NMEA compass on a pty, or the simulated MPU-9255 served to the "
                            "companion's driver over a Unix socket carrying its I2C transactions")
     _add_imu_cal_arg(sitl)
+    _add_imu_mount_arg(sitl)
     sitl.add_argument("--rtcm", metavar="rate_hz=R,bytes=B",
                       help="with --gps rtk: a simulated base station's RTCM3 corrections, sent as QGC sends "
                            "GPS_RTCM_DATA, through --radio when given (default off: the receiver degrades to 3D)")

@@ -57,6 +57,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion import param_decl
 from companion.io.storage import StateDir, StateWriter, WriteFailed
+from companion.nav.board_orientation import ORIENTATION_VALUES, Rotation
 from companion.nav.estimator import EstimatorConfig
 from companion.nav.follower import LEG_CONFIG_FIELDS, FollowerConfig
 from companion.nav.l1 import L1Config
@@ -83,6 +84,7 @@ __all__ = [
     "ParamService",
     "Params",
     "StatusText",
+    "board_orientation",
     "check_value",
     "compass_declination_deg",
     "decode_param_value",
@@ -141,7 +143,13 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
             values="0:Companion,1:Paper,2:Pure pursuit (PX4),3:L1 (ArduPilot)"),
     _direct("COMPASS_DEC", REAL32, 0.0, -math.pi, math.pi, "rad", "compass", "companion.runtime",
             "Magnetic declination (east positive), added to the compass heading to give true heading. "
-            "Radians, as in ArduPilot."),
+            "Radians, as in ArduPilot. With COMPASS_AUTODEC 1 the companion sets it from the position "
+            "(companion.nav.declination)."),
+    _direct("COMPASS_AUTODEC", INT8, 1, 0, 1, "", "compass", "companion.runtime",
+            "Automatic declination, as ArduPilot's: 1 sets COMPASS_DEC from the first good GPS fix by the World "
+            "Magnetic Model (WMM2025), and again when the rover is more than 10 km from where it was last set "
+            "(said by STATUSTEXT; set in RAM, not saved, as ArduPilot's); 0 keeps the COMPASS_DEC the user set.",
+            values="0:Disabled,1:Enabled"),
     _direct("COMPASS_OFS_X", REAL32, 0.0, -400.0, 400.0, "mGauss", "compass", "companion.io.mpu9255",
             "IMU compass hard-iron offset, body X (forward, right, down), added to the raw field before "
             "the soft-iron matrix, as ArduPilot's (10 mGauss = 1 uT). Set by a compass calibration."),
@@ -187,6 +195,13 @@ DIRECT_PARAMS: tuple[ParamDef, ...] = (
     _direct("AHRS_TRIM_Y", REAL32, 0.0, -0.1745, 0.1745, "rad", "ahrs", "companion.io.mpu9255",
             "The IMU board's pitch on the rover (nose up positive), turned out of every sample, as ArduPilot's. "
             "Set by the level calibration (param5 2) or the six-position one."),
+    _direct("AHRS_ORIENTATION", INT8, 0, 0, 43, "", "ahrs", "companion.runtime",
+            "How the IMU board is mounted on the rover, as ArduPilot's (QGC: Sensors, Autopilot Orientation): the "
+            "rotation from the board's axes to the rover's (Yaw90: its arrow points right; Roll180: upside down), "
+            "applied to the gyro, accelerometer and compass before the calibrations and the AHRS. Takes effect "
+            "at once, but not while armed or calibrating (then at the disarm or the calibration's end). The "
+            "calibrations are in the rover's axes: calibrate again after a change.",
+            values=ORIENTATION_VALUES),
     _direct("COMPASS_MOT_TYPE", INT8, 0, 0, 1, "", "compass", "companion.nav.compass_mot",
             "IMU compass motor interference compensation, as ArduPilot's: 0 off, 1 by throttle (COMPASS_MOT times "
             "the mean of the two motors' duties, added to the corrected field). COMPASS_PMOT_EN 1 takes precedence. "
@@ -362,10 +377,10 @@ _INDEX_ORDER = (
     "GPS_POS_SIGMA", "GPS_VEL_SIGMA", "GPS_LATENCY", "EST_DRIFT_PSD", "EST_ACCEL_PSD", "EST_GATE_CHI2",
     "EST_REACQ_TIME", "EST_REACQ_DIST", "EST_NHC_ENABLE", "EST_NHC_HDG_SIG", "EST_NHC_SLIP", "EST_HDG_BIAS_TAU",
     "EST_HDG_MIN_SPD", "EST_HDG_MAX_YAW", "EST_DR_SPD_SIG",
-    "COMPASS_DEC", "COMPASS_OFS_X", "COMPASS_OFS_Y", "COMPASS_OFS_Z", "COMPASS_DIA_X", "COMPASS_DIA_Y",
-    "COMPASS_DIA_Z", "COMPASS_ODI_X", "COMPASS_ODI_Y", "COMPASS_ODI_Z",
+    "COMPASS_DEC", "COMPASS_AUTODEC", "COMPASS_OFS_X", "COMPASS_OFS_Y", "COMPASS_OFS_Z", "COMPASS_DIA_X",
+    "COMPASS_DIA_Y", "COMPASS_DIA_Z", "COMPASS_ODI_X", "COMPASS_ODI_Y", "COMPASS_ODI_Z",
     "INS_ACCOFFS_X", "INS_ACCOFFS_Y", "INS_ACCOFFS_Z", "INS_ACCSCAL_X", "INS_ACCSCAL_Y", "INS_ACCSCAL_Z",
-    "AHRS_TRIM_X", "AHRS_TRIM_Y",
+    "AHRS_TRIM_X", "AHRS_TRIM_Y", "AHRS_ORIENTATION",
     "COMPASS_MOT_TYPE", "COMPASS_MOT_X", "COMPASS_MOT_Y", "COMPASS_MOT_Z", "COMPASS_PMOT_EN",
     "COMPASS_PMOT1_X", "COMPASS_PMOT1_Y", "COMPASS_PMOT1_Z", "COMPASS_PMOT2_X", "COMPASS_PMOT2_Y", "COMPASS_PMOT2_Z",
     "FS_ACTION", "FS_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FENCE_ENABLE", "FENCE_ACTION",
@@ -593,6 +608,11 @@ def estimator_config_from(params: Mapping[str, float], base: EstimatorConfig | N
     return config_from(EstimatorConfig, lambda name: _get(params, name), base)
 
 
+def board_orientation(params: Mapping[str, float]) -> Rotation:
+    """AHRS_ORIENTATION as the rotation it names (companion.nav.board_orientation)."""
+    return Rotation(int(_get(params, "AHRS_ORIENTATION")))
+
+
 def compass_declination_deg(params: Mapping[str, float]) -> float:
     """COMPASS_DEC (radians, as ArduPilot) in degrees, for the compass reader."""
     return math.degrees(_get(params, "COMPASS_DEC"))
@@ -780,11 +800,13 @@ class ParamService:
             return self._on_read(msg, link)
         return self._on_set(msg, link)
 
-    def set_local(self, name: str, value: float) -> ParamOutput:
-        """A change made on the vehicle (CLI, config): applied, saved and broadcast like a PARAM_SET.
-        Raises ParamError for an unknown name or a bad value."""
+    def set_local(self, name: str, value: float, save: bool = True) -> ParamOutput:
+        """A change made on the vehicle (CLI, config, a calibration): applied, saved and broadcast like a
+        PARAM_SET; ``save`` False leaves the file as it is (ArduPilot's ``set`` without ``save``: COMPASS_AUTODEC's
+        declination; a later save of any parameter writes it too). Raises ParamError for an unknown name or a
+        bad value."""
         change = self.params.set(name, value)
-        return self._accepted(name, change)
+        return self._accepted(name, change, save)
 
     def set_link_rate(self, link: Hashable, bytes_per_s: float) -> None:
         """The parameter-stream budget for one link (e.g. 30 % of a radio's bytes per second)."""
@@ -880,9 +902,9 @@ class ParamService:
                                texts=(StatusText(mavlink.MAV_SEVERITY_WARNING, text[:250]),))
         return self._accepted(name, change)
 
-    def _accepted(self, name: str, change: ParamChanged | None) -> ParamOutput:
+    def _accepted(self, name: str, change: ParamChanged | None, save: bool = True) -> ParamOutput:
         texts: list[StatusText] = []
-        if change is not None and self.save is not None:
+        if change is not None and self.save is not None and save:
             failed = self.save(self.params)
             if failed is not None:
                 texts.append(StatusText(mavlink.MAV_SEVERITY_ERROR,

@@ -65,10 +65,12 @@ from companion.mavlink.texts import (
 from companion.mission.protocol import MissionProtocol, MissionTiming
 from companion.mission.store import MissionStore
 from companion.nav.compass_mot import MotorCompensation
+from companion.nav.declination import AutoDeclination
 from companion.params import (
     ParamFile,
     Params,
     ParamService,
+    board_orientation,
     compass_declination_deg,
     estimator_config_from,
     follower_config_from,
@@ -323,14 +325,17 @@ class Runtime:
             self.ntrip_transport = open_transport(self.ntrip.url.transport_url, name="ntrip", clock=self.clock)
             self.transports.append(self.ntrip_transport)
         self.heading = HeadingReader(declination_deg=compass_declination_deg(self.params))
+        self.autodec = AutoDeclination()  # COMPASS_AUTODEC: COMPASS_DEC from the position
         self.imu: ImuPort | None = None
         if config.imu_url is not None:  # the start-up's waits are skipped under a simulator's clock
             self.imu = ImuPort(config.imu_url, compass_declination_deg(self.params),
                                MagCalibration.from_params(self.params), bus=links.imu,
                                sleep=None if math.isfinite(self.clock.speedup) else (lambda _s: None),
                                accel_calibration=AccelCalibration.from_params(self.params),
-                               motor_compensation=MotorCompensation.from_params(self.params))
+                               motor_compensation=MotorCompensation.from_params(self.params),
+                               orientation=board_orientation(self.params))
             self.vehicle.on_imu_status(False, self.imu.fault)
+        self._orientation_deferred = False  # an AHRS_ORIENTATION change waits for the disarm (said once)
         self.mag_cal = MagCalService(imu_configured=self.imu is not None)
         self.accel_cal = AccelCalService()  # QGC's accelerometer and level calibrations
         self.compass_mot = CompassMotService()  # Mission Planner's compass/motor calibration (compassmot)
@@ -480,6 +485,7 @@ class Runtime:
                 self.ublox.on_fix(now)
                 if fix.valid:
                     self._last_fix = fix
+                    self._auto_declination(fix)
                 self.vehicle.on_gps(fix.lat_deg, fix.lon_deg, fix.speed_mps, fix.course_deg, fix.valid, now,
                                     hdop=fix.hdop, quality=fix.fix_quality, utc_s_of_day=fix.utc_time_s)
                 self.gcs.on_gps_fix(RawFix(fix.lat_deg, fix.lon_deg, fix.alt_m, fix.fix_quality, fix.num_sats,
@@ -545,6 +551,25 @@ class Runtime:
                         continue
                     self._send_all(self._handle(msg, id(t), now))
                     self._carry_out(self.vehicle.take_base_action(), now)  # a kill goes out on receipt
+
+    def _auto_declination(self, fix: GpsFix) -> None:
+        """COMPASS_AUTODEC 1: COMPASS_DEC from a good fix by the world magnetic model (companion.nav.declination),
+        set in RAM (not saved, as ArduPilot's), broadcast and said."""
+        if self.params["COMPASS_AUTODEC"] == 0:
+            self.autodec.disable()
+            return
+        if fix.hdop is not None and fix.hdop * 100.0 > self.params["GPS_HDOP_GOOD"]:
+            return  # not yet a fix good enough to arm on
+        alt_m = fix.alt_m if fix.alt_m is not None else 0.0  # above sea level: the geoid is tens of metres off
+        got = self.autodec.on_fix(fix.lat_deg, fix.lon_deg, alt_m, self.clock.epoch_s())
+        if got is None:
+            return
+        out = self.param_service.set_local("COMPASS_DEC", math.radians(got.declination_deg), save=False)
+        text = got.text()
+        log.info("%s at %.5f, %.5f%s", text, got.lat_deg, got.lon_deg,
+                 " (calendar clock outside the model's years: its nearest year used)" if got.date_clamped else "")
+        self._send_all([Outbound(o.message, o.link) for o in out.messages]
+                       + self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_INFO, text)]))
 
     def _inject_rtcm(self, msg: Any, link_id: int, now: float) -> None:
         """GPS_RTCM_DATA / GPS_INJECT_DATA to the receiver's port. The port's write never blocks:
@@ -635,6 +660,7 @@ class Runtime:
             self.imu.set_calibration(self.heading.declination_deg, MagCalibration.from_params(self.params),
                                      AccelCalibration.from_params(self.params),
                                      MotorCompensation.from_params(self.params))
+        self._apply_orientation()
         out = self.imu.poll(now)
         if self.accel_cal.active:
             result, said = self.accel_cal.on_samples(self.imu.last_samples, now)
@@ -653,6 +679,26 @@ class Runtime:
         if out is not None and self.imu.ready:
             self.vehicle.on_yaw_rate(out.yaw_rate_dps, now)
             self.vehicle.on_compass(out.heading_deg, now)
+
+    def _apply_orientation(self) -> None:
+        """AHRS_ORIENTATION at once, as ArduPilot's AP_AHRS::update_orientation, which never changes it while
+        armed; nor here while a calibration runs (its samples would be in two frames): then at its end."""
+        assert self.imu is not None
+        wanted = board_orientation(self.params)
+        if wanted is self.imu.orientation:
+            self._orientation_deferred = False
+            return
+        calibrating = self.accel_cal.running or self.mag_cal.state is not MagCalState.IDLE or self.compass_mot.running
+        if self.vehicle.armed or calibrating:
+            if not self._orientation_deferred:
+                self._orientation_deferred = True
+                text = _Text(mavlink.MAV_SEVERITY_WARNING,
+                             f"AHRS_ORIENTATION {wanted.label}: after {'disarm' if self.vehicle.armed else 'cal'}")
+                self._send_all(self.gcs.on_param_texts([text]))
+            return
+        self._orientation_deferred = False
+        self.imu.set_orientation(wanted)
+        log.info("IMU board orientation %s (AHRS_ORIENTATION %d)", wanted.label, int(wanted))
 
     def _mag_cal_command(self, msg: Any, link_id: int, now: float) -> list[Outbound]:
         """MAV_CMD_DO_START/ACCEPT/CANCEL_MAG_CAL (companion.mavlink.mag_cal): the ack, what to say, and the

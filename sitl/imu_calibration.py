@@ -20,8 +20,13 @@ MPU-9255, chosen by ``ImuCal``:
   calibration would give.
 * ``none``: no IMU calibration at all (the parameters' defaults).
 
-COMPASS_DEC is the site's declination in every case (a user sets it, or ArduPilot's COMPASS_AUTODEC finds it
-from the position): it is not an IMU calibration.
+COMPASS_DEC is not an IMU calibration: with COMPASS_AUTODEC 1 (the default) the companion finds it from its first
+fix (``companion.nav.declination``) and nothing is set here; with 0 the site's declination is given, as a user types
+it in.
+
+The board may be mounted turned (``SimMpu9255.mount``): the user has set AHRS_ORIENTATION first (``told``, QGC's
+"Autopilot Orientation"), and the driver's samples are turned by it as the companion turns them
+(``companion.nav.board_orientation``), so the calibrations run in the axes the companion will use.
 
 The calibration runs on a chip of the same seed as the mission's, built for it: the same part (its errors
 are the seed's; ``SimMpu9255``'s errors are drawn from the seed alone), so the mission's chip keeps its own
@@ -40,11 +45,12 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from companion.io.mpu9255 import AccelCalibration, MagCalibration, Mpu9255
+from companion.io.mpu9255 import AccelCalibration, ImuSample, MagCalibration, MagSample, Mpu9255
 from companion.mavlink.accel_cal import AccelCalKind, AccelCalService
 from companion.mavlink.compass_mot import CompassMotService, CompassMotStop
 from companion.mavlink.mag_cal import MagCalService, MagCalState
 from companion.nav.accel_cal import Position
+from companion.nav.board_orientation import Rotation, rotate
 from sitl.mpu9255_sim import FieldModel, SimMpu9255
 
 __all__ = ["IMU_CAL_CHOICES", "ImuCal", "ImuCalibrationFailed", "ImuCalResult", "calibrate_imu",
@@ -150,8 +156,10 @@ def _compass_path(seed: int) -> Iterator[Matrix]:
 class _Bench:
     """The chip held by the simulated user and read by the companion's driver, on a clock of its own."""
 
-    def __init__(self, seed: int, perfect: bool, field: FieldModel) -> None:
-        self.chip = SimMpu9255(seed, perfect=perfect, field=field)
+    def __init__(self, seed: int, perfect: bool, field: FieldModel, mount: Rotation = Rotation.NONE,
+                 told: Rotation = Rotation.NONE) -> None:
+        self.chip = SimMpu9255(seed, perfect=perfect, field=field, mount=mount)
+        self.told = told
         self.driver = Mpu9255(self.chip, sleep=lambda _s: None)
         self.driver.start()
         self.t_s = 0.0
@@ -175,7 +183,12 @@ class _Bench:
     def _read(self):  # noqa: ANN202
         if self._steps % POLL_EVERY:
             return None
-        return self.driver.read_fifo(), self.driver.read_mag()
+        samples, mag = self.driver.read_fifo(), self.driver.read_mag()
+        o = self.told
+        if o is not Rotation.NONE:  # as companion.io.imu.ImuPort turns them
+            samples = [ImuSample(rotate(o, s.gyro_dps), rotate(o, s.accel_g)) for s in samples]
+            mag = MagSample(rotate(o, mag.field_ut), mag.overrun) if mag is not None else None
+        return samples, mag
 
 
 def _accel_calibration(bench: _Bench) -> dict[str, float]:
@@ -251,9 +264,11 @@ def _motor_calibration(bench: _Bench, compass_params: dict[str, float]) -> tuple
     return params, interference
 
 
-def calibrate_imu(seed: int, *, perfect: bool = False, field: FieldModel | None = None) -> ImuCalResult:
-    """The fit: the accelerometer's six positions, then the compass's turns, on this seed's chip."""
-    bench = _Bench(seed, perfect, field if field is not None else FieldModel())
+def calibrate_imu(seed: int, *, perfect: bool = False, field: FieldModel | None = None,
+                  mount: Rotation = Rotation.NONE, told: Rotation = Rotation.NONE) -> ImuCalResult:
+    """The fit: the accelerometer's six positions, then the compass's turns, on this seed's chip, mounted as
+    ``mount`` with the companion told AHRS_ORIENTATION ``told``."""
+    bench = _Bench(seed, perfect, field if field is not None else FieldModel(), mount, told)
     accel = _accel_calibration(bench)
     mag, service, compass_s = _compass_calibration(bench, seed)
     motors, interference = _motor_calibration(bench, mag)
@@ -263,15 +278,18 @@ def calibrate_imu(seed: int, *, perfect: bool = False, field: FieldModel | None 
                         round(compass_s, 2), interference)
 
 
-def imu_cal_params(imu: SimMpu9255, seed: int, how: ImuCal | str) -> tuple[dict[str, float], ImuCalResult | None]:
-    """The parameters a run's companion starts with for this chip: its calibration (as ``how`` says) and
-    COMPASS_DEC; and the fit's result (None unless ``fit``)."""
+def imu_cal_params(imu: SimMpu9255, seed: int, how: ImuCal | str, *, told: Rotation = Rotation.NONE,
+                   autodec: bool = False) -> tuple[dict[str, float], ImuCalResult | None]:
+    """The parameters a run's companion starts with for this chip: its calibration (as ``how`` says, in the axes
+    of a companion told AHRS_ORIENTATION ``told``), and COMPASS_DEC when ``autodec`` is off (COMPASS_AUTODEC 0:
+    the user types the site's declination in; with 1 the companion finds it); and the fit's result (None unless
+    ``fit``)."""
     how = ImuCal(how)
-    declination = {"COMPASS_DEC": math.radians(imu.field.declination_deg)}
+    declination = {} if autodec else {"COMPASS_DEC": math.radians(imu.field.declination_deg)}
     if how is ImuCal.NONE:
         return declination, None
     if how is ImuCal.KNOWN:
-        return {**imu.calibration_params(), **imu.accel_calibration_params(), **imu.motor_compensation_params(),
-                **declination}, None
-    result = calibrate_imu(seed, perfect=imu.perfect, field=imu.field)
+        return {**imu.calibration_params(told), **imu.accel_calibration_params(told),
+                **imu.motor_compensation_params(told), **declination}, None
+    result = calibrate_imu(seed, perfect=imu.perfect, field=imu.field, mount=imu.mount, told=told)
     return {**result.params, **declination}, result

@@ -34,6 +34,7 @@ from companion.commander import ModeReason
 from companion.io.transports import parse_url
 from companion.mission.items import Mission
 from companion.mission.plan_zones import PlanZones
+from companion.nav.board_orientation import Rotation
 from companion.nav.follower import FollowerConfig, Leg, Mode, build_legs
 from companion.nav.followers import FollowerKind
 from companion.nav.geo import LocalFrame, haversine_m, leg_offsets_m
@@ -51,7 +52,7 @@ from sitl.heading_score import HeadingScore
 from sitl.imu_calibration import IMU_CAL_CHOICES, imu_cal_params
 from sitl.lockstep_gcs import LockstepGcs, Phase
 from sitl.memline import MemoryLine
-from sitl.mpu9255_sim import SimMpu9255
+from sitl.mpu9255_sim import FieldModel, SimMpu9255
 from sitl.physics import RoverParams
 from sitl.radio import Direction, RadioConfig, RadioLink
 from sitl.rtcm_base import QgcRtcmSender, RtcmBase, RtcmSpec, ecef_of
@@ -217,6 +218,7 @@ def run_sim(
     gps_start: str = "by-hand",
     physics: str = "drawn",
     imu_cal: str = "fit",
+    imu_mount: str = "none",
 ) -> SimResult:
     """Run one mission on the rover's program until it ends (or a time limit) and score it.
 
@@ -242,8 +244,13 @@ def run_sim(
         ``imu_cal`` says; ``param_values`` may override the calibration's values).
     :param imu_cal: with ``mpu9255``: ``fit`` (the product's accelerometer and compass calibrations run on the
         chip's samples, their results set as parameters), ``known`` (the values that undo the seed's errors
-        exactly) or ``none`` (uncalibrated); COMPASS_DEC is the site's declination in each
-        (``sitl.imu_calibration``).
+        exactly) or ``none`` (uncalibrated), in the axes AHRS_ORIENTATION (``param_values``) names
+        (``sitl.imu_calibration``). The chip's earth field is IGRF-14's at the course's home
+        (``FieldModel.at``); COMPASS_DEC is the companion's to find (COMPASS_AUTODEC 1, the default), or, with
+        COMPASS_AUTODEC 0 in ``param_values``, the site's declination, as a user types it in.
+    :param imu_mount: with ``mpu9255``: how the chip's board is fitted on the rover (``none``, ``yaw90``,
+        ``roll180``, ...: ``companion.nav.board_orientation.Rotation``'s labels); the companion is told by
+        AHRS_ORIENTATION, or not.
     :param param_sets: parameters the ground station sets by PARAM_SET before the upload (as a user does
         in QGC; ``param_values`` are the vehicle's stored values at start).
     :param gps_start: ``by-hand`` (the receiver as ``gps_model`` and ``gps_rate_hz`` set it, hearing no UBX,
@@ -275,11 +282,14 @@ def run_sim(
     rng = random.Random(f"start-{seed}")
     start_heading = (plan_legs[0].geometry.bearing_deg + rng.uniform(-25.0, 25.0)) % 360.0
     compass = Compass(seed, noise_deg=0.0, bias_deg=0.0) if follower == "oracle" else Compass(seed)
-    imu = SimMpu9255(seed, perfect=follower == "oracle", start_heading_deg=start_heading) \
-        if heading == "mpu9255" else None
+    imu = SimMpu9255(seed, perfect=follower == "oracle", start_heading_deg=start_heading,
+                     field=FieldModel.at(home.lat_deg, home.lon_deg, home.alt_m),
+                     mount=Rotation.from_label(imu_mount)) if heading == "mpu9255" else None
     imu_cal_result = None
     if imu is not None:  # calibrated before the mission as ``imu_cal`` says (sitl.imu_calibration)
-        cal_values, imu_cal_result = imu_cal_params(imu, seed, imu_cal)
+        told = Rotation(int(values.get("AHRS_ORIENTATION", 0)))
+        cal_values, imu_cal_result = imu_cal_params(imu, seed, imu_cal, told=told,
+                                                    autodec=values.get("COMPASS_AUTODEC", 1) != 0)
         values = {**cal_values, **values}
     gps_spec = dataclasses.replace(GPS_MODELS[gps_model], scheduled_dropouts_s=tuple(gps_dropouts_s))
     rtk = RtkEngine(seed) if gps_model == "rtk" else None
@@ -326,6 +336,7 @@ def run_sim(
     active = None  # the follower that drove the mission (the vehicle drops it when the mission ends)
     state_dir = tempfile.TemporaryDirectory(prefix="rover-sim-")
     runtime = None
+    compass_dec_deg: float | None = None
     wall0 = time.perf_counter()
     try:
         config = RuntimeConfig(gcs_urls=[], state_dir=state_dir.name, param_defaults=values, tlog=False,
@@ -440,6 +451,7 @@ def run_sim(
         gps_outages, gps_holds = vehicle.gps_health.outages, vehicle.gps_health.losses
     finally:
         if runtime is not None:
+            compass_dec_deg = math.degrees(runtime.params["COMPASS_DEC"])
             runtime.close()
         if isinstance(world.base, SimavrBase):
             world.base.close()
@@ -470,6 +482,12 @@ def run_sim(
         "gps": gps_model,
         "heading": heading,
         "imu_cal": imu_cal if imu is not None else None,
+        "imu_mount": imu.mount.label.lower() if imu is not None else None,
+        # The chip's earth field (IGRF-14 at home) and the companion's COMPASS_DEC at the end (COMPASS_AUTODEC's)
+        "imu_field": ({"declination_deg": round(imu.field.declination_deg, 3),
+                       "inclination_deg": round(imu.field.inclination_deg, 3),
+                       "total_ut": round(imu.field.total_ut, 3)} if imu is not None else None),
+        "compass_dec_deg": round(compass_dec_deg, 3) if compass_dec_deg is not None else None,
         "imu_cal_fit": ({"mag_fitness_mgauss": imu_cal_result.mag_fitness_mgauss,
                          "mag_completion": round(imu_cal_result.mag_completion or 0.0, 3),
                          "compass_turned_s": imu_cal_result.compass_s,

@@ -26,6 +26,12 @@ and ``accel_calibration_params()`` the INS_ACCOFFS/ACCSCAL values that remove it
 sensitivity error, and ``motor_compensation_params()`` the COMPASS_MOT / COMPASS_PMOT values that cancel its
 motors' field: the truth the calibrations are tested against.
 
+Mounting (``mount``, ``companion.nav.board_orientation.Rotation``, the simulators' ``--imu-mount``): the board
+may be fitted turned on the rover (``vehicle = mount.matrix @ board``, ArduPilot's convention); the truth is turned
+into the board's axes first, and every error above is the board's own, in its axes. The ``*_params`` methods take
+the orientation the companion is told (AHRS_ORIENTATION), and give the values that undo the errors in the axes the
+companion then works in (the rover's, when it is told the true mounting).
+
 ``held_attitude`` holds the chip in a body-to-NED rotation (a person holding the rover on its side for the
 accelerometer calibration, or turning it for the compass's): the accelerometer feels gravity and the
 magnetometer the field in it; the gyro sees no turn.
@@ -41,6 +47,11 @@ import math
 import random
 import threading
 from dataclasses import dataclass
+from datetime import datetime
+from functools import cache
+
+from companion.nav.board_orientation import Rotation
+from sitl.gps import DEFAULT_START_UTC
 
 __all__ = ["FieldModel", "SimMpu9255"]
 
@@ -52,16 +63,35 @@ G_MPS2 = 9.80665
 
 @dataclass(frozen=True, slots=True)
 class FieldModel:
-    """The earth's field at the site: about MDRS, Utah (WMM, rounded): 50 uT, dipping 64 degrees, 10.6 E."""
+    """The earth's field at the site. The default is about MDRS, Utah (WMM, rounded): 50 uT, dipping 64 degrees,
+    10.6 E; ``at`` gives a course's own from IGRF-14 (``ppigrf``: another model, and another program, than the
+    companion's WMM2025 by ``pygeomag``, so the companion's automatic declination is checked against an
+    independent truth)."""
 
     total_ut: float = 50.0
     inclination_deg: float = 64.0
     declination_deg: float = 10.6
 
+    @classmethod
+    def at(cls, lat_deg: float, lon_deg: float, alt_m: float = 0.0, when: datetime | None = None) -> FieldModel:
+        """IGRF-14's main field at a WGS84 place (geodetic) and time (default: the simulated GPS's start date)."""
+        return _igrf_field(round(lat_deg, 4), round(lon_deg, 4), round(alt_m), when or DEFAULT_START_UTC)
+
     def ned_ut(self) -> tuple[float, float, float]:
         inc, dec = math.radians(self.inclination_deg), math.radians(self.declination_deg)
         h = self.total_ut * math.cos(inc)
         return h * math.cos(dec), h * math.sin(dec), self.total_ut * math.sin(inc)
+
+
+@cache
+def _igrf_field(lat_deg: float, lon_deg: float, alt_m: float, when: datetime) -> FieldModel:
+    import ppigrf  # the simulator's truth only (the [sim] extra)
+
+    east, north, up = (float(v.item()) for v in ppigrf.igrf(lon_deg, lat_deg, alt_m / 1000.0,
+                                                            when.replace(tzinfo=None)))
+    horizontal = math.hypot(north, east)
+    return FieldModel(math.sqrt(horizontal ** 2 + up ** 2) / 1000.0, math.degrees(math.atan2(-up, horizontal)),
+                      math.degrees(math.atan2(east, north)))
 
 
 def _i16_bytes_be(v: float, limit: int = 32767) -> tuple[int, int]:
@@ -73,6 +103,19 @@ def _mat_vec(m: tuple[tuple[float, ...], ...], v: tuple[float, ...]) -> tuple[fl
     return (m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
             m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
             m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2])
+
+
+def _transpose(m: tuple[tuple[float, ...], ...]) -> tuple[tuple[float, float, float], ...]:
+    return tuple(tuple(m[j][i] for j in range(3)) for i in range(3))  # type: ignore[return-value]
+
+
+def _mat_mul(a: tuple[tuple[float, ...], ...], b: tuple[tuple[float, ...], ...]) -> tuple[tuple[float, ...], ...]:
+    return tuple(tuple(sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3)) for i in range(3))
+
+
+def _matrix(r: Rotation) -> tuple[tuple[float, ...], ...]:
+    m = r.matrix
+    return tuple(tuple(float(m[i][j]) for j in range(3)) for i in range(3))
 
 
 def _inverse_3x3(m: tuple[tuple[float, ...], ...]) -> tuple[tuple[float, float, float], ...]:
@@ -92,12 +135,17 @@ class SimMpu9255:
     :param perfect: no errors at all (the oracle's IMU): no noise, bias, iron or interference.
     :param who_am_i: what WHO_AM_I answers (0x73 an MPU-9255; 0x71 an MPU-9250).
     :param start_heading_deg: the heading the truth starts from.
+    :param mount: how the board is fitted on the rover (none: flat, arrow forward).
     """
 
     def __init__(self, seed: int = 0, *, perfect: bool = False, who_am_i: int = 0x73,
-                 field: FieldModel | None = None, start_heading_deg: float = 0.0) -> None:
+                 field: FieldModel | None = None, start_heading_deg: float = 0.0,
+                 mount: Rotation = Rotation.NONE) -> None:
         rng = self._rng = random.Random(f"imu-{seed}")
         self.field = field if field is not None else FieldModel()
+        self.mount = mount
+        m = mount.matrix
+        self._to_board = tuple(tuple(float(m[j][i]) for j in range(3)) for i in range(3))  # the transpose
         self.who_am_i = who_am_i
         self.present = True
         self.silent = False
@@ -148,20 +196,25 @@ class SimMpu9255:
         gyro sees no turn."""
 
     # ----- the calibration a user would have done -----------------------------------------------
-    def calibration_params(self) -> dict[str, float]:
-        """COMPASS_OFS (mGauss), COMPASS_DIA and COMPASS_ODI that undo this device's hard and soft iron:
-        field = M (raw + ofs) with M the soft iron's inverse and ofs the hard iron's negative."""
-        m = _inverse_3x3(self.soft_iron)
-        p = {f"COMPASS_OFS_{a}": -10.0 * h for a, h in zip("XYZ", self.hard_iron_ut, strict=True)}
+    def calibration_params(self, told: Rotation = Rotation.NONE) -> dict[str, float]:
+        """COMPASS_OFS (mGauss), COMPASS_DIA and COMPASS_ODI that undo this device's hard and soft iron in the axes
+        of a companion told AHRS_ORIENTATION ``told``: field = M (raw + ofs) with M the inverse of the soft iron
+        seen in those axes (R S R^T) and ofs the hard iron's negative (R h)."""
+        r = _matrix(told)
+        m = _inverse_3x3(_mat_mul(_mat_mul(r, self.soft_iron), _transpose(r)))
+        hard = _mat_vec(r, self.hard_iron_ut)
+        p = {f"COMPASS_OFS_{a}": -10.0 * h for a, h in zip("XYZ", hard, strict=True)}
         p.update({"COMPASS_DIA_X": m[0][0], "COMPASS_DIA_Y": m[1][1], "COMPASS_DIA_Z": m[2][2],
                   "COMPASS_ODI_X": m[0][1], "COMPASS_ODI_Y": m[0][2], "COMPASS_ODI_Z": m[1][2]})
         return p
 
-    def motor_compensation_params(self) -> dict[str, float]:
+    def motor_compensation_params(self, told: Rotation = Rotation.NONE) -> dict[str, float]:
         """COMPASS_MOT_TYPE 1, COMPASS_PMOT_EN 1 and the vectors (mGauss at full duty) that cancel this device's
-        motor interference in the corrected field: the soft iron's inverse turns each motor's raw field."""
+        motor interference in the corrected field: the soft iron's inverse turns each motor's raw field, in the
+        axes of a companion told ``told``."""
+        r = _matrix(told)
         m = _inverse_3x3(self.soft_iron)
-        left, right = (_mat_vec(m, f) for f in self.motor_field_ut)
+        left, right = (_mat_vec(r, _mat_vec(m, f)) for f in self.motor_field_ut)
         p = {"COMPASS_MOT_TYPE": 1.0, "COMPASS_PMOT_EN": 1.0}
         for a, lv, rv in zip("XYZ", left, right, strict=True):
             p[f"COMPASS_MOT_{a}"] = -10.0 * (lv + rv)
@@ -169,11 +222,17 @@ class SimMpu9255:
             p[f"COMPASS_PMOT2_{a}"] = -10.0 * rv
         return p
 
-    def accel_calibration_params(self) -> dict[str, float]:
+    def accel_calibration_params(self, told: Rotation = Rotation.NONE) -> dict[str, float]:
         """INS_ACCOFFS_X/Y/Z (m/s^2) and INS_ACCSCAL_X/Y/Z that undo this device's accelerometer errors in the
-        driver's body frame, as ArduPilot applies them: ``corrected = (raw - offset) * scale``."""
-        p = {f"INS_ACCOFFS_{a}": b * G_MPS2 for a, b in zip("XYZ", self.accel_bias_g, strict=True)}
-        p.update({f"INS_ACCSCAL_{a}": 1.0 / s for a, s in zip("XYZ", self.accel_scale, strict=True)})
+        axes of a companion told ``told``, as ArduPilot applies them: ``corrected = (raw - offset) * scale``.
+        Exact for a board at right angles (its scales land on the rover's axes); at 45 degrees the per-axis
+        scale is the diagonal of the turned scale matrix (the companion's model has no cross terms)."""
+        r = _matrix(told)
+        bias = _mat_vec(r, self.accel_bias_g)
+        k = tuple(tuple(self.accel_scale[i] if i == j else 0.0 for j in range(3)) for i in range(3))
+        scale = _mat_mul(_mat_mul(r, k), _transpose(r))
+        p = {f"INS_ACCOFFS_{a}": b * G_MPS2 for a, b in zip("XYZ", bias, strict=True)}
+        p.update({f"INS_ACCSCAL_{a}": 1.0 / scale[i][i] for i, a in enumerate("XYZ")})
         return p
 
     # ----- registers --------------------------------------------------------------------------------
@@ -323,6 +382,9 @@ class SimMpu9255:
         if self.held_attitude is not None:  # held still: gravity's reaction, up, in the body frame (R^T up)
             r = self.held_attitude
             body_accel = (-r[2][0], -r[2][1], -r[2][2])
+        if self.mount is not Rotation.NONE:  # the rover's axes to the board's, which the errors belong to
+            body_gyro = _mat_vec(self._to_board, body_gyro)
+            body_accel = _mat_vec(self._to_board, body_accel)
         gyro = [body_gyro[i] * self.gyro_scale[i] + self.gyro_bias_dps[i] + gyro_sigma * n.gauss(0.0, 1.0)
                 for i in range(3)]
         accel = [body_accel[i] * self.accel_scale[i] + self.accel_bias_g[i] + accel_sigma * n.gauss(0.0, 1.0)
@@ -355,6 +417,8 @@ class SimMpu9255:
         if self.held_attitude is not None:
             r = self.held_attitude  # body = R^T ned
             true_body = tuple(r[0][i] * north + r[1][i] * east + r[2][i] * down for i in range(3))
+        if self.mount is not Rotation.NONE:
+            true_body = _mat_vec(self._to_board, true_body)
         measured = list(_mat_vec(self.soft_iron, true_body))
         for i in range(3):
             measured[i] += self.hard_iron_ut[i] + duty[0] * self.motor_field_ut[0][i] + \

@@ -206,6 +206,7 @@ def run_sitl(
     imu_cal: str = "fit",
     gps_baud: int | None = None,
     params: Mapping[str, float] | None = None,
+    imu_mount: str = "none",
 ) -> int:
     """Run the world and the companion until Ctrl-C or SIGTERM (or the companion exits).
 
@@ -227,8 +228,10 @@ def run_sitl(
     ``heading`` ``mpu9255``: instead of the NMEA compass, the simulated MPU-9255 (``sitl.mpu9255_sim``),
     served to the companion's driver over a Unix socket (``sitl.i2c_socket``), calibrated before the start as
     ``imu_cal`` says (``sitl.imu_calibration``: ``fit``, the product's calibrations on the chip's samples;
-    ``known``; ``none``), the results and the site's declination given as parameter defaults (stored values
-    win).
+    ``known``; ``none``, in the axes AHRS_ORIENTATION in ``params`` names), the results given as parameter
+    defaults (stored values win); its earth field is IGRF-14's at home (``FieldModel.at``), and the declination is
+    the companion's to find (COMPASS_AUTODEC 1), or given as COMPASS_DEC with COMPASS_AUTODEC 0 in ``params``.
+    ``imu_mount``: how the chip's board is fitted (``none``, ``yaw90``, ``roll180``, ...).
     ``gps_start`` ``factory``: the receiver is a u-blox at its factory defaults (``sitl.ublox_sim``: 1 Hz NMEA,
     a NEO-6M, the ZED-F9P for rtk) that the companion configures; ``by-hand`` (default): as ``gps_protocol``
     says, hearing no UBX, and the companion gets GPS_AUTO_CONFIG 0 as a parameter default.
@@ -301,13 +304,18 @@ def run_sitl(
     # leaves it alone (GPS_AUTO_CONFIG 0). A u-blox at factory defaults is configured (sitl.ublox_sim answers).
     companion_params: dict[str, float] = {} if ublox is not None else {"GPS_AUTO_CONFIG": 0}
     if heading == "mpu9255":
+        from companion.nav.board_orientation import Rotation
         from sitl.i2c_socket import I2CSocketServer
         from sitl.imu_calibration import imu_cal_params
-        from sitl.mpu9255_sim import SimMpu9255
+        from sitl.mpu9255_sim import FieldModel, SimMpu9255
 
-        world.imu = SimMpu9255(seed, start_heading_deg=world.heading_deg)
+        world.imu = SimMpu9255(seed, start_heading_deg=world.heading_deg, field=FieldModel.at(home[0], home[1]),
+                               mount=Rotation.from_label(imu_mount))
         imu_server = I2CSocketServer(world.imu, state.resolve() / "sitl-imu.sock", lock=world.imu.lock).start()
-        calibration, _fit = imu_cal_params(world.imu, seed, imu_cal)  # before the mission, as a user does
+        user = dict(params or {})
+        calibration, _fit = imu_cal_params(  # before the mission, as a user does
+            world.imu, seed, imu_cal, told=Rotation(int(user.get("AHRS_ORIENTATION", 0))),
+            autodec=user.get("COMPASS_AUTODEC", 1) != 0)
         companion_params.update(calibration)
     elif heading != "nmea-compass":
         raise ValueError(f"unknown heading source {heading!r}: nmea-compass or mpu9255")

@@ -14,7 +14,7 @@ from companion.vehicle import ACCEPTED, DENIED, FailsafeTriggered, PrearmFailed,
 from sitl.imu_calibration import calibrate_imu
 from sitl.lockstep import IMU_URL, run_sim
 from sitl.memline import MemoryLine
-from sitl.mpu9255_sim import SimMpu9255
+from sitl.mpu9255_sim import FieldModel, SimMpu9255
 from tests.vehicle_helpers import FRAME, HOME, feed_sensors, make_vehicle
 
 
@@ -29,7 +29,8 @@ def _l_mission() -> Mission:
 def test_a_lockstep_mission_on_the_mpu9255() -> None:
     report = run_sim(_l_mission(), seed=4, heading="mpu9255", record_track=False, max_time_s=240.0).report
     assert report["heading"] == "mpu9255"
-    fitted = calibrate_imu(4).params  # calibrated before the mission by the companion's own fits, not the truth
+    # calibrated before the mission by the companion's own fits, not the truth, in the course's field (IGRF-14)
+    fitted = calibrate_imu(4, field=FieldModel.at(HOME[0], HOME[1])).params
     assert report["imu_cal"] == "fit" and report["imu_cal_fit"]["mag_fitness_mgauss"] < 16.0
     assert all(report["params"][name] == value for name, value in fitted.items())
     assert report["params"]["INS_ACCOFFS_X"] != SimMpu9255(4).accel_calibration_params()["INS_ACCOFFS_X"]

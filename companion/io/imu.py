@@ -6,6 +6,10 @@ the simulator gives), ``companion.io.mpu9255.Mpu9255`` started and restarted, he
 pass of the loop and never raises: it returns the AHRS's output when there is a new one, and the state for
 the vehicle's pre-arm checks and heading failsafe in ``ready`` / ``fault``.
 
+Every sample is turned from the board's axes into the rover's by the board orientation (AHRS_ORIENTATION,
+``companion.nav.board_orientation``) as it is read: ``last_samples`` and ``last_mag``, which the calibrations
+take, and the AHRS's input are all in the rover's axes.
+
 A device that is missing at start, or fails later, is tried again every ``RETRY_S``; one that answers but
 gives no sample for ``SILENT_AFTER_S`` counts as silent (a FIFO that stopped, a reset chip).
 """
@@ -30,6 +34,7 @@ from companion.io.mpu9255 import (
     parse_imu_url,
 )
 from companion.nav.ahrs import Ahrs, AhrsConfig, AhrsOutput
+from companion.nav.board_orientation import Rotation, rotate
 from companion.nav.compass_mot import MotorCompensation
 
 __all__ = ["ImuPort", "open_smbus"]
@@ -54,14 +59,17 @@ class ImuPort:
     """:param url: the config's ``imu`` (``i2c:/dev/i2c-1:0x68``).
     :param bus: a bus to use instead of opening the device (the simulated chip).
     :param sleep: the driver's start-up waits (a no-op under a simulated clock).
+    :param orientation: how the board is mounted (AHRS_ORIENTATION).
     """
 
     def __init__(self, url: str, declination_deg: float, calibration: MagCalibration, *,
                  bus: I2CBus | None = None, sleep: Callable[[float], None] | None = None,
                  opener: Callable[[str], I2CBus] = open_smbus,
                  accel_calibration: AccelCalibration | None = None,
-                 motor_compensation: MotorCompensation | None = None) -> None:
+                 motor_compensation: MotorCompensation | None = None,
+                 orientation: Rotation = Rotation.NONE) -> None:
         self.url = url
+        self.orientation = orientation
         self.device, self.address = parse_imu_url(url)
         self._bus = bus
         self._opener = opener
@@ -111,6 +119,15 @@ class ImuPort:
             self.ahrs.accel_calibration = self._accel_calibration
             self.ahrs.motor_compensation = self._motor_compensation
 
+    def set_orientation(self, orientation: Rotation) -> None:
+        """AHRS_ORIENTATION changed: samples turn by it from the next poll, and the AHRS starts again (its gyro
+        offset and attitude were in the old axes)."""
+        if orientation is self.orientation:
+            return
+        self.orientation = orientation
+        if self.driver is not None:
+            self.ahrs = self._new_ahrs(self.driver)
+
     def poll(self, now_s: float) -> AhrsOutput | None:
         if self.driver is None:
             if now_s < self._retry_at_s:
@@ -121,11 +138,17 @@ class ImuPort:
         self.last_mag = None
         self.last_samples = []
         try:
-            samples = self.last_samples = self.driver.read_fifo()
-            mag = self.last_mag = self.driver.read_mag()
+            samples = self.driver.read_fifo()
+            mag = self.driver.read_mag()
         except ImuError as exc:
             self._fail(exc.fault, exc.detail, now_s)
             return None
+        o = self.orientation
+        if o is not Rotation.NONE:  # the board's axes to the rover's, before anything uses them
+            samples = [ImuSample(rotate(o, s.gyro_dps), rotate(o, s.accel_g)) for s in samples]
+            if mag is not None:
+                mag = MagSample(rotate(o, mag.field_ut), mag.overrun)
+        self.last_samples, self.last_mag = samples, mag
         if samples:
             self._last_sample_s = now_s
         elif self._last_sample_s is not None and now_s - self._last_sample_s > SILENT_AFTER_S:
@@ -150,13 +173,16 @@ class ImuPort:
             self._note(exc.fault, exc.detail)
             return
         self.driver = driver
-        self.ahrs = Ahrs(AhrsConfig(rate_hz=driver.rate_hz), self._declination_deg, self._calibration,
-                         self._accel_calibration, self._motor_compensation)
+        self.ahrs = self._new_ahrs(driver)
         self.fault = None
         self.detail = model
         self._last_sample_s = now_s
         self.starts += 1
         log.info("IMU %s at %s: started (ASA %s)", model, self.url, driver.asa)
+
+    def _new_ahrs(self, driver: Mpu9255) -> Ahrs:
+        return Ahrs(AhrsConfig(rate_hz=driver.rate_hz), self._declination_deg, self._calibration,
+                    self._accel_calibration, self._motor_compensation)
 
     def _fail(self, fault: ImuFault, detail: str, now_s: float) -> None:
         self.failures += 1
