@@ -111,3 +111,72 @@ def test_compass_autodec_0_keeps_the_users_declination() -> None:
                      record_track=False, max_time_s=240.0).report
     assert report["compass_dec_deg"] == pytest.approx(3.0, abs=1e-4)  # the user's, wrong as it is
     assert not any(t.startswith("Declination ") for t in report["gcs_texts"])
+
+
+# ----- through the rover's program: a GPS line with NMEA, a pymavlink ground station ------------------------------
+def _fix_bytes(lat: float, lon: float, hdop: float, cs: int) -> bytes:
+    from sitl.gps import _angle_fields, format_gga, format_rmc, time_field
+
+    fields = (_angle_fields(lat, 2, 5, "N", "S")[0], _angle_fields(lon, 3, 5, "E", "W")[0])
+    t = time_field(cs)
+    return format_rmc(t, "010726", fields, 0.0, 0.0) + format_gga(t, fields, 1, 8, hdop, 10.0)
+
+
+def _rover(tmp_path, params: dict[str, float]):  # noqa: ANN001, ANN202
+    import json
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    from companion.clock import ManualClock
+    from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
+    from sitl.memline import MemoryLine
+
+    gps, gcs = MemoryLine("gps"), MemoryLine("gcs")
+    clock = ManualClock(epoch_start_s=datetime(2026, 7, 1).timestamp())
+    runtime = Runtime(RuntimeConfig(gcs_urls=[], state_dir=tmp_path, tlog=False, param_defaults=params),
+                      clock=clock, links=RuntimeLinks(gcs=[gcs], gps=gps, base=MemoryLine("base")))
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    heard: list = []
+
+    def drive(seconds: float, lat: float, lon: float, hdop: float) -> None:
+        for _ in range(int(seconds / 0.2)):
+            clock.set(clock.t_s + 0.2)
+            gps.feed(_fix_bytes(lat, lon, hdop, int(clock.t_s * 100) % 8_640_000))
+            runtime.service(clock.t_s)
+            heard.extend(m for m in parser.parse_buffer(gcs.take()) or [] if m.get_type() != "BAD_DATA")
+
+    def saved() -> dict:
+        path = tmp_path / "params.json"
+        return json.loads(path.read_text())["params"] if path.exists() else {}
+
+    return runtime, drive, heard, saved
+
+
+def test_the_rover_sets_it_at_its_first_good_fix_says_so_and_does_not_save_it(tmp_path) -> None:  # noqa: ANN001
+    runtime, drive, heard, saved = _rover(tmp_path, {"GPS_AUTO_CONFIG": 0})
+    lat, lon = _home("tromso_high_lat")
+    try:
+        assert runtime.params["COMPASS_AUTODEC"] == 1 and runtime.params["COMPASS_DEC"] == 0.0
+        drive(2.0, lat, lon, hdop=3.5)  # HDOP 3.5 over GPS_HDOP_GOOD's 1.4: not a fix to take it from
+        assert runtime.params["COMPASS_DEC"] == 0.0
+        drive(1.0, lat, lon, hdop=0.9)
+        expected = field_at(lat, lon, 10.0, decimal_year(datetime(2026, 7, 1).timestamp())).declination_deg
+        assert math.degrees(runtime.params["COMPASS_DEC"]) == pytest.approx(expected, abs=0.01)
+        texts = [m.text for m in heard if m.get_type() == "STATUSTEXT"]
+        assert texts.count(f"Declination {expected:.1f}E from GPS (WMM2025)") == 1
+        assert any(m.get_type() == "PARAM_VALUE" and m.param_id == "COMPASS_DEC" for m in heard)  # GCSs see it
+        assert "COMPASS_DEC" not in saved()  # in RAM, as ArduPilot's set(): found again at the next start
+    finally:
+        runtime.close()
+
+
+def test_compass_autodec_0_leaves_compass_dec_alone_on_the_rover(tmp_path) -> None:  # noqa: ANN001
+    runtime, drive, heard, _saved = _rover(tmp_path, {"GPS_AUTO_CONFIG": 0, "COMPASS_AUTODEC": 0,
+                                                      "COMPASS_DEC": 0.05})
+    try:
+        drive(2.0, *_home("taveuni_antimeridian"), hdop=0.9)
+        assert runtime.params["COMPASS_DEC"] == 0.05
+        assert not any(m.get_type() == "STATUSTEXT" and m.text.startswith("Declination") for m in heard)
+    finally:
+        runtime.close()
