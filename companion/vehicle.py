@@ -480,6 +480,9 @@ class Vehicle:
                 speed_mps = course_deg = None
             accepted = self.estimator.on_gps(lat_deg, lon_deg, speed_mps, course_deg, valid, now_s, quality)
             self.gps_health.on_fix(reported_valid, hdop, accepted, now_s)
+            reset = self.estimator.take_position_reset()
+            if reset is not None and self.follower is not None:
+                self.follower.on_position_reset(*reset)
         if self.follower is not None:
             self.follower.on_fix(lat_deg, lon_deg, valid, now_s)
 

@@ -17,6 +17,14 @@ Innovation gate: a fix whose position innovation has a squared Mahalanobis dista
 If fixes keep failing the gate for ``reacquire_after_s`` while agreeing with each other, the
 receiver has genuinely moved on (re-acquisition with a new bias): the filter re-initialises there.
 
+Position resets: when the receiver's solution gets better (to RTK float or fixed, GGA quality 5 or 4:
+the corrections began or the ambiguities were fixed) the fix is taken as the position at once, its
+covariance the fix's, as EKF3 resets its position; and when the gate re-acquires. Each is a move of the
+estimate without the rover moving; ``take_position_reset`` gives their sum since last asked (the
+vehicle passes it on to the follower, whose first leg starts at the believed position). A standalone
+start followed by the first RTK fix was a 1-4 m sideways step on the first leg, driven back to a line
+that started where the rover only believed it was.
+
 Heading: the compass, corrected by a calibration bias that is learnt slowly from the GPS course
 over ground while the rover drives straight and fast enough for the course to mean something.
 With an IMU (``companion.nav.ahrs``) the heading is the AHRS's and ``on_yaw_rate`` gives the gyro's
@@ -132,6 +140,10 @@ _H_VN = [0.0, 0.0, 0.0, 1.0]
 #: (GPS_POS_SIGMA's default). RTK fixed (4) and unknown solutions keep GPS_POS_SIGMA.
 SOLUTION_SIGMA_FLOOR_M: dict[int, float] = {1: 0.7, 2: 0.5, 5: 0.25}
 
+#: GGA qualities by how good the solution is: a fix that moves up to RTK float or fixed resets the position.
+_SOLUTION_RANK: dict[int, int] = {1: 0, 2: 1, 5: 2, 4: 3}
+_RESET_RANK = 2  # RTK float and better
+
 
 def position_sigma_m(gps_pos_sigma_m: float, quality: int | None) -> float:
     """The position noise to weight a fix of this solution (GGA quality) by: GPS_POS_SIGMA, or the
@@ -151,7 +163,10 @@ class PoseEstimator:
         self.config = config if config is not None else EstimatorConfig()
         self.glitches_rejected = 0
         self.reacquisitions = 0
+        self.position_resets = 0
         self.fixes_used = 0
+        self._solution_rank: int | None = None  # of the last valid fix's solution (``_SOLUTION_RANK``)
+        self._reset_en = (0.0, 0.0)  # the position resets' sum since take_position_reset
         self._kf: KalmanFilter | None = None
         self._kf_t_s = 0.0
         self._rejected_since_s: float | None = None
@@ -187,6 +202,11 @@ class PoseEstimator:
             course = math.radians(course_deg)
             vel = (speed_mps * math.sin(course), speed_mps * math.cos(course))
         self._learn_compass_bias(speed_mps, course_deg)
+        rank = _SOLUTION_RANK.get(quality) if quality is not None else None
+        upgraded = rank is not None and rank >= _RESET_RANK and self._solution_rank is not None \
+            and rank > self._solution_rank
+        if rank is not None:
+            self._solution_rank = rank
         if self._kf is None:
             self._init_filter(e_m, n_m, vel, now_s)
             return True
@@ -198,6 +218,13 @@ class PoseEstimator:
         n_m += float(x[3, 0]) * c.latency_s
         ye = e_m - float(x[0, 0])
         yn = n_m - float(x[1, 0])
+        if upgraded:
+            self._reset_position(e_m, n_m, pos_sigma_m)
+            self._rejected_since_s = None
+            self._rejected_last_en = None
+            self.fixes_used += 1
+            self._last_gps_t_s = now_s
+            return True
         p = kf.P
         r_pos = pos_sigma_m**2
         s_ee = p[0, 0] + r_pos
@@ -318,7 +345,27 @@ class PoseEstimator:
         return Pose(now_s, e + ve * dt, n + vn * dt, ve, vn,
                     heading if heading is not None else 0.0, sigma, heading is not None, rate)
 
+    def take_position_reset(self) -> tuple[float, float] | None:
+        """The moves (east, north, m) of the estimate by position resets since last asked; None: none."""
+        de_m, dn_m = self._reset_en
+        if de_m == 0.0 and dn_m == 0.0:
+            return None
+        self._reset_en = (0.0, 0.0)
+        return de_m, dn_m
+
     # ----- internals ----------------------------------------------------------------------
+    def _reset_position(self, e_m: float, n_m: float, pos_sigma_m: float) -> None:
+        """The position is (e, n) from now, as sure as the fix (velocity kept); the move is counted."""
+        kf = self._kf
+        assert kf is not None
+        de_m, dn_m = e_m - float(kf.x[0, 0]), n_m - float(kf.x[1, 0])
+        kf.x[0, 0], kf.x[1, 0] = e_m, n_m
+        kf.P[0:2, :] = 0.0
+        kf.P[:, 0:2] = 0.0
+        kf.P[0, 0] = kf.P[1, 1] = pos_sigma_m**2
+        self._reset_en = (self._reset_en[0] + de_m, self._reset_en[1] + dn_m)
+        self.position_resets += 1
+
     def _init_filter(self, e_m: float, n_m: float, vel: tuple[float, float] | None, now_s: float) -> None:
         c = self.config
         kf = KalmanFilter(dim_x=4, dim_z=4)
@@ -359,7 +406,11 @@ class PoseEstimator:
         self._rejected_last_en = (e_m, n_m)
         if now_s - self._rejected_since_s >= c.reacquire_after_s:
             # Consistent fixes far from our belief for this long: the receiver re-acquired.
+            assert self._kf is not None
+            de_m, dn_m = e_m - float(self._kf.x[0, 0]), n_m - float(self._kf.x[1, 0])
             self._init_filter(e_m, n_m, vel, now_s)
+            self._reset_en = (self._reset_en[0] + de_m, self._reset_en[1] + dn_m)
+            self.position_resets += 1
             self.reacquisitions += 1
             self._rejected_since_s = None
             self._rejected_last_en = None

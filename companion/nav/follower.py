@@ -244,6 +244,10 @@ class Follower(Protocol):
     def on_heading(self, heading_deg: float, now_s: float) -> None:
         """A raw compass reading (true heading), as it arrived."""
 
+    def on_position_reset(self, de_m: float, dn_m: float) -> None:
+        """The estimate moved by (de, dn) m without the rover moving (``PoseEstimator.take_position_reset``):
+        a leg that starts where the rover believed it was moves with it."""
+
     def update(self, pose: Pose, now_s: float) -> FollowerOutput:
         """The setpoint for this control cycle, from the estimator's pose."""
 
@@ -252,6 +256,12 @@ class Follower(Protocol):
 
     def control_position_en(self) -> tuple[float, float] | None:
         """Where the follower believed the rover was on its last update (local frame), if anywhere."""
+
+
+def moved_start(leg: Leg, de_m: float, dn_m: float) -> Leg:
+    """``leg`` with its start moved by (de, dn) m (a first leg begun at the believed position)."""
+    g = leg.geometry
+    return replace(leg, geometry=LegGeometry(g.start_e_m + de_m, g.start_n_m + dn_m, g.end_e_m, g.end_n_m))
 
 
 def build_legs(mission: Mission, frame: LocalFrame, config: FollowerConfig) -> list[Leg]:
@@ -501,6 +511,10 @@ class LegFollower:
         if arc is not None and remaining_m - arc.tangent_m <= lead_m:
             return arc.curvature_per_m
         return 0.0
+
+    def on_position_reset(self, de_m: float, dn_m: float) -> None:
+        if self.mode != Mode.WAIT_FOR_POSE and self.leg_index == 0:
+            self.legs[0] = moved_start(self.legs[0], de_m, dn_m)
 
     def _start_from(self, pose: Pose) -> None:
         """The first leg starts where the rover believes it is (as ArduPilot starts a mission from the

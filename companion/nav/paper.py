@@ -140,6 +140,9 @@ class PaperFollower:
     def on_heading(self, heading_deg: float, now_s: float) -> None:
         self._heading_deg = heading_deg
 
+    def on_position_reset(self, de_m: float, dn_m: float) -> None:
+        """The paper steers on its own average of raw fixes, not the estimator's: nothing to move."""
+
     def set_config(self, config: FollowerConfig) -> None:
         """The paper's tuning is fixed (``PaperConfig``): the vehicle's parameters do not reach it (the
         motor limits apply in the vehicle's mixer)."""

@@ -15,7 +15,7 @@ import math
 from dataclasses import replace
 
 from companion.nav.estimator import Pose
-from companion.nav.follower import FollowerConfig, FollowerOutput, Leg, Mode
+from companion.nav.follower import FollowerConfig, FollowerOutput, Leg, Mode, moved_start
 from companion.nav.geo import LegGeometry, wrap_180_deg
 from companion.nav.mixer import Setpoint
 
@@ -50,6 +50,11 @@ class PeerLegs:
 
     def on_heading(self, heading_deg: float, now_s: float) -> None:
         """The peers steer on the estimator's heading."""
+
+    def on_position_reset(self, de_m: float, dn_m: float) -> None:
+        """The first leg began at the believed position: it moves with the estimate (as ours)."""
+        if self.mode != Mode.WAIT_FOR_POSE and self.leg_index == 0:
+            self.legs[0] = moved_start(self.legs[0], de_m, dn_m)
 
     def set_config(self, config: FollowerConfig) -> None:
         self.config = config
