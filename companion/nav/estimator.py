@@ -19,11 +19,12 @@ receiver has genuinely moved on (re-acquisition with a new bias): the filter re-
 
 Position resets: when the receiver's solution gets better (to RTK float or fixed, GGA quality 5 or 4:
 the corrections began or the ambiguities were fixed) the fix is taken as the position at once, its
-covariance the fix's, as EKF3 resets its position; and when the gate re-acquires. Each is a move of the
-estimate without the rover moving; ``take_position_reset`` gives their sum since last asked (the
-vehicle passes it on to the follower, whose first leg starts at the believed position). A standalone
-start followed by the first RTK fix was a 1-4 m sideways step on the first leg, driven back to a line
-that started where the rover only believed it was.
+covariance the fix's, as EKF3 resets its position. Each is a move of the estimate without the rover
+moving, a correction of the error it had all along; ``take_position_reset`` gives their sum since last
+asked (the vehicle passes it on to the follower, whose first leg starts at the believed position). A
+standalone start followed by the first RTK fix was a 1-4 m sideways step on the first leg, driven back
+to a line that started where the rover only believed it was. A re-acquisition is not one: its error may
+have grown on the way (dead reckoning through a dropout).
 
 Heading: the compass, corrected by a calibration bias that is learnt slowly from the GPS course
 over ground while the rover drives straight and fast enough for the course to mean something.
@@ -406,11 +407,7 @@ class PoseEstimator:
         self._rejected_last_en = (e_m, n_m)
         if now_s - self._rejected_since_s >= c.reacquire_after_s:
             # Consistent fixes far from our belief for this long: the receiver re-acquired.
-            assert self._kf is not None
-            de_m, dn_m = e_m - float(self._kf.x[0, 0]), n_m - float(self._kf.x[1, 0])
             self._init_filter(e_m, n_m, vel, now_s)
-            self._reset_en = (self._reset_en[0] + de_m, self._reset_en[1] + dn_m)
-            self.position_resets += 1
             self.reacquisitions += 1
             self._rejected_since_s = None
             self._rejected_last_en = None
