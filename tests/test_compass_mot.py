@@ -204,20 +204,26 @@ def test_mission_planners_compassmot_runs_the_motors_and_saves_the_compensation(
         stand.runtime.close()
 
 
-def test_a_ground_stations_ack_stops_it_and_nothing_is_saved(tmp_path) -> None:  # noqa: ANN001
-    stand = Stand(tmp_path, 3)
-    try:
-        stand.run(6.0)
-        stand.compassmot()
-        stand.run(4.0)
-        assert any(d != (0.0, 0.0) for d in stand.outputs[-20:])
-        stand.send(stand.mavlink.MAVLink_command_ack_message(0, 1))  # Mission Planner's "Finish"
-        heard = stand.run(1.0)
-        assert "Compassmot stopped by the ground station" in stand.texts(heard)
-        assert stand.acks(heard) == [stand.mavlink.MAV_RESULT_FAILED]
-        assert stand.outputs[-1] == (0.0, 0.0) and stand.runtime.params["COMPASS_PMOT_EN"] == 0
-    finally:
-        stand.runtime.close()
+def test_a_ground_stations_ack_ends_it_saving_only_a_whole_fit(tmp_path) -> None:  # noqa: ANN001
+    """QGC's Next / Mission Planner's Finish (a COMMAND_ACK) ends it, as on ArduPilot: before the right motor
+    ran there is nothing to fit ("Failed", nothing saved); after both ran, what was measured is saved."""
+    for ended_after_s, saved in ((4.0, False), (20.0, True)):
+        stand = Stand(tmp_path / str(ended_after_s), 3)
+        try:
+            stand.run(6.0)
+            stand.compassmot()
+            stand.run(ended_after_s)
+            assert any(d != (0.0, 0.0) for d in stand.outputs[-20:])
+            stand.send(stand.mavlink.MAVLink_command_ack_message(0, 1))  # QGC's Next: command 0, result 1
+            heard = stand.run(1.0)
+            assert "Compassmot ended by the ground station" in stand.texts(heard)
+            assert stand.outputs[-1] == (0.0, 0.0) and not stand.runtime.compass_mot.running
+            m = stand.mavlink
+            assert stand.acks(heard) == [m.MAV_RESULT_ACCEPTED if saved else m.MAV_RESULT_FAILED]
+            assert stand.runtime.params["COMPASS_PMOT_EN"] == (1 if saved else 0)
+            assert ("Calibration successful" if saved else "Failed") in stand.texts(heard)
+        finally:
+            stand.runtime.close()
 
 
 def test_refused_without_a_base_and_while_turning(tmp_path) -> None:  # noqa: ANN001

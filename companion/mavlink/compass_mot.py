@@ -17,10 +17,11 @@ enabled while the vehicle stays disarmed (arming is refused meanwhile, as during
 
 Refused (``CompassMotRefusal``, with a STATUSTEXT): armed, no IMU running, moving (wheels on the ground, or
 carried), another calibration running, the base link down or its kill latched. Stopped at once, motors
-neutral, nothing saved (``CompassMotStop``): a COMMAND_ACK from a ground station (Mission Planner's Finish
-button; ArduPilot ends its loop on any), MAV_CMD_PREFLIGHT_CALIBRATION with all params 0 (cancel), a kill, the
-IMU failing, the base link lost, or motion (the wheels touched the ground). Sans-IO: each call returns a
-``CompassMotOutput``.
+neutral, nothing saved (``CompassMotStop``): MAV_CMD_PREFLIGHT_CALIBRATION with all params 0 (cancel), a kill,
+the IMU failing, the base link lost, or motion (the wheels touched the ground). A COMMAND_ACK from a ground
+station (QGC's Next, Mission Planner's Finish; ArduPilot ends its loop on any) ends it early as ArduPilot
+does: motors neutral, and what was measured saved if it fits (both motors run), else "Failed". Sans-IO:
+each call returns a ``CompassMotOutput``.
 """
 
 from __future__ import annotations
@@ -83,7 +84,7 @@ REFUSAL_TEXT = {  # a STATUSTEXT carries 50 characters
     CompassMotRefusal.NO_BASE: "Compassmot: base not connected or killed",
 }
 STOP_TEXT = {
-    CompassMotStop.GCS_ACK: "Compassmot stopped by the ground station",
+    CompassMotStop.GCS_ACK: "Compassmot ended by the ground station",
     CompassMotStop.CANCELLED: "Compassmot cancelled",
     CompassMotStop.KILLED: "Compassmot stopped: kill",
     CompassMotStop.IMU_FAILED: "Compassmot stopped: IMU failed",
@@ -174,9 +175,16 @@ class CompassMotService:
         return out
 
     def stop(self, reason: CompassMotStop) -> CompassMotOutput:
-        """Stop before the end: motors neutral, nothing saved, FAILED."""
+        """Stop before the end: motors neutral, nothing saved, FAILED; but a ground station's COMMAND_ACK (QGC's
+        Next, Mission Planner's Finish) ends it as ArduPilot's does, saving what was measured when the fit
+        can be made (both motors run through their duties), else "Failed"."""
         out = CompassMotOutput()
         if self._started_s is None:
+            return out
+        if reason is CompassMotStop.GCS_ACK:
+            out = self._finish()
+            out.stopped = self.last_stop = reason
+            out.texts.insert(0, (mavlink.MAV_SEVERITY_INFO, STOP_TEXT[reason]))
             return out
         self._started_s = None
         self.last_stop = out.stopped = reason
