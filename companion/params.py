@@ -528,6 +528,7 @@ class Params(Mapping[str, float]):
             defn = self._def(name)
             self._defaults[_BY_NAME[name]] = check_value(defn, value)
         self._values = list(self._defaults)
+        self._ram_only: dict[str, float] = {}  # name -> the value its file keeps (set without saving)
         self.version = 0
         for name, value in (values or {}).items():
             self.set(name, value)
@@ -567,13 +568,18 @@ class Params(Mapping[str, float]):
         self._def(name)
         return self._defaults[_BY_NAME[name]]
 
-    def set(self, name: str, value: float) -> ParamChanged | None:
+    def set(self, name: str, value: float, persist: bool = True) -> ParamChanged | None:
         """Set one value; returns the change, or None when the value was already that. Raises
-        ParamError (unknown name, bad value) and then changes nothing."""
+        ParamError (unknown name, bad value) and then changes nothing. ``persist`` False: in effect, but the
+        parameter file keeps the value it had (ArduPilot's ``set`` without ``save``), until a persistent set."""
         defn = self._def(name)
         v = check_value(defn, value)
         i = _BY_NAME[name]
         old = self._values[i]
+        if persist:
+            self._ram_only.pop(name, None)
+        elif name not in self._ram_only and v != old:
+            self._ram_only[name] = old
         if v == old:
             return None
         self._values[i] = v
@@ -582,6 +588,16 @@ class Params(Mapping[str, float]):
 
     def non_default(self) -> dict[str, float]:
         return {d.name: v for d, v, dv in zip(self.defs, self._values, self._defaults, strict=True) if v != dv}
+
+    def persistent_non_default(self) -> dict[str, float]:
+        """What the parameter file holds: ``non_default`` with the values set without saving replaced by those
+        they replaced."""
+        out = {}
+        for d, v, dv in zip(self.defs, self._values, self._defaults, strict=True):
+            kept = self._ram_only.get(d.name, v)
+            if kept != dv:
+                out[d.name] = kept
+        return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -700,7 +716,7 @@ class ParamFile:
         """Write the non-default values atomically: None when they are on the disk, else why not
         (the file then holds the values of the last save that succeeded)."""
         out: dict[str, float | int] = {}
-        for name, value in params.non_default().items():
+        for name, value in params.persistent_non_default().items():
             defn = find_def(name)
             assert defn is not None
             out[name] = int(value) if defn.is_integer else value
@@ -802,10 +818,10 @@ class ParamService:
 
     def set_local(self, name: str, value: float, save: bool = True) -> ParamOutput:
         """A change made on the vehicle (CLI, config, a calibration): applied, saved and broadcast like a
-        PARAM_SET; ``save`` False leaves the file as it is (ArduPilot's ``set`` without ``save``: COMPASS_AUTODEC's
-        declination; a later save of any parameter writes it too). Raises ParamError for an unknown name or a
-        bad value."""
-        change = self.params.set(name, value)
+        PARAM_SET; ``save`` False keeps the value the file has (ArduPilot's ``set`` without ``save``:
+        COMPASS_AUTODEC's declination), whatever is saved later. Raises ParamError for an unknown name or a bad
+        value."""
+        change = self.params.set(name, value, persist=save)
         return self._accepted(name, change, save)
 
     def set_link_rate(self, link: Hashable, bytes_per_s: float) -> None:

@@ -166,6 +166,8 @@ def test_the_rover_sets_it_at_its_first_good_fix_says_so_and_does_not_save_it(tm
         texts = [m.text for m in heard if m.get_type() == "STATUSTEXT"]
         assert texts.count(f"Declination {expected:.1f}E from GPS (WMM2025)") == 1
         assert any(m.get_type() == "PARAM_VALUE" and m.param_id == "COMPASS_DEC" for m in heard)  # GCSs see it
+        runtime.param_service.set_local("WP_RADIUS", 3.0)  # a later save writes the file, without it
+        assert saved().get("WP_RADIUS") == 3.0
         assert "COMPASS_DEC" not in saved()  # in RAM, as ArduPilot's set(): found again at the next start
     finally:
         runtime.close()
