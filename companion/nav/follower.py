@@ -79,6 +79,10 @@ _CORNER_SHAPE = Conversion(lambda value: CornerShape(int(value)), float)
 #: Duty kept free on each side of an arc's planned wheel duties for the cross-track PID's corrections.
 ARC_MARGIN_DUTY = 0.1
 GRAVITY_MPS2 = 9.80665
+#: Pulling away from a standstill, the estimate's speed has caught up with the rover's once it reaches this
+#: fraction of the speed the duty brings the rover to, or at the latest after DRIVE_OFF_MAX_S.
+DRIVE_OFF_CAUGHT_UP = 0.8
+DRIVE_OFF_MAX_S = 3.0
 
 
 def _cruise_speed_mps(cruise_speed_mps: float, wp_speed_mps: float) -> float:
@@ -314,6 +318,8 @@ class LegFollower:
         self._arc_passed_apex = False
         self._arc_cache: dict[tuple[LegGeometry, LegGeometry], CornerArc | None] = {}
         self._rate_correction_mps = 0.0  # low-passed (velocity's cross-track rate - heading's)
+        self._drive_off_left_s = 0.0  # pulling away from a standstill this long more at most (its speed estimate lags)
+        self._speed_model_mps = 0.0  # the speed the duty is bringing the rover to, while driving off
 
     @property
     def leg(self) -> Leg:
@@ -383,6 +389,7 @@ class LegFollower:
                 pose.pos_sigma_m <= c.start_pos_sigma_m or now_s - self._wait_since_s >= c.start_wait_max_s):
             self._start_from(pose)
             self._enter(Mode.DRIVE, now_s)
+            self._drive_off(pose)
             leg = self.leg
             along, cross = leg.geometry.project(pose.e_m, pose.n_m)
             remaining = leg.geometry.length_m - along
@@ -440,13 +447,16 @@ class LegFollower:
                 self._enter(Mode.PIVOT if leg.pivot_after else Mode.DRIVE, now_s)
                 if not leg.pivot_after:
                     self._next_leg()
+                    self._drive_off(pose)
         elif self.mode == Mode.PIVOT:
-            target = self.legs[self.leg_index + 1].geometry.bearing_deg
+            nxt = self.legs[self.leg_index + 1]
+            target = nxt.geometry.bearing_deg - self._intercept_deg(nxt, pose)
             error = wrap_180_deg(target - pose.heading_deg)
             coast_deg = self._heading_rate_dps * c.pivot_lead_s
             if abs(error) <= c.pivot_done_deg or (error * self._heading_rate_dps > 0 and abs(error) <= abs(coast_deg)):
                 self._next_leg()
                 self._enter(Mode.DRIVE, now_s)
+                self._drive_off(pose)
             else:
                 duty = clamp(c.pivot_gain_per_deg * abs(error), c.pivot_min_duty, c.pivot_max_duty)
                 setpoint = Pivot(math.copysign(duty, error))
@@ -479,6 +489,18 @@ class LegFollower:
             speed_target = min(speed_target, self.arc_speed_mps(self._arc, cruise))
         base_duty = clamp(speed_target / c.full_speed_mps, c.limits.min_duty, c.limits.max_duty)
         speed = max(pose.speed_mps, 0.2)
+        if self._drive_off_left_s > 0.0:
+            # Pulling away from a standstill the estimate's speed lags the rover's (the receiver's latency, the
+            # filter): until it has caught up, the loop takes the speed the duty is bringing the rover to (the
+            # motors' lag, STOP_LEAD), or it schedules its gains for a rover slower than it is and swings about
+            # the line.
+            self._speed_model_mps += min(1.0, dt / max(c.stop_lead_s, 1e-3)) * (
+                base_duty * c.full_speed_mps - self._speed_model_mps)
+            self._drive_off_left_s -= dt
+            if pose.speed_mps >= DRIVE_OFF_CAUGHT_UP * self._speed_model_mps:
+                self._drive_off_left_s = 0.0
+            else:
+                speed = max(speed, self._speed_model_mps)
         reference_deg = on_arc.tangent_bearing_deg if on_arc is not None else leg.geometry.bearing_deg
         heading_error = math.radians(wrap_180_deg(pose.heading_deg - reference_deg))
         xtrack_rate = speed * math.sin(heading_error)
@@ -515,6 +537,22 @@ class LegFollower:
     def on_position_reset(self, de_m: float, dn_m: float) -> None:
         if self.mode != Mode.WAIT_FOR_POSE and self.leg_index == 0:
             self.legs[0] = moved_start(self.legs[0], de_m, dn_m)
+
+    def _intercept_deg(self, leg: Leg, pose: Pose) -> float:
+        """The angle toward ``leg``'s line a pivot ends at, from where the rover stands beside it: the
+        approach the cross-track loop settles to at cruise (its lookahead XTRK_D x CRUISE_SPEED / XTRK_P), so
+        the rover drives off onto the line instead of along it, beside it (positive: turned left)."""
+        g = self.pid.gains
+        _, cross_m = leg.geometry.project(pose.e_m, pose.n_m)
+        lookahead_m = g.kd * self.config.cruise_speed_mps / max(g.kp, 1e-9)
+        return clamp(math.degrees(math.atan2(cross_m, lookahead_m)), -self.config.max_approach_angle_deg,
+                     self.config.max_approach_angle_deg)
+
+    def _drive_off(self, pose: Pose) -> None:
+        """Driving again from a standstill (the start, a pivot's end, a hold's): the speed the loop assumes
+        while the estimate's catches up starts from the estimate's."""
+        self._drive_off_left_s = DRIVE_OFF_MAX_S
+        self._speed_model_mps = pose.speed_mps
 
     def _start_from(self, pose: Pose) -> None:
         """The first leg starts where the rover believes it is (as ArduPilot starts a mission from the
