@@ -6,7 +6,8 @@ each run the rover's own program in the lockstep simulator (``sitl.lockstep``), 
 follower and per plan, and writes medians, 95th percentiles and maxima, and how each run ended.
 Runs go to a process pool (one worker per core); the figures do not depend on the number of
 workers (every run is seeded on its own); each run's own simulated-seconds-per-wall-second is
-measured inside its worker, and ``wall_s`` is the whole bench's.
+measured inside its worker, and ``wall_s`` is the whole bench's. ``rows`` keeps every run's figures
+(plan, seed, follower), for paired comparisons (``tools/paired_runs.py``).
 """
 
 from __future__ import annotations
@@ -109,6 +110,7 @@ def run_bench(
         "workers": workers,
         "wall_s": round(time.perf_counter() - t0, 2),
         "end_reasons": {f: _count(r["end_reason"] for r in reports if r["follower"] == f) for f in followers},
+        "rows": [_row(r) for r in sorted(reports, key=lambda r: (r["plan"], r["seed"], r["follower"]))],
     }
     for f in followers:
         mine = [r for r in reports if r["follower"] == f]
@@ -120,6 +122,13 @@ def run_bench(
                                for p in plan_paths}
         result[f] = summary
     return result
+
+
+def _row(report: dict) -> dict:
+    """One run's line of the JSON's ``rows``: which run it was and its pooled figures, so that runs can be
+    compared in pairs (the same plan and seed through two followers: ``tools/paired_runs.py``)."""
+    return {"plan": report["plan"], "seed": report["seed"], "follower": report["follower"],
+            "reached": report["reached"], **{key: report[key] for key in POOLED_KEYS}}
 
 
 def format_table(result: dict, followers: Iterable[str] = FOLLOWERS) -> str:
