@@ -19,7 +19,7 @@ from companion.io.mpu9255 import AccelCalibration, MagCalibration
 from companion.nav.board_orientation import Rotation, rotate
 from companion.params import find_def
 from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
-from sitl.lockstep import IMU_URL
+from sitl.lockstep import IMU_URL, run_sim
 from sitl.memline import MemoryLine
 from sitl.mpu9255_sim import FieldModel, SimMpu9255
 from tests.test_accel_cal import STEP_S, Rig, _mul, _rx, _ry, _six_positions
@@ -189,3 +189,20 @@ def _random_attitude(rng: random.Random) -> tuple[tuple[float, float, float], ..
     return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
             (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
             (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
+def test_a_lockstep_mission_on_a_chip_mounted_upside_down_calibrated_as_a_user_does() -> None:
+    """The whole path: the simulated user sets AHRS_ORIENTATION 8, runs QGC's six-position and compass calibrations
+    on the upside-down chip (sitl.imu_calibration, the companion's services), then the mission on it."""
+    from tests.test_imu_vehicle import _l_mission
+
+    report = run_sim(_l_mission(), seed=4, heading="mpu9255", imu_mount="roll180", record_track=False,
+                     param_values={"AHRS_ORIENTATION": int(Rotation.ROLL_180)}, max_time_s=240.0).report
+    assert report["imu_mount"] == "roll180" and report["imu_cal"] == "fit"
+    assert report["imu_cal_fit"]["mag_fitness_mgauss"] < 16.0
+    truth = SimMpu9255(4, mount=Rotation.ROLL_180).accel_calibration_params(Rotation.ROLL_180)
+    for a in "XYZ":  # the fit found the upside-down chip's errors in the rover's axes
+        assert report["params"][f"INS_ACCOFFS_{a}"] == pytest.approx(truth[f"INS_ACCOFFS_{a}"], abs=0.02), a
+    assert report["end_reason"] == "completed", report["gcs_texts"][-5:]
+    assert report["control_stop_error_m"] < 1.0
+    assert len(report["pivot_times_s"]) == 1 and report["pivot_heading_rms_deg"] < 8.0  # as flat (test_imu_vehicle)
