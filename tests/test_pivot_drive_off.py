@@ -11,7 +11,8 @@ it pulls away.
 
 from __future__ import annotations
 
-import math
+import sys
+from pathlib import Path
 
 from companion.cli import bundled_course
 from companion.mission.items import MAV_CMD_NAV_WAYPOINT, Mission, MissionItem
@@ -22,6 +23,9 @@ from companion.nav.geo import LocalFrame, wrap_180_deg
 from companion.nav.mixer import to_duty
 from sitl.lockstep import run_sim
 from sitl.physics import RoverParams, RoverPhysics, RoverState
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
+import pivot_zones  # noqa: E402
 
 HOME = (38.40645, -110.79192)
 FRAME = LocalFrame(*HOME)
@@ -108,28 +112,12 @@ def test_after_a_pivot_beside_the_line_the_rover_is_on_it_within_4_s_without_cro
 
 def _course_swings_after_pivots(seed: int) -> list[float]:
     """Per pivot of purbachal_square's three 90-degree corners (NEO-6M, drawn rover ``seed``): the largest
-    deviation of the true course over ground from the new leg's bearing 1-6 s after the pivot ended."""
+    deviation of the true course over ground from the new leg's bearing 1-6 s after the pivot ended
+    (``tools/pivot_zones.py``, which the benchmarks' analysis uses)."""
     result = run_sim(load_mission(bundled_course("purbachal_square.plan")), seed=seed, follower="companion",
                      gps_model="neo6m", plan_name="purbachal_square")
     assert result.report["reached"]
-    tr = result.track
-    swings: list[float] = []
-    for i in range(1, len(tr.t_s)):
-        if tr.mode[i] != "drive" or tr.mode[i - 1] != "pivot":
-            continue
-        leg = tr.legs_en[tr.leg_index[i]]
-        bearing_deg = math.degrees(math.atan2(leg[2] - leg[0], leg[3] - leg[1]))
-        worst = 0.0
-        for j in range(i + 1, len(tr.t_s)):
-            dt = tr.t_s[j] - tr.t_s[i]
-            if dt > 6.0:
-                break
-            (e0, n0), (e1, n1) = tr.true_en[j - 1], tr.true_en[j]
-            if dt >= 1.0:
-                course_deg = math.degrees(math.atan2(e1 - e0, n1 - n0))
-                worst = max(worst, abs(wrap_180_deg(course_deg - bearing_deg)))
-        swings.append(worst)
-    return swings
+    return pivot_zones.zones_of(result.track)["pivot_swings_deg"]
 
 
 def test_with_the_neo6m_the_rover_pulls_away_from_a_pivot_without_swinging_about_the_line() -> None:
