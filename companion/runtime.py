@@ -774,13 +774,7 @@ class Runtime:
         """The compass/motor calibration's messages, texts and parameters (set, saved and broadcast)."""
         out = [Outbound(m, link) for link, m in said.messages]
         out += self.gcs.on_param_texts([_Text(severity, text) for severity, text in said.texts])
-        for name, value in said.params.items():
-            try:
-                set_result = self.param_service.set_local(name, value)
-            except ValueError as exc:  # outside the parameter's range: not set, said
-                out += self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_ERROR, f"Compassmot: {exc}"[:50])])
-                continue
-            out += [Outbound(o.message, o.link) for o in set_result.messages]
+        out += self._set_calibration_params(said.params, "Compassmot")
         if out:
             self._send_all(out)
 
@@ -827,15 +821,22 @@ class Runtime:
             out.append(Outbound(mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, result),
                                 self.accel_cal.link))
         out += self.gcs.on_param_texts([_Text(severity, text) for severity, text in said.texts])
-        for name, value in said.params.items():
-            try:
-                set_result = self.param_service.set_local(name, value)
-            except ValueError as exc:  # outside the parameter's range: not set, said
-                out += self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_ERROR, f"Accel calibration: {exc}"[:50])])
-                continue
-            out += [Outbound(o.message, o.link) for o in set_result.messages]
+        out += self._set_calibration_params(said.params, "Accel calibration")
         if out:
             self._send_all(out)
+
+    def _set_calibration_params(self, params: dict[str, float], what: str) -> list[Outbound]:
+        """A calibration's results set, saved and broadcast (PARAM_VALUE); one outside its parameter's range
+        is not set, and said (``what``: the calibration's name in the text)."""
+        out: list[Outbound] = []
+        for name, value in params.items():
+            try:
+                set_result = self.param_service.set_local(name, value)
+            except ValueError as exc:
+                out += self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_ERROR, f"{what}: {exc}"[:50])])
+                continue
+            out += [Outbound(o.message, o.link) for o in set_result.messages]
+        return out
 
     def _mag_cal_params(self) -> list[Outbound]:
         """COMPASS_OFS/DIA/ODI from an accepted (or autosaved) calibration: set, saved and broadcast."""
