@@ -840,16 +840,7 @@ class Runtime:
 
     def _mag_cal_params(self) -> list[Outbound]:
         """COMPASS_OFS/DIA/ODI from an accepted (or autosaved) calibration: set, saved and broadcast."""
-        params = self.mag_cal.take_params()
-        out: list[Outbound] = []
-        for name, value in (params or {}).items():
-            try:
-                result = self.param_service.set_local(name, value)
-            except ValueError as exc:  # a fit outside the parameter's range: not set, said
-                out += self.gcs.on_param_texts([_Text(mavlink.MAV_SEVERITY_ERROR, f"Compass calibration: {exc}"[:50])])
-                continue
-            out += [Outbound(o.message, o.link) for o in result.messages]
-        return out
+        return self._set_calibration_params(self.mag_cal.take_params() or {}, "Compass calibration")
 
     def _report_unsaved(self) -> None:
         """Home and parameter saves the disk refused after they took effect: said once each."""
