@@ -258,10 +258,40 @@ def test_the_legs_score_leaves_out_every_corner_zone_whatever_the_follower_does_
 
 def test_an_arc_that_cuts_a_corner_by_design_is_not_scored_against_the_straight_legs() -> None:
     """Whole-run cross-track: tromso_high_lat with RTK, ours on its arcs. Against the straight legs the arcs'
-    1.6 m cut of each gentle corner dominates ``control_xtrack_rms_m``; the legs' score, out of the corner
+    cut of each gentle corner (0.55 m) shows in ``control_xtrack_rms_m``; the legs' score, out of the corner
     zones, is the line-holding alone, and no run of ours leaves it empty."""
     plan = bundled_course("tromso_high_lat.plan")
     r = run_sim(load_mission(plan), zones=load_plan_zones(plan), seed=5, gps_model="rtk", record_track=False).report
     assert r["end_reason"] == "completed" and r["corners"] >= 1
-    assert r["control_legs_xtrack_rms_m"] < 0.5 * r["control_xtrack_rms_m"]
-    assert r["legs_xtrack_rms_m"] < 0.75 * r["xtrack_rms_m"]
+    assert 0.0 < r["control_legs_xtrack_rms_m"] < 0.75 * r["control_xtrack_rms_m"]
+    assert 0.0 < r["legs_xtrack_rms_m"] < r["xtrack_rms_m"]
+
+
+@pytest.mark.parametrize("turn_deg", [30.0, 57.0, -57.0])
+def test_the_arc_is_the_tightest_the_rover_drives_at_the_legs_speed(turn_deg: float) -> None:
+    """A gentle corner is cut no more than the rover's limits make it: its arc is driven at the leg's
+    full speed, and any tighter arc would have to be driven slower."""
+    f = LegFollower(build_legs(_mission([(0, 40), (40 * math.sin(math.radians(turn_deg)),
+                                                  40 + 40 * math.cos(math.radians(turn_deg)))]), FRAME, NO_PIVOTS),
+                    NO_PIVOTS)
+    arc = f.arc_after(0)
+    assert arc is not None
+    cruise = f.legs[0].speed_mps
+    assert f.arc_speed_mps(arc, cruise) == pytest.approx(cruise)
+    tighter = plan_arc(f.legs[0].geometry, f.legs[1].geometry, APEX_FRACTION * 2.0, R_MIN, 0.95 * arc.radius_m)
+    assert tighter is not None and f.arc_speed_mps(tighter, cruise) < cruise - 1e-3
+    # The largest arc the acceptance radius allows would cut the corner much deeper, at the same speed.
+    widest = plan_arc(f.legs[0].geometry, f.legs[1].geometry, APEX_FRACTION * 2.0, R_MIN)
+    assert widest is not None and widest.apex_m >= 2.0 * arc.apex_m
+    assert widest.apex_m == pytest.approx(APEX_FRACTION * 2.0)
+
+
+def test_a_slower_leg_gets_a_tighter_arc() -> None:
+    """The arc follows the speed it is driven at: a DO_CHANGE_SPEED sent as a command replans the corner."""
+    f = LegFollower(build_legs(_mission([(0, 40), (40 * math.sin(1.0), 40 + 40 * math.cos(1.0))]), FRAME, NO_PIVOTS),
+                    NO_PIVOTS)
+    fast = f.arc_after(0)
+    f.speed_override_mps = 0.4
+    slow = f.arc_after(0)
+    assert fast is not None and slow is not None and slow.radius_m < 0.7 * fast.radius_m
+    assert f.arc_speed_mps(slow, 0.4) == pytest.approx(0.4)

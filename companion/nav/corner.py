@@ -12,9 +12,13 @@ largest curvature, so it is the one the rover can drive fastest: a clothoid entr
 needs a tighter middle for the same closest approach. What the arc costs is the curvature step at
 its ends; the follower feeds the turn forward ahead of the arc by the motor lag (``STOP_LEAD``) instead.
 
-The arc's radius is the largest that keeps its closest approach to the waypoint (the arc's middle)
-within ``APEX_FRACTION`` of the acceptance radius, and its tangent points within the nearer half of
-each leg (so two corners' arcs never overlap). A corner whose arc would need a radius below the
+The arc's radius is the smallest the rover drives at the leg's speed (the follower works it out
+from its turn-rate, sideways-acceleration and wheel limits), so the corner is cut no more than the
+rover's limits make it, at no cost in speed: the path stays near the lines the user drew and the
+detours around zones (``companion.nav.planner``) were planned on. It is never larger than keeps the
+closest approach to the waypoint (the arc's middle) within ``APEX_FRACTION`` of the acceptance radius,
+or the tangent points within the nearer half of each leg (so two corners' arcs never overlap); where
+that bound is the tighter, the arc is driven slower. A corner whose arc would need a radius below the
 rover's smallest (``min_radius_m``) has no arc: it is driven as a step, as before.
 """
 
@@ -116,17 +120,19 @@ def min_radius_m(full_speed_mps: float, min_duty: float, max_turn_rate_dps: floa
     return full_speed_mps * ((min_duty + margin_duty) / omega + turn_ff)
 
 
-def plan_arc(leg_in: LegGeometry, leg_out: LegGeometry, apex_max_m: float, min_radius: float) -> CornerArc | None:
+def plan_arc(leg_in: LegGeometry, leg_out: LegGeometry, apex_max_m: float, min_radius: float,
+             radius_at_speed_m: float = math.inf) -> CornerArc | None:
     """The fillet between ``leg_in`` (ending at the vertex) and ``leg_out`` (starting there), or None
     when the corner is too gentle to need one or too sharp for the rover to drive one within
-    ``apex_max_m`` of the vertex."""
+    ``apex_max_m`` of the vertex. ``radius_at_speed_m``: the smallest radius the rover drives at the
+    leg's speed (infinite: the largest radius the bounds allow)."""
     turn = wrap_180_deg(leg_out.bearing_deg - leg_in.bearing_deg)
     if abs(turn) < MIN_TURN_DEG or abs(turn) >= 179.0 or leg_in.length_m <= 0.0 or leg_out.length_m <= 0.0:
         return None
     half = math.radians(abs(turn)) / 2.0
     r_apex = apex_max_m / (1.0 / math.cos(half) - 1.0)
     r_fit = 0.5 * min(leg_in.length_m, leg_out.length_m) / math.tan(half)
-    radius = min(r_apex, r_fit)
+    radius = min(r_apex, r_fit, max(min_radius, radius_at_speed_m))
     if radius < min_radius or radius <= 0.0:
         return None
     tangent = radius * math.tan(half)

@@ -155,8 +155,8 @@ class FollowerConfig:
         "CORNER_TYPE", INT8, 0, 1, "", "mission",
         "How a corner gentler than WP_PIVOT_ANGLE is driven: 0 a step from one line to the next (the turn "
         "starts at the tangent point of an arc flown at CORNER_RATE); 1 a planned arc tangent to both legs, "
-        "passing within 0.8 x the acceptance radius of the waypoint, followed by the cross-track PID (a corner "
-        "too sharp for such an arc is driven as a step).",
+        "the tightest the rover drives at the leg's speed and passing within 0.8 x the acceptance radius of the "
+        "waypoint, followed by the cross-track PID (a corner too sharp for such an arc is driven as a step).",
         values="0:Step,1:Arc", convert=_CORNER_SHAPE))
     corner_turn_ff: float = field(default=0.56, metadata=param(
         "CORNER_FF", REAL32, 0.0, 5.0, "duty.s/rad", "mission",
@@ -316,7 +316,7 @@ class LegFollower:
         self._wait_since_s: float | None = None  # first valid pose while waiting to start
         self._arc: CornerArc | None = None  # the corner arc being driven (CORNER_TYPE 1)
         self._arc_passed_apex = False
-        self._arc_cache: dict[tuple[LegGeometry, LegGeometry], CornerArc | None] = {}
+        self._arc_cache: dict[tuple[LegGeometry, LegGeometry, float], CornerArc | None] = {}
         self._rate_correction_mps = 0.0  # low-passed (velocity's cross-track rate - heading's)
         self._drive_off_left_s = 0.0  # pulling away from a standstill this long more at most (its speed estimate lags)
         self._speed_model_mps = 0.0  # the speed the duty is bringing the rover to, while driving off
@@ -342,12 +342,13 @@ class LegFollower:
         if c.corner_shape != CornerShape.ARC or not 0 <= index < len(self.legs) - 1 or self.legs[index].must_stop:
             return None
         leg, nxt = self.legs[index], self.legs[index + 1]
-        key = (leg.geometry, nxt.geometry)
+        speed_mps = self.speed_override_mps or leg.speed_mps
+        key = (leg.geometry, nxt.geometry, speed_mps)
         if key not in self._arc_cache:
             r_min = min_radius_m(c.full_speed_mps, c.limits.min_duty, c.corner_turn_rate_dps, c.corner_turn_ff,
                                  ARC_MARGIN_DUTY)
             self._arc_cache[key] = plan_arc(leg.geometry, nxt.geometry, APEX_FRACTION * leg.acceptance_radius_m,
-                                            r_min)
+                                            r_min, self.radius_at_speed_m(speed_mps))
         return self._arc_cache[key]
 
     def planned_arcs(self) -> list[CornerArc | None]:
@@ -363,6 +364,16 @@ class LegFollower:
         outer = (c.limits.max_duty - ARC_MARGIN_DUTY) / (1.0 / c.full_speed_mps + c.corner_turn_ff / r)
         return min(speed_mps, math.radians(c.corner_turn_rate_dps) * r,
                    math.sqrt(GRAVITY_MPS2 * c.turn_max_g * r), outer)
+
+    def radius_at_speed_m(self, speed_mps: float) -> float:
+        """The smallest arc radius ``arc_speed_mps`` allows ``speed_mps`` on (each of its bounds grows with
+        the radius); infinite when the outer side's duty cannot reach that speed on any arc."""
+        c = self.config
+        outer_slack = (c.limits.max_duty - ARC_MARGIN_DUTY) / speed_mps - 1.0 / c.full_speed_mps
+        if outer_slack <= 0.0:
+            return math.inf
+        return max(speed_mps / math.radians(c.corner_turn_rate_dps),
+                   speed_mps * speed_mps / (GRAVITY_MPS2 * c.turn_max_g), c.corner_turn_ff / outer_slack)
 
     def control_position_en(self) -> tuple[float, float] | None:
         return self._last_pose_en
