@@ -30,6 +30,9 @@
       <entry value="8" name="BASE_STATUS_FLAGS_ESTOP_INPUT_ACTIVE">
         <description>The hardware e-stop input is asserted right now (pin low).</description>
       </entry>
+      <entry value="16" name="BASE_STATUS_FLAGS_OUTPUTS_REPORTED">
+        <description>BASE_STATUS.servo_pwm_us and relay_mask carry the auxiliary outputs the base applied. A base older than these extension fields never sets this bit, and its frames decode with them zero: they then say nothing.</description>
+      </entry>
     </enum>
     <enum name="BASE_KILL_SOURCE">
       <description>What set the kill latch.</description>
@@ -85,7 +88,7 @@
       <field type="uint8_t" name="armed">1: outputs follow the command; 0: neutral.</field>
     </message>
     <message id="51201" name="BASE_STATUS">
-      <description>Base to companion, at 10 Hz: state, applied outputs and measurements.</description>
+      <description>Base to companion, at 10 Hz: state, applied outputs and measurements. The extension fields (servo_pwm_us, relay_mask) echo the auxiliary outputs the base applied; a base without them sends the frame without them and leaves BASE_STATUS_FLAGS_OUTPUTS_REPORTED clear.</description>
       <field type="uint32_t" name="time_boot_ms" units="ms">Time since the base booted.</field>
       <field type="uint32_t" name="firmware_version">Firmware version: major &lt;&lt; 24 | minor &lt;&lt; 16 | patch &lt;&lt; 8 | type (0 dev, 255 official).</field>
       <field type="uint16_t" name="flags" enum="BASE_STATUS_FLAGS" display="bitmask">State bits.</field>
@@ -102,6 +105,9 @@
       <field type="uint16_t" name="rejected_cmds">Well-formed frames refused since boot (wrong system or component, out of range, stale seq).</field>
       <field type="uint8_t" name="led_pattern" enum="BASE_LED_PATTERN">Status light pattern shown.</field>
       <field type="uint8_t" name="reset_cause" enum="BASE_RESET_CAUSE" display="bitmask">Why the base last reset.</field>
+      <extensions/>
+      <field type="uint16_t[3]" name="servo_pwm_us" units="us">Pulse width each servo output applies now (0: no pulses), after every refusal and every turn-off of its own (kill, watchdog); valid when flags has OUTPUTS_REPORTED.</field>
+      <field type="uint8_t" name="relay_mask" display="bitmask">Relay outputs on now (bit i: relay i), as the pins are; valid when flags has OUTPUTS_REPORTED.</field>
     </message>
     <message id="51202" name="BASE_KILL">
       <description>Companion to base: set the kill latch. Outputs go neutral and the motor enable goes off at once, and stay so whatever motor commands arrive, until BASE_CLEAR_KILL. Send repeatedly until BASE_STATUS shows KILLED.</description>

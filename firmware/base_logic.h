@@ -47,6 +47,9 @@ const uint16_t FLAG_ARMED = 1;
 const uint16_t FLAG_KILLED = 2;
 const uint16_t FLAG_WATCHDOG_TRIPPED = 4;
 const uint16_t FLAG_ESTOP_INPUT_ACTIVE = 8;
+/* Set in every BASE_STATUS this firmware sends: its servo_pwm_us and relay_mask extension fields echo the
+ * auxiliary outputs applied (a base built before them leaves it clear). Not part of flags(). */
+const uint16_t FLAG_OUTPUTS_REPORTED = 16;
 
 /* BASE_KILL_SOURCE. */
 enum KillSource { KILL_NONE = 0, KILL_COMMAND = 1, KILL_ESTOP_INPUT = 2 };

@@ -134,12 +134,17 @@ uint16_t BaseProto::pack_heartbeat(uint8_t *buf)
 
 uint16_t BaseProto::pack_status(uint32_t now_ms, uint8_t *buf)
 {
+    /* The auxiliary outputs as applied: the sketch writes the pins from this state before every transmit. */
+    uint16_t servo_us[SERVO_COUNT];
+    for (uint8_t i = 0; i < SERVO_COUNT; ++i) {
+        servo_us[i] = logic_.servo_pwm_us(i);
+    }
     mavlink_msg_base_status_pack_chan(
-        SYSTEM_ID, COMPONENT_ID, MAVLINK_COMM_0, &frame_, now_ms, FIRMWARE_VERSION, logic_.flags(),
-        static_cast<uint8_t>(logic_.kill_source()), logic_.left_permille(), logic_.right_permille(),
-        battery_mv_, left_current_ca_, right_current_ca_, logic_.watchdog_trips(), logic_.last_seq(),
-        logic_.last_cmd_age_ms(now_ms), rx_errors_, logic_.rejected_cmds(), logic_.led_pattern(),
-        reset_cause_);
+        SYSTEM_ID, COMPONENT_ID, MAVLINK_COMM_0, &frame_, now_ms, FIRMWARE_VERSION,
+        static_cast<uint16_t>(logic_.flags() | FLAG_OUTPUTS_REPORTED), static_cast<uint8_t>(logic_.kill_source()),
+        logic_.left_permille(), logic_.right_permille(), battery_mv_, left_current_ca_, right_current_ca_,
+        logic_.watchdog_trips(), logic_.last_seq(), logic_.last_cmd_age_ms(now_ms), rx_errors_,
+        logic_.rejected_cmds(), logic_.led_pattern(), reset_cause_, servo_us, logic_.relay_mask());
     return mavlink_msg_to_send_buffer(buf, &frame_);
 }
 

@@ -14,7 +14,8 @@ that SITL without simavr behaves as the real board does; when the two differ, th
 * ``BaseStandin`` is ``base_proto.cpp`` plus the sketch's loop: MAVLink 2 frames in through the
   generated pymavlink dialect (bad CRC and unknown ids counted in ``rx_errors``; frames from
   another system or for another component refused and counted in ``rejected_cmds``), HEARTBEAT
-  at 1 Hz and BASE_STATUS at 10 Hz out on a fixed grid, from system 1 component 158.
+  at 1 Hz and BASE_STATUS at 10 Hz out on a fixed grid, from system 1 component 158, its extension fields
+  echoing the servo and relay outputs applied (BASE_STATUS_FLAGS_OUTPUTS_REPORTED set).
 
 Sans-IO: ``receive(data, now_s)`` takes the bytes the companion sent, ``tick(now_s)`` advances the
 logic and returns the bytes the base sends, ``outputs`` is the applied (left, right) duty in
@@ -52,6 +53,7 @@ FLAG_ARMED = dialect.BASE_STATUS_FLAGS_ARMED
 FLAG_KILLED = dialect.BASE_STATUS_FLAGS_KILLED
 FLAG_WATCHDOG_TRIPPED = dialect.BASE_STATUS_FLAGS_WATCHDOG_TRIPPED
 FLAG_ESTOP_INPUT_ACTIVE = dialect.BASE_STATUS_FLAGS_ESTOP_INPUT_ACTIVE
+FLAG_OUTPUTS_REPORTED = dialect.BASE_STATUS_FLAGS_OUTPUTS_REPORTED  # set in every BASE_STATUS, not in flags
 KILL_NONE = dialect.BASE_KILL_SOURCE_NONE
 KILL_COMMAND = dialect.BASE_KILL_SOURCE_COMMAND
 KILL_ESTOP_INPUT = dialect.BASE_KILL_SOURCE_ESTOP_INPUT
@@ -400,7 +402,7 @@ class BaseStandin:
         msg = dialect.MAVLink_base_status_message(
             now_ms & _U32,
             FIRMWARE_VERSION,
-            logic.flags,
+            logic.flags | FLAG_OUTPUTS_REPORTED,
             logic.kill_source,
             logic.left_permille,
             logic.right_permille,
@@ -414,6 +416,8 @@ class BaseStandin:
             logic.rejected_cmds,
             logic.led_pattern,
             self.reset_cause,
+            list(logic.servo_pwm_us),  # the extension fields: the auxiliary outputs applied
+            logic.relay_mask,
         )
         return fast_pack(self._mav, msg)
 

@@ -265,7 +265,8 @@ def test_heartbeat_1hz_and_status_10hz_from_the_base_address() -> None:
     last = statuses[-1]
     assert (last.battery_mv, last.left_current_ca, last.right_current_ca) == (12340, -150, 275)
     assert last.firmware_version == FIRMWARE_VERSION and last.reset_cause == dialect.BASE_RESET_CAUSE_POWER_ON
-    assert last.flags == FLAG_WATCHDOG_TRIPPED and last.last_cmd_age_ms == 0xFFFF
+    assert last.flags == FLAG_WATCHDOG_TRIPPED | dialect.BASE_STATUS_FLAGS_OUTPUTS_REPORTED
+    assert last.last_cmd_age_ms == 0xFFFF
     hb = beats[-1]
     assert hb.type == dialect.MAV_TYPE_GENERIC and hb.autopilot == dialect.MAV_AUTOPILOT_INVALID
     assert hb.system_status == dialect.MAV_STATE_STANDBY and hb.custom_mode == FLAG_WATCHDOG_TRIPPED

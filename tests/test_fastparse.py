@@ -36,7 +36,7 @@ def _frames(rng: random.Random, n: int) -> list[bytes]:
     base = dialect.MAVLink(None, srcSystem=1, srcComponent=158)
     out = []
     for k in range(n):
-        kind = rng.randrange(5)
+        kind = rng.randrange(6)
         if kind == 0:
             msg = dialect.MAVLink_base_motor_command_message(1, 158, rng.randint(-1000, 1000), rng.randint(-1000, 1000),
                                                             k & 0xFFFF, rng.randint(0, 1))
@@ -47,9 +47,13 @@ def _frames(rng: random.Random, n: int) -> list[bytes]:
             out.append(bytes(dialect.MAVLink_heartbeat_message(18, 8, 0, rng.randrange(16), 4, 3).pack(base)))
         elif kind == 3:
             out.append(bytes(dialect.MAVLink_base_led_message(1, 158, rng.randrange(4)).pack(companion)))
-        else:
-            out.append(bytes(dialect.MAVLink_base_status_message(
-                *[rng.randrange(0, 200) for _ in dialect.MAVLink_base_status_message.fieldnames]).pack(base)))
+        elif kind == 4:
+            out.append(bytes(dialect.MAVLink_base_outputs_message(
+                1, 158, [rng.choice((0, 500, 1500, 2500)) for _ in range(3)], rng.randrange(16)).pack(companion)))
+        else:  # the status with its echo of the outputs (an array in the extension fields), or an older base's
+            echo = ([rng.choice((0, 1100, 1900)) for _ in range(3)], rng.randrange(16)) if rng.random() < 0.7 else ()
+            out.append(bytes(dialect.MAVLink_base_status_message(*[rng.randrange(0, 200) for _ in range(16)],
+                                                                 *echo).pack(base)))
     return out
 
 
@@ -121,6 +125,9 @@ def test_fast_pack_gives_pymavlinks_frames(seed: int) -> None:
             dialect.MAVLink_heartbeat_message(18, 8, 0, rng.randrange(16), 4, 3),
             dialect.MAVLink_base_status_message(*[rng.randrange(0, 200) for _ in range(16)]),
             dialect.MAVLink_base_status_message(*([0] * 16)),
+            dialect.MAVLink_base_status_message(*[rng.randrange(0, 200) for _ in range(16)],
+                                                [rng.randrange(65536) for _ in range(3)], rng.randrange(256)),
+            dialect.MAVLink_base_outputs_message(1, 158, [rng.randrange(65536) for _ in range(3)], rng.randrange(16)),
         ])
         assert fast_pack(mav, msg) == bytes(msg.pack(mav))
 
@@ -149,3 +156,14 @@ def test_empty_reads_between_chunks_change_nothing(seed: int) -> None:
         assert outcome(fast, chunk) == outcome(slow, chunk)
         assert (fast.have_prefix_error, fast.buf_len(), fast.expected_length, fast.total_bytes_received) == (
             slow.have_prefix_error, slow.buf_len(), slow.expected_length, slow.total_bytes_received)
+
+
+def test_frames_with_arrays_take_the_fast_path() -> None:
+    """BASE_STATUS carries the echo of the outputs (an array extension field) at 10 Hz, BASE_OUTPUTS an array:
+    both are decoded and packed by the fast path, not handed to pymavlink's byte-at-a-time parser."""
+    from companion.mavlink import fastparse
+
+    simple = fastparse._simple_types(dialect)
+    for msg_id in (dialect.MAVLINK_MSG_ID_BASE_STATUS, dialect.MAVLINK_MSG_ID_BASE_OUTPUTS):
+        assert simple[msg_id][-1] is not None  # decoded by slices of the unpacked tuple
+        assert fastparse._packing(dialect.mavlink_map[msg_id]) != ()

@@ -15,6 +15,7 @@ import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from companion.mavlink.base_dialect import (
     BASE_COMPONENT_ID,
@@ -29,6 +30,7 @@ FLAG_ARMED = dialect.BASE_STATUS_FLAGS_ARMED
 FLAG_KILLED = dialect.BASE_STATUS_FLAGS_KILLED
 FLAG_WATCHDOG = dialect.BASE_STATUS_FLAGS_WATCHDOG_TRIPPED
 FLAG_ESTOP = dialect.BASE_STATUS_FLAGS_ESTOP_INPUT_ACTIVE
+FLAG_REPORTED = dialect.BASE_STATUS_FLAGS_OUTPUTS_REPORTED  # every status of this firmware echoes its outputs
 
 
 # ---------------------------------------------------------------------------------------------
@@ -56,7 +58,7 @@ def test_heartbeat_1hz_and_status_10hz_from_the_base(harness: Harness) -> None:
     assert abs(n_beats - span_s) <= 1, (n_beats, span_s)
     s = statuses[-1]
     assert s.firmware_version == 0x00010000
-    assert s.flags == FLAG_WATCHDOG and s.kill_source == 0
+    assert s.flags == FLAG_WATCHDOG | FLAG_REPORTED and s.kill_source == 0
     assert abs(s.battery_mv - 12600) < 60, s.battery_mv
     assert abs(s.left_current_ca) < 20 and abs(s.right_current_ca) < 20
     assert s.reset_cause & dialect.BASE_RESET_CAUSE_WATCHDOG == 0
@@ -194,7 +196,7 @@ def test_bad_crc_and_wrong_system_frames_are_ignored(harness: Harness) -> None:
     harness.motor(800, 800, seq=103, target_component=1)
     s = harness.wait_status(lambda m: m.rx_errors >= 1 and m.rejected_cmds >= 4, "refusals counted")
     assert s.rx_errors == 1 and s.rejected_cmds == 4
-    assert s.flags == FLAG_WATCHDOG and s.last_cmd_age_ms == 0xFFFF  # nothing accepted, not killed
+    assert s.flags == FLAG_WATCHDOG | FLAG_REPORTED and s.last_cmd_age_ms == 0xFFFF  # nothing accepted, not killed
     with harness._cond:
         assert all(o.neutral and o.en == 1 for o in harness.outs[start:])
     harness.motor(120, 120, seq=104)
@@ -282,7 +284,7 @@ def test_hardware_watchdog_resets_a_hung_main_loop(harness: Harness, build: Firm
     after = harness.wait_out(lambda o: o.t_us >= reset_us, "pins after the reset", start)
     assert after.neutral and after.en == 0  # pins are inputs after a reset: fit pull-downs
     s = harness.wait_status(lambda m: m.reset_cause & dialect.BASE_RESET_CAUSE_WATCHDOG, "status after reboot")
-    assert s.flags == FLAG_WATCHDOG and s.kill_source == 0  # boots neutral, not killed, e-stop released
+    assert s.flags == FLAG_WATCHDOG | FLAG_REPORTED and s.kill_source == 0  # boots neutral, not killed, e-stop released
     assert s.time_boot_ms < 1000
     harness.motor(150, 150, seq=1)
     harness.wait_out(lambda o: o.left == 150 and o.t_us > reset_us, "commands work again", start)
@@ -318,3 +320,47 @@ def test_lockstep_steps_on_request_and_is_deterministic(build: FirmwarePaths) ->
             h.command("run 20.5")  # relative to the last stop, fractional milliseconds
             h.wait(lambda: h.now_us == 1_320_500, "the run command's stop")
     assert runs[0] == runs[1], "lockstep runs with the same input differ"
+
+
+def _outputs(h: Harness, servos: tuple[int, int, int], relays: int) -> None:
+    h.send(dialect.MAVLink_base_outputs_message(BASE_SYSTEM_ID, BASE_COMPONENT_ID, list(servos), relays))
+
+
+def _run_commanded(h: Harness, until_ms: int) -> Any:
+    """Lockstep: a disarmed motor command every 50 ms (the watchdog stays fed) up to ``until_ms``; the last
+    BASE_STATUS sent by then."""
+    for t_ms in range(h.now_us // 1000 + 50, until_ms + 1, 50):
+        h.motor(0, 0, armed=0)
+        h.run_until(t_ms * 1000)
+    return [m for m in h.msgs if m.get_type() == "BASE_STATUS"][-1]
+
+
+def _pins(h: Harness) -> tuple[tuple[int, int, int], int]:
+    out = h.latest_out
+    assert out is not None
+    return out.servo_us, sum(1 << i for i, c in enumerate(out.relay) if c == "1")
+
+
+def test_status_echoes_the_outputs_the_pins_show_and_all_off_after_a_kill(build: FirmwarePaths) -> None:
+    """BASE_STATUS's extension fields are what the Timer 5 registers and relay pins show: after a BASE_OUTPUTS,
+    after one it refuses (out of range), after a kill (all off) and after one it refuses while killed."""
+    with Harness(build, None, lockstep=True) as h:
+        h.run_until(100_000)
+        h.motor(0, 0, armed=0)  # the watchdog is tripped until a first command: outputs would be refused
+        _outputs(h, (1250, 0, 1900), 0b0101)
+        s = _run_commanded(h, 400)
+        assert _pins(h) == ((1250, 0, 1900), 0b0101)
+        assert s.flags & FLAG_REPORTED and not s.flags & FLAG_KILLED
+        assert (tuple(s.servo_pwm_us), s.relay_mask) == ((1250, 0, 1900), 0b0101)
+        _outputs(h, (2600, 0, 0), 0b0001)  # a pulse the base does not make: refused whole
+        s = _run_commanded(h, 700)
+        assert (tuple(s.servo_pwm_us), s.relay_mask) == ((1250, 0, 1900), 0b0101) == _pins(h)
+        assert s.rejected_cmds == 1
+        h.kill()
+        s = _run_commanded(h, 1000)
+        assert s.flags & FLAG_KILLED and s.flags & FLAG_REPORTED
+        assert (tuple(s.servo_pwm_us), s.relay_mask) == ((0, 0, 0), 0) == _pins(h)
+        _outputs(h, (1500, 1500, 1500), 0b1111)  # anything on while killed: refused, the echo stays off
+        s = _run_commanded(h, 1300)
+        assert (tuple(s.servo_pwm_us), s.relay_mask) == ((0, 0, 0), 0) == _pins(h)
+        assert s.rejected_cmds == 2

@@ -7,8 +7,8 @@ repeats BASE_KILL / BASE_CLEAR_KILL until BASE_STATUS confirms them; sends BASE_
 (the auxiliary servos and relays) on change and once a second; sends its own HEARTBEAT at 1 Hz.
 :meth:`BaseLink.send_now` sends the kill and the command at once, off the grid (a kill on receipt of
 the E-stop, the neutral command at shutdown).
-It decodes BASE_STATUS and HEARTBEAT from the base and reports link health (age of the last
-status, connected). No sockets, threads or sleeps here.
+It decodes BASE_STATUS (with the servo and relay outputs the base applied, when it reports them) and
+HEARTBEAT from the base and reports link health (age of the last status, connected). No sockets, threads or sleeps here.
 
 :class:`SerialBaseDriver` is the thin IO part: it moves bytes between a pyserial port and a
 :class:`BaseLink`, and reopens the port when the device goes away and comes back (USB unplugged,
@@ -122,6 +122,14 @@ class BaseStatus:
     rejected_cmds: int
     led_pattern: int
     reset_cause: int
+    # The extension fields: the auxiliary outputs the base applied (zero from a base that predates them).
+    servo_pwm_us: tuple[int, ...] = (0,) * 3
+    relay_mask: int = 0
+
+    @property
+    def outputs_reported(self) -> bool:
+        """The base echoes its auxiliary outputs (``servo_pwm_us``, ``relay_mask``); an older base does not."""
+        return bool(self.flags & dialect.BASE_STATUS_FLAGS_OUTPUTS_REPORTED)
 
     @property
     def armed(self) -> bool:
@@ -163,10 +171,13 @@ class BaseStatus:
 
     @classmethod
     def from_message(cls, msg: Any, received_s: float) -> BaseStatus:
-        return cls(received_s, *(getattr(msg, name) for name in _STATUS_FIELDS))
+        values = [getattr(msg, name) for name in _STATUS_FIELDS]
+        values[_SERVO_INDEX] = tuple(values[_SERVO_INDEX])
+        return cls(received_s, *values)
 
 
 _STATUS_FIELDS = [name for name in BaseStatus.__dataclass_fields__ if name != "received_s"]
+_SERVO_INDEX = _STATUS_FIELDS.index("servo_pwm_us")
 
 
 @dataclass(frozen=True, slots=True)

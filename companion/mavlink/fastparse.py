@@ -5,7 +5,7 @@ CRC a byte at a time; on the base link (a 20-25 Hz motor command one way, a 10 H
 other, every 50 ms of the rover's life) that was a third of the lockstep simulator's time. This
 module keeps pymavlink as the codec and adds a shortcut in front of it: ``fast_parser(dialect)``
 returns a subclass of the dialect's ``MAVLink`` whose ``parse_buffer`` decodes a run of complete,
-unsigned MAVLink 2 frames of known messages without arrays or strings directly (header with
+unsigned MAVLink 2 frames of known messages without strings directly (header with
 ``struct``, the CRC with ``binascii.crc_hqx`` on bit-reversed bytes, which is the same
 CRC-16/MCRF4XX, payload with the message's own unpacker), and hands everything else (a partial
 frame, bytes between frames, a bad CRC, MAVLink 1, a signed frame, an unknown id) to pymavlink's
@@ -44,17 +44,26 @@ def x25_crc(data: bytes, crc: int = 0xFFFF) -> int:
     return _reflect16(binascii.crc_hqx(data.translate(_REV), _reflect16(crc)))
 
 
-def _simple_types(dialect: ModuleType) -> dict[int, tuple[Any, struct.Struct, int, list[int] | None, bytes]]:
-    """Message classes the fast path may decode: no arrays, no strings (the field order map is all).
+_Decoding = tuple[Any, struct.Struct, int, list[int] | None, bytes, list[tuple[int, int]] | None]
+
+
+def _simple_types(dialect: ModuleType) -> dict[int, _Decoding]:
+    """Message classes the fast path may decode: numbers and arrays of numbers, no strings.
 
     Each with what decoding needs: (class, unpacker, payload size, the wire-to-argument order or
-    None when it is the identity, the bit-reversed CRC_EXTRA byte)."""
+    None when it is the identity, the bit-reversed CRC_EXTRA byte, and for a message with arrays
+    each argument's (first value, count) in the unpacked tuple, else None). Arrays become lists,
+    as pymavlink's decoder makes them."""
     out = {}
     for msg_id, cls in dialect.mavlink_map.items():
-        if all(n == 1 for n in cls.lengths) and "char" not in cls.fieldtypes and "s" not in cls.unpacker.format:
-            order = [cls.orders[k] for k in range(len(cls.orders))]
-            out[msg_id] = (cls, cls.unpacker, cls.unpacker.size, None if order == list(range(len(order))) else order,
-                           bytes((_REV[cls.crc_extra],)))
+        if "char" in cls.fieldtypes or "s" in cls.unpacker.format:
+            continue
+        order = [cls.orders[k] for k in range(len(cls.orders))]
+        slices = None
+        if any(n != 1 for n in cls.lengths):
+            slices = [(sum(cls.lengths[:wire]), cls.lengths[wire]) for wire in order]
+        out[msg_id] = (cls, cls.unpacker, cls.unpacker.size, None if order == list(range(len(order))) else order,
+                       bytes((_REV[cls.crc_extra],)), slices)
     return out
 
 
@@ -87,7 +96,7 @@ def fast_parser(dialect: ModuleType) -> type:
                 info = simple.get(msg_id)
                 if incompat != 0 or end > n or info is None:
                     break
-                cls, unpacker, size, order, rev_extra = info
+                cls, unpacker, size, order, rev_extra, slices = info
                 crc = data[end - 2] | (data[end - 1] << 8)
                 if rev is None:
                     rev = data.translate(_REV)
@@ -97,7 +106,10 @@ def fast_parser(dialect: ModuleType) -> type:
                     t = unpacker.unpack_from(data, i + _HEADER_LEN)
                 else:
                     t = unpacker.unpack(data[i + _HEADER_LEN:end - 2] + b"\0" * (size - mlen))
-                m = cls(*t) if order is None else cls(*[t[k] for k in order])
+                if slices is not None:
+                    m = cls(*[t[k] if count == 1 else list(t[k:k + count]) for k, count in slices])
+                else:
+                    m = cls(*t) if order is None else cls(*[t[k] for k in order])
                 msgbuf = bytearray(data[i:end])
                 m._signed = False
                 m._msgbuf = msgbuf
@@ -153,12 +165,24 @@ _PACKING: dict[type, _Packing | tuple[()]] = {}
 
 
 def _packing(cls: type) -> _Packing | tuple[()]:
-    """What ``fast_pack`` needs of a message class (packer, the fields' values in wire order, id,
-    CRC_EXTRA byte), or () for one it leaves to pymavlink (arrays, strings)."""
-    if any(n != 1 for n in cls.lengths) or "char" in cls.fieldtypes:
+    """What ``fast_pack`` needs of a message class (packer, the fields' values in wire order, arrays
+    flattened, id, CRC_EXTRA byte), or () for one it leaves to pymavlink (strings)."""
+    if "char" in cls.fieldtypes or "s" in cls.unpacker.format:
         return ()
     names = list(cls.ordered_fieldnames)
-    if len(names) > 1:
+    lengths = list(cls.lengths)  # per wire-ordered field
+    if any(n != 1 for n in lengths):
+
+        def fields(msg: Any) -> tuple[Any, ...]:  # value[k] for each k: a short array fails as pymavlink's pack
+            out: list[Any] = []
+            for name, count in zip(names, lengths, strict=True):
+                value = getattr(msg, name)
+                if count == 1:
+                    out.append(value)
+                else:
+                    out.extend(value[k] for k in range(count))
+            return tuple(out)
+    elif len(names) > 1:
         fields = operator.attrgetter(*names)
     else:  # attrgetter of one name gives the value, not a tuple (and of none, an error)
 

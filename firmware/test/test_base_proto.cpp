@@ -187,7 +187,9 @@ TEST(transmit_schedule_heartbeat_1hz_status_10hz)
     CHECK_EQ(s.last.right_current_ca, 275);
     CHECK_EQ(s.last.reset_cause, 8);
     CHECK_EQ(s.last.firmware_version, FIRMWARE_VERSION);
-    CHECK_EQ(s.last.flags, FLAG_WATCHDOG_TRIPPED);
+    CHECK_EQ(s.last.flags, FLAG_WATCHDOG_TRIPPED | FLAG_OUTPUTS_REPORTED);
+    CHECK_EQ(s.last.relay_mask, 0);
+    CHECK_EQ(s.last.servo_pwm_us[0] + s.last.servo_pwm_us[1] + s.last.servo_pwm_us[2], 0);
     CHECK_EQ(s.hb.autopilot, MAV_AUTOPILOT_INVALID);
     CHECK_EQ(s.hb.system_status, MAV_STATE_STANDBY);
 }
@@ -238,4 +240,47 @@ TEST(outputs_frame_sets_servos_and_relays)
     CHECK_EQ(logic.servo_pwm_us(2), 1500);
     CHECK_EQ(logic.relay_mask(), 0);
     CHECK_EQ(proto.rx_errors(), 0);
+}
+
+/* The status after every poll, packed by the base. */
+static mavlink_base_status_t next_status(BaseProto &proto, Sink &s, uint32_t &t)
+{
+    uint8_t buf[MAVLINK_MAX_PACKET_LEN];
+    const int before = s.statuses;
+    for (; s.statuses == before; ++t) {
+        uint16_t len;
+        while ((len = proto.poll_tx(t, buf)) != 0) {
+            sink_bytes(s, buf, len);
+        }
+    }
+    return s.last;
+}
+
+TEST(status_echoes_the_applied_outputs_refusals_and_the_kill)
+{
+    BaseLogic logic;
+    BaseProto proto(logic);
+    logic.reset(0);
+    Sink s;
+    memset(&s, 0, sizeof(s));
+    uint32_t t = 0;
+    feed(proto, motor_frame(SYSTEM_ID, SYSTEM_ID, COMPONENT_ID, 0, 0, 1, 0), 0);
+    feed(proto, outputs_frame(COMPONENT_ID, 1200, 0, 2100, 0x6), 0);
+    mavlink_base_status_t st = next_status(proto, s, t);
+    CHECK(st.flags & FLAG_OUTPUTS_REPORTED);
+    CHECK_EQ(st.servo_pwm_us[0], 1200);
+    CHECK_EQ(st.servo_pwm_us[1], 0);
+    CHECK_EQ(st.servo_pwm_us[2], 2100);
+    CHECK_EQ(st.relay_mask, 0x6);
+    feed(proto, outputs_frame(COMPONENT_ID, 3000, 0, 0, 0x1), t); /* out of range: refused, the echo stays */
+    st = next_status(proto, s, t);
+    CHECK_EQ(st.servo_pwm_us[0], 1200);
+    CHECK_EQ(st.relay_mask, 0x6);
+    feed(proto, kill_frame(false), t); /* the kill turns everything off, and holds it off */
+    feed(proto, outputs_frame(COMPONENT_ID, 1500, 1500, 1500, 0xF), t);
+    st = next_status(proto, s, t);
+    CHECK(st.flags & FLAG_KILLED);
+    CHECK(st.flags & FLAG_OUTPUTS_REPORTED);
+    CHECK_EQ(st.servo_pwm_us[0] + st.servo_pwm_us[1] + st.servo_pwm_us[2], 0);
+    CHECK_EQ(st.relay_mask, 0);
 }
