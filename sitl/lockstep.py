@@ -319,6 +319,9 @@ def run_sim(
     xt_ctrl: list[float] = []
     xt_legs_true: list[float] = []  # the samples outside every corner zone (sitl.corner_score.outside_corner_zones)
     xt_legs_ctrl: list[float] = []
+    xt_turn_ctrl: list[float] = []  # the samples turning on the spot on a leg (not in control_xtrack_rms_m)
+    spot_turns = 0
+    was_turning = False
     est_err: list[float] = []
     corner_score = CornerScore()
     heading_score = HeadingScore()
@@ -406,6 +409,13 @@ def run_sim(
                 continue
             est = _estimate_world_en(vehicle, world, active, t)
             scored = nav is not None and nav.mode is Mode.DRIVE and not nav.finished and active is not None
+            turning = nav is not None and nav.mode is Mode.PIVOT and active is not None
+            if turning:
+                spot_turns += not was_turning
+                ctrl = active.control_position_en()
+                if ctrl is not None:
+                    xt_turn_ctrl.append(path_offset_en_m(active.legs, nav.leg_index, *ctrl))
+            was_turning = turning
             xt = xc = None
             if scored:
                 lat, lon = world.position_ll()
@@ -517,6 +527,11 @@ def run_sim(
         **heading_score.report(),
         "xtrack_max_m": round(max((abs(v) for v in xt_true), default=math.nan), 4),
         "control_xtrack_rms_m": round(_rms(xt_ctrl), 4),
+        # The same with the samples turning on the spot (ours' pivots, pure pursuit's spot turns, L1's pivots):
+        # every sample on a leg, driving or not, the one rule for every follower.
+        "control_xtrack_with_turns_rms_m": round(_rms(xt_ctrl + xt_turn_ctrl), 4),
+        "spot_turns": spot_turns,
+        "spot_turn_s": round(len(xt_turn_ctrl) * SAMPLE_EVERY * STEP_S, 2),
         "legs_xtrack_rms_m": round(_rms(xt_legs_true), 4),
         "control_legs_xtrack_rms_m": round(_rms(xt_legs_ctrl), 4),
         "estimate_rms_m": round(_rms(est_err), 4),
