@@ -84,6 +84,11 @@ class AuxOutputs:
     def all_off(self) -> bool:
         return not any(self.relays) and all(us == PWM_OFF for us in self.servo_pwm_us)
 
+    @classmethod
+    def from_mask(cls, servo_pwm_us: tuple[int, ...], relay_mask: int) -> AuxOutputs:
+        """The outputs as the base link carries them: pulse widths and a relay bit mask (bit i: relay i)."""
+        return cls(tuple(servo_pwm_us), tuple(bool(relay_mask >> i & 1) for i in range(RELAY_COUNT)))
+
     def servo_us(self, channel: int) -> int:
         """The pulse width of MAVLink servo ``channel`` (0 for a channel that is not an auxiliary output)."""
         return self.servo_pwm_us[SERVO_CHANNELS.index(channel)] if channel in SERVO_CHANNELS else PWM_OFF

@@ -66,6 +66,7 @@ from companion.mission.protocol import MissionProtocol, MissionTiming
 from companion.mission.store import MissionStore
 from companion.nav.compass_mot import MotorCompensation
 from companion.nav.declination import AutoDeclination
+from companion.outputs import AuxOutputs
 from companion.params import (
     ParamFile,
     Params,
@@ -976,7 +977,11 @@ class Runtime:
                 killed=bool(status and status.killed),
                 estop_input=bool(status and status.estop_input_active),
                 battery_v=status.battery_v if status else math.nan,
-                kill_source=status.kill_source_kind if status else BaseKillSource.NONE)
+                kill_source=status.kill_source_kind if status else BaseKillSource.NONE,
+                watchdog_tripped=bool(status and status.watchdog_tripped),
+                applied=AuxOutputs.from_mask(status.servo_pwm_us, status.relay_mask)
+                if status is not None and status.outputs_reported else None,
+                statuses=self.base_link.statuses_received)
             self._base_state_status = status
         self.vehicle.on_base(state, now)
         out = self.vehicle.step(now)

@@ -83,6 +83,7 @@ from companion.nav.geo import LocalFrame, haversine_m
 from companion.nav.mixer import STOP, MotorCommand, Setpoint, Teleop, to_duty
 from companion.nav.planner import OA_TYPE_DIJKSTRA, PlannedRoute, ZoneMap, plan_route
 from companion.outputs import ALL_OFF, AuxOutputs, AuxOutputState, OutputRefusal
+from companion.outputs_echo import EchoProblem, OutputsEcho
 from companion.refusals import (
     BadPosition,
     EstopEngaged,
@@ -317,11 +318,22 @@ class BaseKillCleared:
     """A BASE_STATUS showed the base's latch released."""
 
 
+@dataclass(frozen=True, slots=True)
+class BaseOutputsNotApplied:
+    """The servo and relay outputs the base echoes disagreed with the ones asked for beyond the grace
+    (companion.outputs_echo): why, as the base's flags say, and both states. Once per disagreement."""
+
+    problem: EchoProblem
+    requested: AuxOutputs
+    applied: AuxOutputs
+
+
 VehicleEvent = (Armed | Disarmed | PrearmFailed | BaseLinkUp | EstopPressed | MissionComplete | RtlTarget | RtlArrived
                 | GotoReached | GoalArrived | DelayUntilUtc | ItemReached | CurrentChanged | MissionItemFailed
                 | ModeChanged | FailsafeTriggered | FailsafeCleared
                 | GpsDegraded | GpsRecovered
-                | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared | LegsCrossFence)
+                | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared | BaseOutputsNotApplied
+                | LegsCrossFence)
 
 
 @dataclass(frozen=True, slots=True)
@@ -331,6 +343,9 @@ class BaseState:
     estop_input: bool = False
     battery_v: float = math.nan
     kill_source: BaseKillSource = BaseKillSource.NONE
+    watchdog_tripped: bool = False
+    applied: AuxOutputs | None = None  # the servo and relay outputs the base echoes; None: it does not
+    statuses: int = 0  # BASE_STATUS frames received so far (the vehicle compares each new echo once)
 
 
 @dataclass(frozen=True, slots=True)
@@ -389,6 +404,7 @@ class Vehicle:
         self._gcs_failsafe = False
         self.battery = BatteryMonitor(params)  # low and critical voltage from BASE_STATUS
         self.outputs = AuxOutputState(params)  # the servo and relay outputs (DO_SET_SERVO ... DO_REPEAT_RELAY)
+        self.echo = OutputsEcho()  # what the base says it applied of them
         self._battery_level_at_arm = BatteryLevel.OK  # the level reached before the last accepted arm
         self.fence = Fence()
         self.rally_points: tuple[tuple[float, float], ...] = ()  # RTL goes to the nearest of these and home
@@ -537,6 +553,12 @@ class Vehicle:
                 self._events.append(Disarmed(ArmTrigger.BASE_KILLED))
         elif was.killed and not state.killed and state.connected:
             self._events.append(BaseKillCleared())
+        if state.statuses != was.statuses:  # a new BASE_STATUS: its echo against what was asked (after a kill's off)
+            requested = self.outputs.outputs
+            problem = self.echo.on_status(state.applied, requested, killed=state.killed,
+                                          watchdog_tripped=state.watchdog_tripped)
+            if problem is not None and state.applied is not None:
+                self._events.append(BaseOutputsNotApplied(problem, requested, state.applied))
 
     def on_manual_control(self, throttle: float, steering: float, now_s: float) -> None:
         """Teleoperation input, each in [-1, 1]: throttle forward, steering positive to the right."""
@@ -757,6 +779,12 @@ class Vehicle:
     def _output_result(refusal: OutputRefusal | None) -> Result:
         return Result(ACCEPTED) if refusal is None else Result(DENIED, refusal)
 
+    @property
+    def shown_outputs(self) -> AuxOutputs:
+        """The servo and relay outputs as the ground station is shown them: what the base last said it applied,
+        or what is asked of it from a base that does not say."""
+        return self.echo.applied if self.echo.applied is not None else self.outputs.outputs
+
     def take_base_action(self) -> BaseAction:
         """What the base must do since the last call (the runtime's, once after a command and each step)."""
         action, self._base_action = self._base_action, BaseAction.NONE
@@ -878,6 +906,7 @@ class Vehicle:
             command = MotorCommand(-command.right, -command.left)
         self._lag_commanded_speed(command, now_s)
         self.outputs.update(now_s)
+        self.echo.asked(self.outputs.outputs)
         return StepOutput(command, self.armed, self.take_events(), nav, self.take_base_action(),
                           self.outputs.outputs)
 

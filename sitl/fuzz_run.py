@@ -298,8 +298,15 @@ def fuzz_gcs(frames: int, seed: int = 1) -> FuzzReport:
 
 
 def _base_templates() -> list[bytes]:
+    """The stand-in's own frames: at boot, then with a servo and relays on, so that BASE_STATUS's extension fields
+    (the echo of the outputs applied) are in the frames mutated too, not only trimmed zeros."""
     standin = BaseStandin()
     out = b"".join(standin.tick(t / 10) for t in range(1, 30))
+    companion = dialect.MAVLink(None, srcSystem=BASE_SYSTEM_ID, srcComponent=COMPANION_COMPONENT_ID)
+    standin.receive(dialect.MAVLink_base_motor_command_message(BASE_SYSTEM_ID, BASE_COMPONENT_ID, 0, 0, 1, 0).pack(
+        companion) + dialect.MAVLink_base_outputs_message(BASE_SYSTEM_ID, BASE_COMPONENT_ID, [1500, 0, 2000],
+                                                          0b0101).pack(companion), 3.0)
+    out += b"".join(standin.tick(3.0 + t / 10) for t in range(1, 4))
     mav = dialect.MAVLink(None)
     mav.robust_parsing = True
     return [bytes(m.get_msgbuf()) for m in mav.parse_buffer(out) or []]

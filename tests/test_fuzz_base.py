@@ -34,6 +34,21 @@ def test_every_kind_and_every_base_message_was_sent(report: FuzzReport) -> None:
     assert report.base_bad_frames > FRAMES // 4  # the link saw them, and counted them
 
 
+def test_the_echo_of_the_outputs_is_fuzzed_too() -> None:
+    """BASE_STATUS's extension fields (the servo and relay outputs the base applied): filled with extreme values
+    in the extreme frames, and present, not trimmed, in templates the bit flips, cuts and length changes mutate."""
+    from companion.mavlink.base_dialect import dialect
+    from sitl.fuzz import _fields
+    from sitl.fuzz_run import _base_templates
+
+    names = [name for name, _count, _code in _fields(dialect.MAVLink_base_status_message)]
+    assert names[-2:] == ["servo_pwm_us", "relay_mask"]
+    mav = dialect.MAVLink(None)
+    statuses = [m for t in _base_templates() for m in mav.parse_buffer(t) or [] if m.get_type() == "BASE_STATUS"]
+    echoing = [m for m in statuses if m.flags & dialect.BASE_STATUS_FLAGS_OUTPUTS_REPORTED and m.relay_mask]
+    assert echoing and all(list(m.servo_pwm_us) == [1500, 0, 2000] and m.relay_mask == 0b0101 for m in echoing)
+
+
 def test_the_link_stays_up_and_every_command_reaches_the_base(report: FuzzReport) -> None:
     assert report.base_connected and report.base_watchdog_trips == 0
     assert report.base_last_seq == report.commands_sent > 20 * report.sim_time_s

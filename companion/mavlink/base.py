@@ -439,6 +439,11 @@ class BaseLink:
         return self._heartbeat
 
     @property
+    def statuses_received(self) -> int:
+        """BASE_STATUS frames received so far."""
+        return self._statuses
+
+    @property
     def last_seq_sent(self) -> int:
         return self._seq
 

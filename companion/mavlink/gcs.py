@@ -79,6 +79,7 @@ DEFAULT_RATES_HZ = {
     "POSITION_TARGET_GLOBAL_INT": 2.0,
     "MISSION_CURRENT": 1.0,
     "SERVO_OUTPUT_RAW": 2.0,
+    "RELAY_STATUS": 2.0,
     "BATTERY_STATUS": 0.5,
     "HOME_POSITION": 0.2,
     "EXTENDED_SYS_STATE": 0.5,
@@ -87,7 +88,7 @@ STREAM_GROUPS = {
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT", "MISSION_CURRENT",
                                               "NAV_CONTROLLER_OUTPUT", "POSITION_TARGET_GLOBAL_INT",
                                               "BATTERY_STATUS", "EXTENDED_SYS_STATE"),
-    mavlink.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW",),
+    mavlink.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW", "RELAY_STATUS"),
     mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT",),
     mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
     mavlink.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
@@ -97,8 +98,8 @@ MESSAGE_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFA
 MESSAGE_NAMES = {v: k for k, v in MESSAGE_IDS.items()}
 # Approximate MAVLink 2 frame sizes, for the bandwidth budget.
 FRAME_BYTES = {"SYS_STATUS": 43, "GPS_RAW_INT": 42, "GLOBAL_POSITION_INT": 40, "ATTITUDE": 40, "VFR_HUD": 32,
-               "NAV_CONTROLLER_OUTPUT": 38, "MISSION_CURRENT": 14, "SERVO_OUTPUT_RAW": 33, "BATTERY_STATUS": 48,
-               "HOME_POSITION": 64, "EXTENDED_SYS_STATE": 14, "POSITION_TARGET_GLOBAL_INT": 63}
+               "NAV_CONTROLLER_OUTPUT": 38, "MISSION_CURRENT": 14, "SERVO_OUTPUT_RAW": 33, "RELAY_STATUS": 20,
+               "BATTERY_STATUS": 48, "HOME_POSITION": 64, "EXTENDED_SYS_STATE": 14, "POSITION_TARGET_GLOBAL_INT": 63}
 # While a mission transfer runs on a link, bulk telemetry is held back on that link so the
 # stop-and-wait exchange has the radio to itself; HEARTBEAT goes on, and these at most this often.
 TRANSFER_TELEMETRY_HZ = {"GLOBAL_POSITION_INT": 1.0}

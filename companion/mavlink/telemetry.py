@@ -23,6 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.battery import BatteryLevel
 from companion.mission.protocol import UINT16_MAX
 from companion.nav.estimator import Pose
+from companion.outputs import RELAY_COUNT
 from companion.vehicle import DRIVING_MODES, FlightMode
 
 if TYPE_CHECKING:
@@ -116,7 +117,8 @@ class VehicleSnapshot:
     battery_healthy: bool = False  # a voltage known, above BATT_LOW_VOLT, no battery failsafe (companion.battery)
     failsafe_active: bool = False  # a failsafe in effect (GCS lost, battery low or critical): MAV_STATE_CRITICAL
     battery_level: BatteryLevel = BatteryLevel.OK  # the battery failsafe reached (BATTERY_STATUS charge_state)
-    aux_servo_pwm_us: tuple[int, ...] = (0, 0, 0)  # SERVO5..SERVO7 (companion.outputs), 0: no pulses
+    aux_servo_pwm_us: tuple[int, ...] = (0, 0, 0)  # SERVO5..SERVO7 as the base applied them, 0: no pulses
+    relay_mask: int = 0  # relays 0..3 on, as the base applied them (bit i: relay i)
 
     @classmethod
     def take(cls, vehicle: Vehicle, store: MissionStore, now_s: float, *, boot_s: float, last_fix: RawFix | None,
@@ -124,6 +126,7 @@ class VehicleSnapshot:
              base_currents_a: tuple[float, float]) -> VehicleSnapshot:
         """Read the vehicle and the mission store once, at ``now_s``."""
         nav = vehicle.last_nav
+        shown = vehicle.shown_outputs  # the base's echo of the auxiliary outputs (what is asked, from an old base)
         return cls(
             now_s=now_s, boot_s=boot_s, armed=vehicle.armed, active=vehicle.active, mode=vehicle.mode,
             heading_deg=vehicle.heading_deg, pose=vehicle.pose(now_s), position_ll=vehicle.position_ll(now_s),
@@ -139,7 +142,7 @@ class VehicleSnapshot:
             mission_current_seq=store.current_seq, mission_item_count=store.item_count, last_fix=last_fix,
             motor_duty=motor_duty, base_voltage_v=base_voltage_v, base_currents_a=base_currents_a,
             battery_healthy=vehicle.battery.healthy, failsafe_active=bool(vehicle.active_failsafes),
-            battery_level=vehicle.battery.level, aux_servo_pwm_us=vehicle.outputs.outputs.servo_pwm_us)
+            battery_level=vehicle.battery.level, aux_servo_pwm_us=shown.servo_pwm_us, relay_mask=shown.relay_mask)
 
 
 def boot_ms(snap: VehicleSnapshot) -> int:
@@ -286,11 +289,20 @@ def mission_current(snap: VehicleSnapshot) -> Any:
 def servo_output_raw(snap: VehicleSnapshot) -> Any:
     left, right = snap.motor_duty
     # ArduPilot skid steering: SERVO1 = throttle left, SERVO3 = throttle right, 1500 us neutral; SERVO5..7 the
-    # base's auxiliary servos as commanded (DO_SET_SERVO, DO_REPEAT_SERVO; 0 while they have no pulses).
+    # base's auxiliary servos as the base applied them (DO_SET_SERVO, DO_REPEAT_SERVO; 0 while they have no pulses).
     pwm = [1500, 0, 1500, 0, *snap.aux_servo_pwm_us, 0]
     pwm[0] = int(round(1500 + 500 * left))
     pwm[2] = int(round(1500 + 500 * right))
     return mavlink.MAVLink_servo_output_raw_message(int(snap.now_s * 1e6) & 0xFFFFFFFF, 0, *pwm)
+
+
+#: RELAY_STATUS's present mask: the base's relays 0..3.
+RELAYS_PRESENT = (1 << RELAY_COUNT) - 1
+
+
+def relay_status(snap: VehicleSnapshot) -> Any:
+    """RELAY_STATUS (as ArduPilot's AP_Relay sends it): the relays on, as the base applied them, and present."""
+    return mavlink.MAVLink_relay_status_message(boot_ms(snap), snap.relay_mask, RELAYS_PRESENT)
 
 
 def battery_status(snap: VehicleSnapshot) -> Any:
@@ -344,6 +356,7 @@ BUILDERS: dict[str, Callable[[VehicleSnapshot], Any]] = {
     "POSITION_TARGET_GLOBAL_INT": position_target_global_int,
     "MISSION_CURRENT": mission_current,
     "SERVO_OUTPUT_RAW": servo_output_raw,
+    "RELAY_STATUS": relay_status,
     "BATTERY_STATUS": battery_status,
     "HOME_POSITION": home_position,
     "EXTENDED_SYS_STATE": extended_sys_state,

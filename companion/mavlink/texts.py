@@ -22,7 +22,8 @@ from companion.mavlink.base import BasePortEvent
 from companion.mavlink.signing import SetupOutcome, SetupResult, SigningCounts
 from companion.nav.fence import BreachKind, FenceBreach
 from companion.nav.fence_legs import LegCrossing
-from companion.outputs import OutputKind, OutputProblem, OutputRefusal
+from companion.outputs import SERVO_CHANNELS, AuxOutputs, OutputKind, OutputProblem, OutputRefusal
+from companion.outputs_echo import EchoProblem
 from companion.refusals import (
     BadPosition,
     EstopEngaged,
@@ -47,6 +48,7 @@ from companion.vehicle import (
     BaseKillCleared,
     BaseKillLatched,
     BaseLinkUp,
+    BaseOutputsNotApplied,
     DelayUntilUtc,
     Disarmed,
     EstopPressed,
@@ -68,7 +70,7 @@ from companion.vehicle import (
 )
 
 __all__ = ["base_port_text", "corrections_text", "ntrip_text", "event_text", "failsafe_text", "gps_text", "kill_text",
-           "leg_text", "prearm_text",
+           "leg_text", "outputs_echo_text", "prearm_text",
            "refusal_text", "setup_signing_text", "signing_counts_text", "signing_not_saved_text", "unsaved_home_text",
            "unsaved_params_text", "ublox_text"]
 
@@ -224,6 +226,8 @@ def event_text(event: VehicleEvent) -> tuple[int, str] | None:
         return mavlink.MAV_SEVERITY_WARNING, f"Mission item {event.seq}: {output_refusal_text(event.refusal)}"
     if isinstance(event, KillRequested | BaseKillLatched | BaseKillCleared):
         return kill_text(event)
+    if isinstance(event, BaseOutputsNotApplied):
+        return mavlink.MAV_SEVERITY_WARNING, outputs_echo_text(event)
     if isinstance(event, FailsafeTriggered):
         return failsafe_text(event)
     if isinstance(event, LegsCrossFence):
@@ -300,6 +304,27 @@ def output_refusal_text(refusal: OutputRefusal) -> str:
     if refusal.problem is OutputProblem.BAD_COUNT:
         return f"{what} {refusal.number} repeat count {refusal.value:g}: use -1 or 0-{high}"
     return f"{what} {refusal.number} repeat cycle {refusal.value:g} s: use {low}-{high} s"
+
+
+_ECHO_WORDS = {EchoProblem.KILL_LATCHED: "Base kill latched", EchoProblem.WATCHDOG_TRIPPED: "Base watchdog tripped",
+               EchoProblem.NOT_APPLIED: "Base did not apply outputs"}
+
+
+def _output_differences(requested: AuxOutputs, applied: AuxOutputs) -> list[str]:
+    """Each output the base shows otherwise than asked, as it shows it: 'servo 5 0 us', 'relay 2 off'."""
+    words = [f"servo {channel} {shown} us" for channel, asked, shown
+             in zip(SERVO_CHANNELS, requested.servo_pwm_us, applied.servo_pwm_us, strict=True) if asked != shown]
+    words += [f"relay {i} {'on' if shown else 'off'}" for i, (asked, shown)
+              in enumerate(zip(requested.relays, applied.relays, strict=True)) if asked != shown]
+    return words
+
+
+def outputs_echo_text(event: BaseOutputsNotApplied) -> str:
+    """'Base kill latched: relay 2 off', 'Base did not apply outputs: servo 5 0 us (+1)': why, and the first
+    output the base shows otherwise than asked (one STATUSTEXT, 50 characters)."""
+    differences = _output_differences(event.requested, event.applied)
+    more = f" (+{len(differences) - 1})" if len(differences) > 1 else ""
+    return f"{_ECHO_WORDS[event.problem]}: {differences[0] if differences else 'outputs differ'}{more}"
 
 
 def refusal_text(refusal: Refusal | None) -> str | None:
