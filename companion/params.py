@@ -61,6 +61,7 @@ from companion.nav.board_orientation import ORIENTATION_VALUES, Rotation
 from companion.nav.estimator import EstimatorConfig
 from companion.nav.follower import LEG_CONFIG_FIELDS, FollowerConfig
 from companion.nav.l1 import L1Config
+from companion.nav.loiter import LoiterConfig
 from companion.nav.pure_pursuit import PurePursuitConfig
 from companion.param_decl import ParamDef, config_from, declared_defs, declared_fields, fmt_number, values_from_config
 
@@ -356,7 +357,7 @@ def _aux_servo_params(channel: int, pin: str) -> tuple[ParamDef, ...]:
 DIRECT_PARAMS += _aux_servo_params(5, "D46") + _aux_servo_params(6, "D45") + _aux_servo_params(7, "D44")
 
 #: The configs the vehicle builds from parameters, and the parameters each one's fields declare.
-CONFIG_TYPES: tuple[type, ...] = (FollowerConfig, EstimatorConfig, PurePursuitConfig, L1Config)
+CONFIG_TYPES: tuple[type, ...] = (FollowerConfig, EstimatorConfig, PurePursuitConfig, L1Config, LoiterConfig)
 
 # The protocol's index order, which ground stations see (the order of the table before the declarations
 # moved beside their configs). Only the order lives here: a declaration missing from it, or a name here
@@ -389,6 +390,7 @@ _INDEX_ORDER = (
     "BATT_LOW_VOLT", "BATT_CRT_VOLT", "BATT_LOW_TIMER", "BATT_FS_LOW_ACT", "BATT_FS_CRT_ACT", "ARMING_CHECK",
     "ARMING_RTK",
     "RTL_TARGET",
+    "LOIT_WAITS", "LOIT_TYPE", "LOIT_RADIUS", "LOIT_SPEED_GAIN",
     "SERVO5_MIN", "SERVO5_MAX", "SERVO5_TRIM", "SERVO6_MIN", "SERVO6_MAX", "SERVO6_TRIM",
     "SERVO7_MIN", "SERVO7_MAX", "SERVO7_TRIM",
     "GPS_AUTO_CONFIG", "GPS_RATE_MS", "GPS_SBAS_MODE", "GPS_SAVE_CFG", "GPS_UBX_BAUD",

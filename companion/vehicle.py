@@ -80,6 +80,7 @@ from companion.nav.fence_legs import LegCrossing, first_leg_crossing
 from companion.nav.follower import Follower, FollowerConfig, FollowerOutput
 from companion.nav.followers import FollowerKind, make_follower, retune
 from companion.nav.geo import LocalFrame, haversine_m
+from companion.nav.loiter import KeeperState, PositionKeeper, loiter_config_from
 from companion.nav.mixer import STOP, MotorCommand, Setpoint, Teleop, to_duty
 from companion.nav.planner import OA_TYPE_DIJKSTRA, PlannedRoute, ZoneMap, plan_route
 from companion.outputs import ALL_OFF, AuxOutputs, AuxOutputState, OutputRefusal
@@ -236,6 +237,16 @@ class DelayUntilUtc:
 
 
 @dataclass(frozen=True, slots=True)
+class DrivingBack:
+    """Waiting at a goal (LOIT_WAITS 1), the rover believes it is ``dist_m`` from it, more than LOIT_RADIUS: it
+    drives back, the stern first when ``reverse``. ``seq``: the waiting mission item; None: GUIDED's go-to point."""
+
+    seq: int | None
+    dist_m: float
+    reverse: bool
+
+
+@dataclass(frozen=True, slots=True)
 class GotoReached:
     """GUIDED arrived at the go-to point."""
 
@@ -329,7 +340,8 @@ class BaseOutputsNotApplied:
 
 
 VehicleEvent = (Armed | Disarmed | PrearmFailed | BaseLinkUp | EstopPressed | MissionComplete | RtlTarget | RtlArrived
-                | GotoReached | GoalArrived | DelayUntilUtc | ItemReached | CurrentChanged | MissionItemFailed
+                | GotoReached | GoalArrived | DelayUntilUtc | DrivingBack | ItemReached | CurrentChanged
+                | MissionItemFailed
                 | ModeChanged | FailsafeTriggered | FailsafeCleared
                 | GpsDegraded | GpsRecovered
                 | HomeChanged | KillRequested | BaseKillLatched | BaseKillCleared | BaseOutputsNotApplied
@@ -377,6 +389,8 @@ class Vehicle:
         self._leg_visits: list[int] = []  # follower leg index -> index in _segment
         self._visit_index = 0
         self._wait: _Wait | None = None
+        self.loiter_config = loiter_config_from(params)
+        self._keeper: PositionKeeper | None = None  # keeping the rover at its goal while it waits (LOIT_WAITS)
         self._reverse = False  # the segment is driven backwards (DO_SET_REVERSE)
         self.home = home  # (lat, lon, alt) or None until set
         self.home_locked = False  # set by a ground station (DO_SET_HOME): arming no longer moves it
@@ -489,6 +503,9 @@ class Vehicle:
                 self.estimator = PoseEstimator(self.frame, self.estimator_config)
             self._last_fix_s = now_s
         self._last_fix_valid = valid
+        if self._keeper is not None and valid and speed_mps is not None and course_deg is not None \
+                and math.isfinite(speed_mps) and math.isfinite(course_deg):
+            self._keeper.on_ground_velocity(speed_mps, course_deg, now_s)  # a push shows here, the bias does not
         if self.estimator is not None:
             if self._heading_deg is not None and self.estimator.heading_deg is None:
                 self.estimator.on_compass(self._heading_deg, now_s)
@@ -577,6 +594,7 @@ class Vehicle:
         legs_changed = dataclasses.replace(follower_config, xtrack_gains=self.follower_config.xtrack_gains) != \
             self.follower_config
         self.params = params
+        self.loiter_config = loiter_config_from(params)
         self.battery.params = params
         self.gps_health.params = params
         self.outputs.params = params
@@ -842,6 +860,7 @@ class Vehicle:
             return Result(decision.code, NoPosition(Request.GO_TO))
         self.guided_target = (lat_deg, lon_deg)
         self._goto_arrived = False
+        self._keeper = None
         if self.mode != FlightMode.GUIDED:
             self._fire(ModeTrigger.GO_TO)
         else:
@@ -883,11 +902,16 @@ class Vehicle:
             self._set_home_here(now_s)
         setpoint: Setpoint = STOP
         nav: FollowerOutput | None = None
+        keeper_reverse = False
         if self.armed and self.base.connected and not self.base.killed:
             if self.mode == FlightMode.MANUAL:
                 setpoint = self._manual_setpoint(now_s)
             elif self.mode == FlightMode.AUTO and self._wait is not None:
-                self._check_wait(now_s)  # held at a goal: the motors stay neutral this cycle
+                self._check_wait(now_s)  # held at a goal: neutral, or driving back to it (LOIT_WAITS)
+                if self._wait is not None:
+                    setpoint, keeper_reverse = self._keep_position(now_s)
+            elif self.mode == FlightMode.GUIDED and self._goto_arrived:
+                setpoint, keeper_reverse = self._keep_position(now_s)
             elif self.mode in DRIVING_MODES and self.follower is not None and self.estimator is not None:
                 if not self.gps_health.healthy:  # riding a dropout through: the motors' speed, the compass
                     self.estimator.on_dead_reckoning(self._commanded_speed_mps, now_s)
@@ -901,7 +925,7 @@ class Vehicle:
                 self._on_nav(nav, now_s)
         self._last_nav = nav
         command = to_duty(setpoint, self.follower_config.limits)  # the one mixer, every mode's setpoint
-        if nav is not None and self.driving_reversed:
+        if (nav is not None and self.driving_reversed) or keeper_reverse:
             # Backwards, the follower's left wheel is the rover's right one, and its forward is backward.
             command = MotorCommand(-command.right, -command.left)
         self._lag_commanded_speed(command, now_s)
@@ -1034,6 +1058,7 @@ class Vehicle:
         self.follower = None
         self._waiting_at = None
         self._wait = None
+        self._keeper = None
         self._goto_arrived = False
         self._events.append(ModeChanged(mode, decision.reason))
         if mode in DRIVING_MODES and self.armed:
@@ -1107,6 +1132,7 @@ class Vehicle:
         mission of waypoints (None when there is nothing to drive: a NAV_DELAY waits where the rover is)."""
         assert self.mission is not None
         self._wait = None
+        self._keeper = None
         self.set_waiting_at_goal(None)
         plan = self._plan = self.runner.plan(from_seq)
         self._segment, self._leg_visits, self._visit_index = (), [], 0
@@ -1132,6 +1158,9 @@ class Vehicle:
     @property
     def driving_reversed(self) -> bool:
         """AUTO drives the rover backwards along its legs (DO_SET_REVERSE 1): the follower steers the rear."""
+        keeper = self._keeper
+        if keeper is not None and keeper.reverse and keeper.state is not KeeperState.STANDING:
+            return True  # driving back to the goal stern first (LOIT_TYPE)
         return self._reverse and self.mode == FlightMode.AUTO and self.follower is not None
 
     def _segment_started(self) -> None:
@@ -1203,7 +1232,28 @@ class Vehicle:
     def _begin_wait(self, visit: Visit) -> None:
         """Hold the rover where it is (motors neutral) for the visit's time, the light flashing green."""
         self._wait = _Wait(visit)
+        item = visit.nav
+        # The goal the rover keeps to: the item's location, or (NAV_DELAY) where it stands when the wait begins.
+        target = self.frame.to_en(item.lat_deg, item.lon_deg) if item.has_location and self.frame is not None \
+            else None
+        self._keeper = PositionKeeper(target)
         self.set_waiting_at_goal(visit.nav.seq)
+
+    def _keep_position(self, now_s: float) -> tuple[Setpoint, bool]:
+        """Waiting at a goal: stand, or (LOIT_WAITS 1, beyond LOIT_RADIUS) drive back to it (companion.nav.loiter).
+        Only on a good position: riding a GPS dropout through, the rover stands. The setpoint, and whether the
+        stern leads (the wheel command is turned round as for DO_SET_REVERSE)."""
+        keeper = self._keeper
+        if keeper is None or not self.loiter_config.at_waits or self.estimator is None \
+                or not self.estimator.has_position or not self.gps_health.healthy:
+            if keeper is not None:
+                keeper.state = KeeperState.STANDING
+            return STOP, False
+        out = keeper.update(self.estimator.pose(now_s), now_s, self.loiter_config, self.follower_config)
+        if out.started:
+            self._events.append(DrivingBack(self._waiting_at if self.mode == FlightMode.AUTO else None,
+                                            out.dist_m, out.reverse))
+        return out.setpoint, out.reverse
 
     def _check_wait(self, now_s: float) -> None:
         wait = self._wait
@@ -1217,6 +1267,7 @@ class Vehicle:
         if now_s - wait.since_s < wait.duration_s:
             return
         self._wait = None
+        self._keeper = None
         self.set_waiting_at_goal(None)
         self.runner.reached(wait.visit.nav.seq)
         self._advance(wait.visit.next_seq)
@@ -1282,6 +1333,8 @@ class Vehicle:
                 self._events.append(GotoReached())
                 if self.guided_target is not None:
                     self.previous_goal = PreviousGoal(*self.guided_target, None)
+                    if self.frame is not None:
+                        self._keeper = PositionKeeper(self.frame.to_en(*self.guided_target))
                 self.guided_target = None
                 self.follower = None
                 self._goto_arrived = True

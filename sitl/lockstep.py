@@ -41,6 +41,7 @@ from companion.nav.geo import LocalFrame, haversine_m, leg_offsets_m
 from companion.nav.paper import PaperFollower
 from companion.params import RECEIVER_PRESETS, Params
 from companion.runtime import Runtime, RuntimeConfig, RuntimeLinks
+from companion.status_light import GoalState
 from companion.vehicle import FlightMode, Vehicle
 from sitl.base_models import BASE_CHOICES, SimavrBase
 from sitl.base_standin import BaseStandin
@@ -77,6 +78,18 @@ REST_WAIT_S = 10.0  # after the end, how long to wait for the rover to stand sti
 SETTLE_REPORT_S = 1.0  # and at least this long, so the base and the ground station have reported the end
 
 
+@dataclass(frozen=True, slots=True)
+class Push:
+    """Someone pushes the rover (``east_m``, ``north_m``) over ``duration_s``, ``after_s`` after it began waiting at
+    mission item ``wait_seq`` (``World.push``: the receiver sees the motion)."""
+
+    wait_seq: int
+    after_s: float
+    east_m: float
+    north_m: float
+    duration_s: float = 2.0
+
+
 @dataclass(slots=True)
 class Track:
     """The run at 5 Hz, for plots: truth, estimate, cross-track errors, and every raw fix."""
@@ -94,6 +107,8 @@ class Track:
     """(left, right) duty the base applied to the physics."""
     led_pattern: list[int | None] = field(default_factory=list)
     """The status light the base reports (BASE_STATUS led_pattern: BASE_LED_PATTERN values)."""
+    true_heading_deg: list[float] = field(default_factory=list)
+    """The rover's true heading (where its bow points)."""
     zones_en: list[tuple[bool, list[tuple[float, float]]]] = field(default_factory=list)
     """The plan's zones as outlines (inclusion?, points), circles drawn as polygons."""
     route_en: list[tuple[float, float]] = field(default_factory=list)
@@ -219,6 +234,7 @@ def run_sim(
     physics: str = "drawn",
     imu_cal: str = "fit",
     imu_mount: str = "none",
+    pushes: tuple[Push, ...] = (),
 ) -> SimResult:
     """Run one mission on the rover's program until it ends (or a time limit) and score it.
 
@@ -259,6 +275,8 @@ def run_sim(
     :param physics: ``drawn`` (this seed's rover, ``sitl.rover_draw``; the report's ``rover_draw``) or
         ``nominal`` (the old fixed rover, which the companion's defaults describe exactly). ``params``
         replaces the physics either way.
+    :param pushes: the rover pushed while it waits at a goal (``Push``); the report's ``pushes`` says when each
+        began (sim s; None: the rover never waited there).
     """
     if base not in BASES:
         raise ValueError(f"unknown base {base!r}: choose one of {', '.join(BASES)}")
@@ -315,6 +333,8 @@ def run_sim(
     if max_time_s is None:
         max_time_s = 300.0 + path_m / 0.15
     arrivals: dict[int, float] = {}
+    waiting_since: dict[int, float] = {}  # mission seq -> when the rover began waiting there (the pushes)
+    pushed_at: list[float | None] = [None] * len(pushes)
     xt_true: list[float] = []
     xt_ctrl: list[float] = []
     xt_legs_true: list[float] = []  # the samples outside every corner zone (sitl.corner_score.outside_corner_zones)
@@ -382,6 +402,12 @@ def run_sim(
                 end_reason = "upload_refused"
                 break
             in_auto = vehicle.mode == FlightMode.AUTO and vehicle.armed
+            if pushes and in_auto and vehicle.goal_state is GoalState.WAITING:
+                since = waiting_since.setdefault(vehicle.current_seq, t)
+                for i, push in enumerate(pushes):
+                    if pushed_at[i] is None and push.wait_seq == vehicle.current_seq and t - since >= push.after_s:
+                        world.push(push.east_m, push.north_m, push.duration_s)
+                        pushed_at[i] = t
             if in_auto and vehicle.follower is not None:
                 driving = True
                 active = vehicle.follower
@@ -449,6 +475,7 @@ def run_sim(
                 track.duty.append(world.outputs)
                 status = runtime.base_link.status
                 track.led_pattern.append(status.led_pattern if status is not None else None)
+                track.true_heading_deg.append(state.heading_deg)
         wall_s = time.perf_counter() - wall0
         base_stats = _base_stats(runtime, base_line.dropped_bytes, gcs)
         mode_at_end = vehicle.mode.name
@@ -555,6 +582,7 @@ def run_sim(
         "gcs_mission_current": gcs.currents,
         "follower_class": type(active).__name__ if active is not None else None,
         "gcs_param_values": gcs.param_values,
+        "pushes": pushed_at,
     }
     if rtk_stats is not None:
         report["rtk"] = rtk_stats

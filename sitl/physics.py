@@ -70,6 +70,9 @@ class RoverState:
     """Side slip: the centre's velocity to the right of the heading."""
     slope_slip: float = 0.0
     """The cross slope's side-slip ratio now."""
+    push_e_mps: float = 0.0
+    """A push from outside (``RoverPhysics.push``): the whole rover moved east at this speed, wheels or not."""
+    push_n_mps: float = 0.0
 
     @property
     def speed_mps(self) -> float:
@@ -79,7 +82,8 @@ class RoverState:
         h = math.radians(self.heading_deg)
         v = self.speed_mps
         lat = self.lateral_mps
-        return v * math.sin(h) + lat * math.cos(h), v * math.cos(h) - lat * math.sin(h)
+        return (v * math.sin(h) + lat * math.cos(h) + self.push_e_mps,
+                v * math.cos(h) - lat * math.sin(h) + self.push_n_mps)
 
 
 class RoverPhysics:
@@ -147,11 +151,16 @@ class RoverPhysics:
         h0 = s.heading_deg
         h_mid = math.radians(h0 + 0.5 * yaw_rate_dps * dt_s)
         sin_h, cos_h = math.sin(h_mid), math.cos(h_mid)
-        s.e_m += (v * sin_h + lat * cos_h) * dt_s
-        s.n_m += (v * cos_h - lat * sin_h) * dt_s
+        s.e_m += (v * sin_h + lat * cos_h + s.push_e_mps) * dt_s
+        s.n_m += (v * cos_h - lat * sin_h + s.push_n_mps) * dt_s
         s.heading_deg = (h0 + yaw_rate_dps * dt_s) % 360.0
         self.distance_m += math.hypot(v, lat) * dt_s
         return s
+
+    def push(self, ve_mps: float, vn_mps: float) -> None:
+        """Someone moves the rover over the ground at (east, north) m/s from now on (0, 0: no longer), its wheels
+        rolling or not: a shove, a slide. The velocity is the rover's, so the GPS's Doppler sees it."""
+        self.state.push_e_mps, self.state.push_n_mps = ve_mps, vn_mps
 
     @property
     def at_rest(self) -> bool:

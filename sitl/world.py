@@ -201,6 +201,7 @@ class World:
         self._speed_at_mv = None if draw.physics == "nominal" else draw.battery_v * 1000.0
         self.battery = battery
         self._t_us = 0  # integer microseconds: steps of 0.01 or 0.05 s add up exactly
+        self._push_until_us: int | None = None
         self.t_s = 0.0
         self.steps = 0
         self.last_compass_deg: float | None = None
@@ -222,6 +223,9 @@ class World:
             physics.supply_scale = self.battery_mv / self._speed_at_mv
         state = physics.step(dt_us / 1e6)
         self._t_us += dt_us
+        if self._push_until_us is not None and self._t_us >= self._push_until_us:
+            physics.push(0.0, 0.0)
+            self._push_until_us = None
         t_s = self.t_s = self._t_us / 1e6
         self.steps += 1
         lat_deg, lon_deg = self.frame.to_ll(state.e_m, state.n_m)
@@ -307,6 +311,14 @@ class World:
     def led(self) -> tuple[bool, bool, bool]:
         """The base's status light now, (red, green, blue): the stand-in's state or the firmware's pins."""
         return self.base.led(self.t_s)
+
+    def push(self, east_m: float, north_m: float, duration_s: float) -> None:
+        """Push the rover (east_m, north_m) over the next ``duration_s`` at a steady speed, as a person shoving it
+        would (``RoverPhysics.push``): the receiver sees the motion, its positions and its Doppler velocity."""
+        if not duration_s > 0.0:
+            raise ValueError(f"a push takes some time: {duration_s}")
+        self.physics.push(east_m / duration_s, north_m / duration_s)
+        self._push_until_us = self._t_us + round(duration_s * 1e6)
 
     def set_estop_input(self, active: bool) -> None:
         """Press (True) or release the base's hardware e-stop input."""

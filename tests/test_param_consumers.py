@@ -27,6 +27,7 @@ from companion.nav.fence import Fence
 from companion.nav.follower import FollowerConfig
 from companion.nav.geo import LocalFrame
 from companion.nav.l1 import L1Config
+from companion.nav.loiter import LoiterConfig
 from companion.nav.pure_pursuit import PurePursuitConfig
 from companion.param_decl import REAL32, ParamDef, declared_fields, param
 from companion.params import (
@@ -42,7 +43,8 @@ from companion.vehicle import ACCEPTED, BaseState, FlightMode, Vehicle
 PACKAGE = Path(__file__).resolve().parent.parent / "companion"
 #: The function that builds each config from parameter values (the vehicle, runtime and GCS call them).
 BUILDERS: dict[type, str] = {FollowerConfig: "follower_config_from", EstimatorConfig: "estimator_config_from",
-                             PurePursuitConfig: "pure_pursuit_config_from", L1Config: "l1_config_from"}
+                             PurePursuitConfig: "pure_pursuit_config_from", L1Config: "l1_config_from",
+                             LoiterConfig: "loiter_config_from"}
 #: Modules that declare or map parameters: a mention there is not a use.
 NOT_CONSUMERS = frozenset({"companion.params", "companion.param_decl"})
 

@@ -265,7 +265,7 @@ def test_link_rate_and_next_tick(wire: Wire):
     service.set_link_rate("udp", 100_000.0)
     service.handle(wire.up(request_list()), 0.0, link="udp")
     _, _, end = download(service, wire, link="udp", dt=0.001)
-    assert end < 0.05
+    assert end <= (N - 1) * PARAM_VALUE_WIRE_BYTES / 100_000.0 + 0.002  # at the link's rate, not the radio's
     assert service.next_tick_s(1.0) is None
     service.handle(wire.up(request_list()), 0.0, link="radio")
     service.tick(0.0)

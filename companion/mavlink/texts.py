@@ -51,6 +51,7 @@ from companion.vehicle import (
     BaseOutputsNotApplied,
     DelayUntilUtc,
     Disarmed,
+    DrivingBack,
     EstopPressed,
     FailsafeCleared,
     FailsafeTriggered,
@@ -217,6 +218,10 @@ def event_text(event: VehicleEvent) -> tuple[int, str] | None:
         return mavlink.MAV_SEVERITY_INFO, where
     if isinstance(event, GoalArrived):
         return mavlink.MAV_SEVERITY_INFO, _GOAL_WORDS[event.state].format(goal=_goal_words(event.seq))
+    if isinstance(event, DrivingBack):
+        end = "stern first" if event.reverse else "bow first"
+        return mavlink.MAV_SEVERITY_INFO, f"{_goal_words(event.seq).capitalize()}: {event.dist_m:.1f} m off, " \
+            f"driving back {end}"
     if isinstance(event, DelayUntilUtc):
         if event.delay_s is None:
             return mavlink.MAV_SEVERITY_WARNING, (f"Mission item {event.seq}: no UTC time from the GPS yet, "

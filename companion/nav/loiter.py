@@ -1,0 +1,212 @@
+"""Position keeping while the rover waits at a goal: ArduPilot Rover's loiter (LOIT_TYPE, LOIT_RADIUS).
+
+Owns what the motors do while a mission item holds the rover at its goal (a waypoint's hold time,
+NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_DELAY) and while GUIDED stands at its go-to point, when
+LOIT_WAITS is 1. Sans-IO: ``PositionKeeper.update(pose, now_s, config)`` returns a ``KeeperOutput``
+(a setpoint for the vehicle's one mixer, and whether the rear drives, which the vehicle carries out as
+it does DO_SET_REVERSE: the wheel command turned round).
+
+ArduPilot's mode_loiter.cpp, read in its source: within LOIT_RADIUS of the target the rover drifts
+(speed to 0); beyond it the speed is min((distance - LOIT_RADIUS) x LOIT_SPEED_GAIN, WP_SPEED), reduced
+by the heading error (to 75 % at 45 degrees, 50 % at 90 and beyond), towards the bearing to the target,
+bow first (LOIT_TYPE 1), stern first (2), or whichever needs less turning (0). ArduPilot has no hysteresis,
+and its ground rovers do not loiter at waits at all (only boats: mode_auto.cpp's ``start_loiter`` for
+``is_boat()``; cars stop). What differs here, and why:
+
+* **Hysteresis.** Once beyond LOIT_RADIUS the rover drives back to the target itself (speed
+  min(distance x LOIT_SPEED_GAIN, WP_SPEED), at least the motors' MOT_THR_MIN) and stops when the target
+  is abeam or behind (less than the coast, STOP_LEAD x speed, ahead), not on the radius: ArduPilot's law
+  parks it on the radius, where the NEO-6M's wander takes it out again.
+* **Turning.** A heading error beyond WP_PIVOT_ANGLE is first turned out on the spot with the follower's
+  pivot (PIVOT_P, PIVOT_DUTY_MIN/MAX, PIVOT_DONE_ANG, PIVOT_LEAD); while driving, steering is PIVOT_P
+  duty per degree of heading error. ArduPilot steers its attitude controller to the bearing.
+* **Direction.** LOIT_TYPE 0 chooses bow or stern when a correction starts and keeps it to its end
+  (ArduPilot chooses every cycle, which flips at 90 degrees).
+* **Target.** The goal itself (the item's location, the go-to point; for NAV_DELAY where the rover stood
+  when the delay began), not ArduPilot's projected stopping point.
+* **Motion evidence.** A correction starts only when the rover has also moved, by the receiver's Doppler
+  velocity integrated since it stood (``on_ground_velocity``), at least MOVED_FRACTION x LOIT_RADIUS. The
+  NEO-6M's position bias wanders metres a minute while its Doppler velocity stays unbiased: ArduPilot (and
+  this module without the rule) drives after the wander, away from the true goal.
+
+The target is the estimate's, so the rover drives back to where it believes the goal is: a push moves the
+estimate through the GPS (its positions, and its Doppler velocity) and is undone. An estimate that settles
+elsewhere with the rover standing still is not followed (the motion evidence rule).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from companion.nav.estimator import Pose
+from companion.nav.follower import FollowerConfig
+from companion.nav.geo import wrap_180_deg
+from companion.nav.mixer import STOP, Drive, Pivot, Setpoint
+from companion.nav.pid import clamp
+from companion.param_decl import FLAG, INT8, REAL32, Conversion, config_from_values, param
+
+#: ArduPilot's speed reduction for heading error: 1 - min(|error| / 90 deg, 1) x this.
+YAW_SPEED_CUT = 0.5
+#: A correction needs the receiver's Doppler velocity to say the rover moved this fraction of LOIT_RADIUS since
+#: it stood (a push, a slide): the NEO-6M's bias wanders metres a minute with no velocity, and chasing it drove
+#: the standing rover about in 4 of 6 seeds (docs/benchmarks.md, Position keeping).
+MOVED_FRACTION = 0.5
+#: Longest gap between two fixes' velocities that is integrated (a dropout is not a push).
+VELOCITY_GAP_MAX_S = 1.0
+
+
+class LoiterType(enum.IntEnum):
+    """LOIT_TYPE: which end of the rover faces the target as it drives back."""
+
+    NEAREST = 0  # forward or reverse, whichever needs less turning
+    BOW = 1  # always the bow
+    STERN = 2  # always the stern
+
+
+_LOITER_TYPE = Conversion(lambda value: LoiterType(int(value)), float)
+
+
+@dataclass(frozen=True, slots=True)
+class LoiterConfig:
+    """The loiter parameters (ArduPilot Rover's names, its defaults), and ours that switches it on at waits."""
+
+    at_waits: bool = field(default=True, metadata=param(
+        "LOIT_WAITS", INT8, 0, 1, "", "mission",
+        "1: while a mission item waits at its goal (a waypoint's hold time, NAV_LOITER_TIME, NAV_LOITER_UNLIM, "
+        "NAV_DELAY) and while GUIDED stands at its go-to point, the rover drives back to the goal when its "
+        "position is more than LOIT_RADIUS from it (ArduPilot's loiter, which ArduPilot does there for boats "
+        "only). 0: it stands with the motors neutral, as ArduPilot's ground rovers do. HOLD always stands.",
+        values="0:Stand still,1:Keep position", convert=FLAG))
+    loiter_type: LoiterType = field(default=LoiterType.NEAREST, metadata=param(
+        "LOIT_TYPE", INT8, 0, 2, "", "mission",
+        "Which end faces the goal while driving back to it (LOIT_WAITS 1): 0 forward or reverse, whichever "
+        "needs less turning (chosen as the correction starts), 1 always the bow, 2 always the stern.",
+        values="0:Forward or reverse,1:Bow,2:Stern", convert=_LOITER_TYPE))
+    radius_m: float = field(default=2.0, metadata=param(
+        "LOIT_RADIUS", REAL32, 0.0, 20.0, "m", "mission",
+        "Waiting at a goal (LOIT_WAITS 1), the rover stands while it believes it is within this distance of "
+        "the goal; further, it drives back to the goal itself and stops there. 0 corrects any distance, as "
+        "ArduPilot's 0 (with a NEO-6M it will drive about all the time)."))
+    speed_gain: float = field(default=0.5, metadata=param(
+        "LOIT_SPEED_GAIN", REAL32, 0.0, 5.0, "1/s", "mission",
+        "Driving back to the goal: speed per metre of distance to it (m/s per m), up to WP_SPEED/CRUISE_SPEED "
+        "and at least what MOT_THR_MIN gives; reduced by the heading error as ArduPilot's (half at 90 degrees)."))
+
+
+def loiter_config_from(params: Mapping[str, float]) -> LoiterConfig:
+    """The loiter settings for these parameter values (missing names read as defaults)."""
+    return config_from_values(LoiterConfig, params)
+
+
+class KeeperState(enum.Enum):
+    STANDING = "standing"  # within LOIT_RADIUS (or back from a correction): motors neutral
+    TURNING = "turning"  # a correction's turn on the spot towards (or away from) the target
+    DRIVING = "driving"  # a correction's drive back to the target
+
+
+@dataclass(frozen=True, slots=True)
+class KeeperOutput:
+    setpoint: Setpoint  # in the driven end's frame: with ``reverse`` the vehicle turns the wheel command round
+    reverse: bool  # the stern leads (the vehicle mirrors the command, as for DO_SET_REVERSE)
+    state: KeeperState
+    dist_m: float  # from the estimate to the target (nan before there is one)
+    started: bool = False  # a correction started on this cycle
+
+
+def _backwards(heading_deg: float) -> float:
+    return (heading_deg + 180.0) % 360.0
+
+
+class PositionKeeper:
+    """One wait's position keeping about ``target_en`` (local east-north m; None: where the rover stands at the
+    first valid pose)."""
+
+    def __init__(self, target_en: tuple[float, float] | None) -> None:
+        self.target_en = target_en
+        self.state = KeeperState.STANDING
+        self.reverse = False
+        self.corrections = 0  # corrections started in this wait
+        self.moved_en = (0.0, 0.0)  # the Doppler velocity integrated since the rover last stood (m east, north)
+        self._velocity_at: tuple[float, float, float] | None = None  # (t_s, ve, vn) of the last fix's velocity
+        self._heading_rate_dps = 0.0
+        self._last: tuple[float, float] | None = None  # (t_s, heading_deg) of the last update
+
+    def on_ground_velocity(self, speed_mps: float, course_deg: float, now_s: float) -> None:
+        """A fix's Doppler speed and course over ground, as it arrived: integrated into ``moved_en``."""
+        ve = speed_mps * math.sin(math.radians(course_deg))
+        vn = speed_mps * math.cos(math.radians(course_deg))
+        last = self._velocity_at
+        if last is not None and 0.0 < now_s - last[0] <= VELOCITY_GAP_MAX_S:
+            dt_s = now_s - last[0]
+            self.moved_en = (self.moved_en[0] + 0.5 * (ve + last[1]) * dt_s,
+                             self.moved_en[1] + 0.5 * (vn + last[2]) * dt_s)
+        self._velocity_at = (now_s, ve, vn)
+
+    @property
+    def moved_m(self) -> float:
+        return math.hypot(*self.moved_en)
+
+    def update(self, pose: Pose, now_s: float, loiter: LoiterConfig, follower: FollowerConfig) -> KeeperOutput:
+        """The setpoint for this control cycle. A pose that is not valid stands the rover."""
+        self._track_rate(pose, now_s)
+        if not pose.valid:
+            self.state = KeeperState.STANDING
+            return KeeperOutput(STOP, False, self.state, math.nan)
+        if self.target_en is None:
+            self.target_en = (pose.e_m, pose.n_m)
+        de, dn = self.target_en[0] - pose.e_m, self.target_en[1] - pose.n_m
+        dist_m = math.hypot(de, dn)
+        bearing_deg = math.degrees(math.atan2(de, dn)) % 360.0
+        started = False
+        if self.state is KeeperState.STANDING:
+            if dist_m <= loiter.radius_m or self.moved_m < MOVED_FRACTION * loiter.radius_m:
+                return KeeperOutput(STOP, False, self.state, dist_m)
+            self.reverse = self._choose_reverse(loiter.loiter_type, wrap_180_deg(bearing_deg - pose.heading_deg))
+            self.corrections += 1
+            started = True
+            self.state = KeeperState.DRIVING
+        heading_deg = _backwards(pose.heading_deg) if self.reverse else pose.heading_deg
+        error_deg = wrap_180_deg(bearing_deg - heading_deg)
+        c = follower
+        if self.state is KeeperState.DRIVING and abs(error_deg) > c.pivot_angle_deg:
+            self.state = KeeperState.TURNING
+        if self.state is KeeperState.TURNING:
+            coast_deg = self._heading_rate_dps * c.pivot_lead_s
+            if abs(error_deg) <= c.pivot_done_deg or (error_deg * self._heading_rate_dps > 0.0
+                                                      and abs(error_deg) <= abs(coast_deg)):
+                self.state = KeeperState.DRIVING
+            else:
+                duty = clamp(c.pivot_gain_per_deg * abs(error_deg), c.pivot_min_duty, c.pivot_max_duty)
+                return KeeperOutput(Pivot(math.copysign(duty, error_deg)), self.reverse, self.state, dist_m, started)
+        ahead_m = dist_m * math.cos(math.radians(error_deg))
+        v_min_mps = c.limits.min_duty * c.full_speed_mps
+        if ahead_m <= max(pose.speed_mps, v_min_mps) * c.stop_lead_s:
+            self.state = KeeperState.STANDING  # abeam or behind, or within the coast: stop here
+            self.moved_en = (0.0, 0.0)
+            return KeeperOutput(STOP, False, self.state, dist_m, started)
+        speed_mps = min(loiter.speed_gain * dist_m, c.cruise_speed_mps)
+        speed_mps *= 1.0 - min(abs(error_deg) / 90.0, 1.0) * YAW_SPEED_CUT
+        base_duty = clamp(speed_mps / c.full_speed_mps, c.limits.min_duty, c.limits.max_duty)
+        # A positive compensation turns left (the right side faster): steer against the error.
+        steer = clamp(-c.pivot_gain_per_deg * error_deg, -c.xtrack_gains.output_limit, c.xtrack_gains.output_limit)
+        return KeeperOutput(Drive(base_duty, steer), self.reverse, self.state, dist_m, started)
+
+    @staticmethod
+    def _choose_reverse(loiter_type: LoiterType, bow_error_deg: float) -> bool:
+        if loiter_type is LoiterType.STERN:
+            return True
+        if loiter_type is LoiterType.BOW:
+            return False
+        return abs(bow_error_deg) > 90.0
+
+    def _track_rate(self, pose: Pose, now_s: float) -> None:
+        """The turn rate (clockwise positive), from the gyro when the pose has one, else differenced."""
+        if pose.yaw_rate_dps is not None:
+            self._heading_rate_dps = pose.yaw_rate_dps
+        elif self._last is not None and now_s > self._last[0]:
+            rate = wrap_180_deg(pose.heading_deg - self._last[1]) / (now_s - self._last[0])
+            self._heading_rate_dps += min(1.0, (now_s - self._last[0]) / 0.25) * (rate - self._heading_rate_dps)
+        self._last = (now_s, pose.heading_deg)
