@@ -9,7 +9,8 @@ The grace counts BASE_STATUS frames (10 Hz), not time, so a busy companion that 
 misled: an echo agrees when it equals a request in force at the previous status or asked since (the base
 applies a BASE_OUTPUTS between two statuses, so the first status after a change may still show the old
 state), and the problem is raised at the second status in a row that agrees with none. Then once: it is
-raised again only after the echo agreed in between. A base that does not report its outputs (firmware
+raised again only after the echo agreed in between. So a repeat toggling faster than two statuses is
+checked loosely: an echo of either of its states agrees. A base that does not report its outputs (firmware
 before the extension fields) is never compared. Sans-IO and clock-free.
 """
 
