@@ -20,7 +20,8 @@ import statistics
 import sys
 from pathlib import Path
 
-KEYS = ("final_stop_error_m", "control_stop_error_m", "control_xtrack_rms_m", "control_legs_xtrack_rms_m")
+KEYS = ("final_stop_error_m", "control_stop_error_m", "control_xtrack_rms_m", "control_xtrack_with_turns_rms_m",
+        "control_legs_xtrack_rms_m")
 STOP_KEYS = frozenset({"final_stop_error_m", "control_stop_error_m"})
 
 
@@ -36,7 +37,7 @@ def paired_differences(rows: list[dict], a: str, b: str, key: str) -> list[float
         ra, rb = run[a], run[b]
         if key in STOP_KEYS and not (ra["reached"] and rb["reached"]):
             continue
-        va, vb = ra[key], rb[key]
+        va, vb = ra.get(key), rb.get(key)  # a key newer than the JSON: no pair
         if va is None or vb is None or math.isnan(va) or math.isnan(vb):
             continue
         diffs.append(va - vb)
@@ -87,9 +88,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{rep['a']} - {rep['b']} ({rep['gps']}):")
         for key, k in rep["keys"].items():
             if not k["pairs"]:
-                print(f"  {key:<28} no pairs")
+                print(f"  {key:<31} no pairs")
                 continue
-            print(f"  {key:<28} pairs {k['pairs']:>3}  median diff {k['median_diff']:+.4f} m  95% CI "
+            print(f"  {key:<31} pairs {k['pairs']:>3}  median diff {k['median_diff']:+.4f} m  95% CI "
                   f"[{k['ci95'][0]:+.4f}, {k['ci95'][1]:+.4f}]  {rep['a']} better in {k['a_better']}, "
                   f"{rep['b']} in {k['b_better']}")
     print(json.dumps(reports))
