@@ -3,7 +3,9 @@
 The world steps the firmware in the simavr harness in lockstep with its own clock; the
 companion process talks to it through the same pty and ``SerialBaseDriver`` as to the stand-in
 (or to /dev/ttyACM0 on the rover). The GCS sees the base link come up, arms in MANUAL and drives:
-the motor outputs it reports go through the firmware's ramp to the physics, and the rover moves.
+the motor outputs it reports go through the firmware's ramp to the physics, and the rover moves; and it
+sees the relay the firmware applied (RELAY_STATUS from the BASE_STATUS echo), off after a kill, and is told once
+when the firmware refuses one.
 """
 
 from __future__ import annotations
@@ -62,3 +64,38 @@ def test_sitl_with_the_firmware_drives_in_manual(tmp_path: Path) -> None:
         finally:
             gcs.close()
     assert proc.returncode == 0, proc.stdout.read() if proc.stdout else ""
+
+
+def test_sitl_the_gcs_sees_the_relay_the_firmware_applied_and_is_told_once(tmp_path: Path) -> None:
+    """DO_SET_RELAY: RELAY_STATUS shows the relay on once the firmware has it on (its BASE_STATUS echo). QGC's
+    emergency stop: the firmware turns it off, RELAY_STATUS shows it off. DO_SET_RELAY while the kill holds:
+    accepted, refused by the firmware, RELAY_STATUS still off, and one STATUSTEXT says so (BASE_OUTPUTS is
+    resent every second, refused every time, said once)."""
+    missing = missing_toolchain()
+    if missing:
+        pytest.skip("AVR toolchain / simavr missing: " + ", ".join(missing))
+    build_firmware()
+    port = free_udp_port()
+    with sitl_process(tmp_path / "state", port, speedup=SPEEDUP, extra=["--base", "simavr"]) as proc:
+        gcs = Gcs(port)
+        try:
+            gcs.wait_type("HEARTBEAT", 30, lambda m: m.get_srcComponent() == 1)
+            gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and "Base link up" in m.text, 30, "Base link up")
+            assert gcs.wait_type("RELAY_STATUS", 10).present == 0b1111
+            assert gcs.command(mavlink.MAV_CMD_DO_SET_RELAY, 2, 1) == mavlink.MAV_RESULT_ACCEPTED
+            gcs.wait_type("RELAY_STATUS", 10, lambda m: m.on == 0b0100)
+            assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == mavlink.MAV_RESULT_ACCEPTED
+            gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Base kill latched: emergency stop", 10,
+                     "the firmware's kill latch")
+            gcs.wait_type("RELAY_STATUS", 10, lambda m: m.on == 0)
+            said_before = len(gcs.texts)
+            assert gcs.command(mavlink.MAV_CMD_DO_SET_RELAY, 2, 1) == mavlink.MAV_RESULT_ACCEPTED
+            gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and m.text == "Base kill latched: relay 2 off", 10,
+                     "the refused relay said")
+            for _ in range(6):  # six RELAY_STATUS at 2 Hz, 3 s simulated: the refusals go on, the relay stays off
+                assert gcs.wait_type("RELAY_STATUS", 5).on == 0
+                gcs.wait_type("SERVO_OUTPUT_RAW", 5)
+            assert gcs.texts[said_before:].count("Base kill latched: relay 2 off") == 1
+            assert proc.poll() is None, "the sitl process exited"
+        finally:
+            gcs.close()
