@@ -255,6 +255,19 @@ def cmd_bench_corners(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_loiter(args: argparse.Namespace) -> int:
+    from sitl.loiter_bench import format_loiter_table, run_loiter_bench
+
+    def progress(done: int, total: int) -> None:
+        sys.stderr.write(f"\r[{done:>4}/{total}]" + ("\n" if done == total else ""))
+
+    result = run_loiter_bench(args.seeds, wait_s=args.wait, push_m=args.push, gps_model=args.gps,
+                              first_seed=args.first_seed, progress=None if args.quiet else progress)
+    write_json_atomic(args.json, result)
+    print(format_loiter_table(result))
+    return 0
+
+
 def cmd_bench_link(args: argparse.Namespace) -> int:
     from sitl.link_bench import run_link_bench, summary_line
 
@@ -463,6 +476,17 @@ def build_parser() -> argparse.ArgumentParser:
     zones.add_argument("--quiet", action="store_true")
     _add_physics_arg(zones)
     zones.set_defaults(func=cmd_bench_zones)
+    loiter = bench_sub.add_parser("loiter", help="position keeping while waiting at a goal (LOIT_WAITS 1) against "
+                                                 "standing still (0) and chasing the estimate (LOIT_MOVE_FRAC 0), "
+                                                 "undisturbed and pushed, same seeds")
+    loiter.add_argument("--seeds", type=int, default=10)
+    loiter.add_argument("--first-seed", type=int, default=0)
+    loiter.add_argument("--gps", choices=GPS_CHOICES, default="neo6m")
+    loiter.add_argument("--wait", type=float, default=60.0, help="the NAV_LOITER_TIME, s (default 60)")
+    loiter.add_argument("--push", type=float, default=4.0, help="how far the rover is pushed, m (default 4)")
+    loiter.add_argument("--json", required=True, help="where to write the JSON result")
+    loiter.add_argument("--quiet", action="store_true", help="no progress line")
+    loiter.set_defaults(func=cmd_bench_loiter)
     link = bench_sub.add_parser("link", help="QGC-style mission upload and download through the SiK radio model")
     link.add_argument("--items", type=int, required=True, help="mission items to transfer (seq 0 is home)")
     link.add_argument("--baud", type=int, default=57600, help="radio serial and air rate, bits per second")

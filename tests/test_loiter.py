@@ -132,14 +132,17 @@ def test_loit_type_1_drives_back_bow_first_and_2_stern_first(loiter_type: Loiter
 @pytest.mark.parametrize("seed", [0, 4, 5])
 def test_a_neo6m_rover_waiting_60_s_undisturbed_does_not_move(seed: int) -> None:
     """No hunting on the NEO-6M's wander: the estimate of a standing rover wanders metres a minute (its bias), and
-    before the motion rule (companion.nav.loiter.MOVED_FRACTION) the keeper drove after it in these seeds, for
-    about 7 s each. The old code passes this (it never moves): it guards the feature's main risk."""
+    without the motion rule (LOIT_MOVE_FRAC 0, as ArduPilot) the keeper drives after it in these seeds, for about
+    7 s each (checked below). The old code passes the first part (it never moves): it guards the feature's main
+    risk."""
     result = _run_pushed(60.0, None, seed=seed)
     reached = dict((seq, t) for t, seq in result.report["gcs_items_reached"])
     waited = [s for s in _samples(result) if reached[1] - 60.0 + 0.5 < s[0] < reached[1]]
     assert len(waited) > 290
     assert sum(s[3] != (0.0, 0.0) for s in waited) == 0
     assert not any("driving back" in text for text in result.report["gcs_texts"])
+    chasing = _run_pushed(60.0, None, seed=seed, LOIT_MOVE_FRAC=0.0)
+    assert any("driving back" in text for text in chasing.report["gcs_texts"])
 
 
 # ----- the keeper alone --------------------------------------------------------------------------------------

@@ -25,9 +25,9 @@ and its ground rovers do not loiter at waits at all (only boats: mode_auto.cpp's
 * **Target.** The goal itself (the item's location, the go-to point; for NAV_DELAY where the rover stood
   when the delay began), not ArduPilot's projected stopping point.
 * **Motion evidence.** A correction starts only when the rover has also moved, by the receiver's Doppler
-  velocity integrated since it stood (``on_ground_velocity``), at least MOVED_FRACTION x LOIT_RADIUS. The
+  velocity integrated since it stood (``on_ground_velocity``), at least LOIT_MOVE_FRAC x LOIT_RADIUS. The
   NEO-6M's position bias wanders metres a minute while its Doppler velocity stays unbiased: ArduPilot (and
-  this module without the rule) drives after the wander, away from the true goal.
+  LOIT_MOVE_FRAC 0) drives after the wander, away from the true goal (docs/benchmarks.md, Position keeping).
 
 The target is the estimate's, so the rover drives back to where it believes the goal is: a push moves the
 estimate through the GPS (its positions, and its Doppler velocity) and is undone. An estimate that settles
@@ -50,10 +50,6 @@ from companion.param_decl import FLAG, INT8, REAL32, Conversion, config_from_val
 
 #: ArduPilot's speed reduction for heading error: 1 - min(|error| / 90 deg, 1) x this.
 YAW_SPEED_CUT = 0.5
-#: A correction needs the receiver's Doppler velocity to say the rover moved this fraction of LOIT_RADIUS since
-#: it stood (a push, a slide): the NEO-6M's bias wanders metres a minute with no velocity, and chasing it drove
-#: the standing rover about in 4 of 6 seeds (docs/benchmarks.md, Position keeping).
-MOVED_FRACTION = 0.5
 #: Longest gap between two fixes' velocities that is integrated (a dropout is not a push).
 VELOCITY_GAP_MAX_S = 1.0
 
@@ -94,6 +90,12 @@ class LoiterConfig:
         "LOIT_SPEED_GAIN", REAL32, 0.0, 5.0, "1/s", "mission",
         "Driving back to the goal: speed per metre of distance to it (m/s per m), up to WP_SPEED/CRUISE_SPEED "
         "and at least what MOT_THR_MIN gives; reduced by the heading error as ArduPilot's (half at 90 degrees)."))
+    moved_fraction: float = field(default=0.5, metadata=param(
+        "LOIT_MOVE_FRAC", REAL32, 0.0, 10.0, "", "mission",
+        "A correction starts only once the receiver's Doppler velocity, integrated since the rover stood, says it "
+        "moved at least this times LOIT_RADIUS (a push, a slide): a NEO-6M's position wanders metres a minute "
+        "with the rover standing, its velocity does not. 0: the position alone decides, as ArduPilot (the "
+        "standing rover then drives after the wander)."))
 
 
 def loiter_config_from(params: Mapping[str, float]) -> LoiterConfig:
@@ -162,17 +164,18 @@ class PositionKeeper:
         bearing_deg = math.degrees(math.atan2(de, dn)) % 360.0
         started = False
         if self.state is KeeperState.STANDING:
-            if dist_m <= loiter.radius_m or self.moved_m < MOVED_FRACTION * loiter.radius_m:
+            if dist_m <= loiter.radius_m or self.moved_m < loiter.moved_fraction * loiter.radius_m:
                 return KeeperOutput(STOP, False, self.state, dist_m)
             self.reverse = self._choose_reverse(loiter.loiter_type, wrap_180_deg(bearing_deg - pose.heading_deg))
             self.corrections += 1
             started = True
-            self.state = KeeperState.DRIVING
         heading_deg = _backwards(pose.heading_deg) if self.reverse else pose.heading_deg
         error_deg = wrap_180_deg(bearing_deg - heading_deg)
         c = follower
-        if self.state is KeeperState.DRIVING and abs(error_deg) > c.pivot_angle_deg:
-            self.state = KeeperState.TURNING
+        if started:
+            # Only a correction's start turns on the spot: close to the target the bearing swings as the rover
+            # passes it, and turning after it there circled the rover for half a minute.
+            self.state = KeeperState.TURNING if abs(error_deg) > c.pivot_angle_deg else KeeperState.DRIVING
         if self.state is KeeperState.TURNING:
             coast_deg = self._heading_rate_dps * c.pivot_lead_s
             if abs(error_deg) <= c.pivot_done_deg or (error_deg * self._heading_rate_dps > 0.0
