@@ -477,8 +477,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_physics_arg(zones)
     zones.set_defaults(func=cmd_bench_zones)
     loiter = bench_sub.add_parser("loiter", help="position keeping while waiting at a goal (LOIT_WAITS 1) against "
-                                                 "standing still (0) and chasing the estimate (LOIT_MOVE_FRAC 0), "
-                                                 "undisturbed and pushed, same seeds")
+                                                 "standing still (0) and keeping to the estimate itself "
+                                                 "(LOIT_DR_TAU 0), undisturbed and pushed, same seeds")
     loiter.add_argument("--seeds", type=int, default=10)
     loiter.add_argument("--first-seed", type=int, default=0)
     loiter.add_argument("--gps", choices=GPS_CHOICES, default="neo6m")

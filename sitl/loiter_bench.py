@@ -3,9 +3,9 @@
 Each seed drives the rover's own program in lockstep (``sitl.lockstep.run_sim``) north 12 m to a
 NAV_LOITER_TIME of ``wait_s`` and on to a last waypoint, under three settings side by side:
 
-* ``keep``: LOIT_WAITS 1 with the defaults (LOIT_RADIUS 2, LOIT_MOVE_FRAC 0.5: a correction needs the receiver's
-  Doppler velocity to show motion);
-* ``chase``: LOIT_WAITS 1, LOIT_MOVE_FRAC 0 (the estimate alone decides, as ArduPilot's loiter);
+* ``keep``: LOIT_WAITS 1 with the defaults (LOIT_RADIUS 2, LOIT_DR_TAU 120 s: the rover's position carried on
+  the receiver's Doppler velocity, pulled slowly towards the estimate);
+* ``chase``: LOIT_WAITS 1, LOIT_DR_TAU 0 (the estimate itself, as ArduPilot's loiter);
 * ``stand``: LOIT_WAITS 0 (the rover stands with the motors neutral: the code before position keeping).
 
 Undisturbed, each wait is scored by the fraction of control samples (5 Hz) with the motors on, the corrections
@@ -30,7 +30,7 @@ HOME = (38.40645, -110.79192)  # the MDRS site of the bundled course
 GOAL_EN = (0.0, 12.0)
 SETTINGS: dict[str, dict[str, float]] = {
     "keep": {"LOIT_WAITS": 1.0},
-    "chase": {"LOIT_WAITS": 1.0, "LOIT_MOVE_FRAC": 0.0},
+    "chase": {"LOIT_WAITS": 1.0, "LOIT_DR_TAU": 0.0},
     "stand": {"LOIT_WAITS": 0.0},
 }
 PUSH_DIRECTIONS = ("along", "across")

@@ -78,13 +78,11 @@ def test_a_rover_pushed_4_m_while_it_waits_drives_back_stops_and_then_goes_on_wi
     assert moving, "it never drove back"
     stopped_s = moving[-1][0]
     assert stopped_s < reached[1] - 5.0  # back, and standing, well before the wait ends
-    at_stop = next(s for s in waited if s[0] > stopped_s)
-    assert math.dist(at_stop[2], GOAL_EN) <= 2.0  # where it believes it is: within LOIT_RADIUS of the goal
-    # In truth: back within about LOIT_RADIUS of where it stood before the push (the NEO-6M's bias wanders in
-    # those 20 s: 0.68 m with this seed), from 4 m.
+    # In truth: back within 1 m of where it stood before the push, from 4 m (the position carried on the Doppler
+    # velocity: `bench loiter`'s 20 pushed runs ended 0.06-0.90 m from it), whatever the estimate's bias did.
     end = [s for s in waited if s[0] > reached[1] - 3.0]
     assert end and all(s[3] == (0.0, 0.0) for s in end)
-    assert math.dist(end[-1][1], before[1]) < 2.0
+    assert math.dist(end[-1][1], before[1]) < 1.0
     after = [s for s in samples if reached[1] + 3.0 < s[0] < reached[2]]
     assert after and any(s[3] != (0.0, 0.0) for s in after)  # and then on to item 2
 
@@ -114,13 +112,15 @@ def test_loit_type_1_drives_back_bow_first_and_2_stern_first(loiter_type: Loiter
     reached = dict((seq, t) for t, seq in report["gcs_items_reached"])
     end = "bow first" if loiter_type is LoiterType.BOW else "stern first"
     assert any(f"driving back {end}" in text for text in report["gcs_texts"])
-    # driving (both sides the same way, not turning on the spot), while more than 1 m from the goal
-    driving = [s for s in _samples(result) if pushed_s < s[0] < reached[1] and s[3][0] * s[3][1] > 0.0
-               and math.dist(s[2], GOAL_EN) > 1.0]
+    samples = _samples(result)
+    before = next(s for s in reversed(samples) if s[0] < pushed_s)[1]
+    # driving (both sides the same way, not turning on the spot), more than 1 m from where it stood
+    driving = [s for s in samples if pushed_s + 2.0 < s[0] < reached[1] and s[3][0] * s[3][1] > 0.0
+               and math.dist(s[1], before) > 1.0]
     assert len(driving) >= 10
     forwards = sum(s[3][0] > 0.0 for s in driving)
-    # the end that leads: the true heading (the bow) against the bearing from the estimate to the goal
-    facing = [_angle_deg(s[4] if loiter_type is LoiterType.BOW else s[4] + 180.0, _bearing_deg(s[2], GOAL_EN))
+    # the end that leads: the true heading (the bow) against the true bearing back to where it stood
+    facing = [_angle_deg(s[4] if loiter_type is LoiterType.BOW else s[4] + 180.0, _bearing_deg(s[1], before))
               for s in driving]
     if loiter_type is LoiterType.BOW:
         assert forwards == len(driving)
@@ -132,16 +132,15 @@ def test_loit_type_1_drives_back_bow_first_and_2_stern_first(loiter_type: Loiter
 @pytest.mark.parametrize("seed", [0, 4, 5])
 def test_a_neo6m_rover_waiting_60_s_undisturbed_does_not_move(seed: int) -> None:
     """No hunting on the NEO-6M's wander: the estimate of a standing rover wanders metres a minute (its bias), and
-    without the motion rule (LOIT_MOVE_FRAC 0, as ArduPilot) the keeper drives after it in these seeds, for about
-    7 s each (checked below). The old code passes the first part (it never moves): it guards the feature's main
-    risk."""
+    keeping to the estimate itself (LOIT_DR_TAU 0, as ArduPilot) the rover drives after it in these seeds
+    (checked below). The old code passes the first part (it never moves): it guards the feature's main risk."""
     result = _run_pushed(60.0, None, seed=seed)
     reached = dict((seq, t) for t, seq in result.report["gcs_items_reached"])
     waited = [s for s in _samples(result) if reached[1] - 60.0 + 0.5 < s[0] < reached[1]]
     assert len(waited) > 290
     assert sum(s[3] != (0.0, 0.0) for s in waited) == 0
     assert not any("driving back" in text for text in result.report["gcs_texts"])
-    chasing = _run_pushed(60.0, None, seed=seed, LOIT_MOVE_FRAC=0.0)
+    chasing = _run_pushed(60.0, None, seed=seed, LOIT_DR_TAU=0.0)
     assert any("driving back" in text for text in chasing.report["gcs_texts"])
 
 
@@ -150,30 +149,41 @@ def _pose(e_m: float, n_m: float, heading_deg: float) -> Pose:
     return Pose(0.0, e_m, n_m, 0.0, 0.0, heading_deg, 0.5, True)
 
 
-def _pushed_keeper(moved_en: tuple[float, float]) -> PositionKeeper:
+def _pushed_keeper(moved_en: tuple[float, float], heading_deg: float, loiter: LoiterConfig) -> PositionKeeper:
+    """A keeper whose wait began on the goal, then the receiver's velocity moved it by ``moved_en`` over 1 s."""
     keeper = PositionKeeper((0.0, 0.0))
-    keeper.on_ground_velocity(math.hypot(*moved_en), math.degrees(math.atan2(*moved_en)), 0.0)
-    keeper.on_ground_velocity(math.hypot(*moved_en), math.degrees(math.atan2(*moved_en)), 1.0)
+    assert keeper.update(_pose(0.0, 0.0, heading_deg), 0.0, loiter, FollowerConfig()).state is KeeperState.STANDING
+    speed, course = math.hypot(*moved_en), math.degrees(math.atan2(*moved_en))
+    keeper.on_ground_velocity(speed, course, 0.0)
+    keeper.on_ground_velocity(speed, course, 1.0)
     return keeper
 
 
-def test_the_keeper_stands_inside_the_radius_and_without_motion_and_turns_first_towards_the_goal() -> None:
+def test_the_keeper_stands_inside_the_radius_and_on_the_estimates_wander_and_turns_first_towards_the_goal() -> None:
     follower = FollowerConfig()
     loiter = LoiterConfig()
-    # 1.5 m off: inside LOIT_RADIUS 2
-    out = _pushed_keeper((0.0, 1.5)).update(_pose(0.0, 1.5, 0.0), 0.0, loiter, follower)
+    # moved 1.5 m: inside LOIT_RADIUS 2
+    out = _pushed_keeper((0.0, 1.5), 0.0, loiter).update(_pose(0.0, 1.5, 0.0), 1.0, loiter, follower)
     assert out.state is KeeperState.STANDING and not out.started
-    # 3 m off by the estimate alone (the receiver's velocity said nothing): stands
-    out = PositionKeeper((0.0, 0.0)).update(_pose(0.0, 3.0, 0.0), 0.0, loiter, follower)
-    assert out.state is KeeperState.STANDING
-    # pushed 3 m north, facing east: the goal is 90 degrees to the right of the stern... LOIT_TYPE 0 turns
-    out = _pushed_keeper((0.0, 3.0)).update(_pose(0.0, 3.0, 90.0), 0.0, loiter, follower)
+    # the estimate 3 m off, the receiver's velocity saying nothing (its bias wandered): stands...
+    keeper = PositionKeeper((0.0, 0.0))
+    keeper.update(_pose(0.0, 0.0, 0.0), 0.0, loiter, follower)
+    out = keeper.update(_pose(0.0, 3.0, 0.0), 1.0, loiter, follower)
+    assert out.state is KeeperState.STANDING and out.dist_m < 0.1
+    # ...unless the position is the estimate's (LOIT_DR_TAU 0, ArduPilot's)
+    chase = LoiterConfig(dr_tau_s=0.0)
+    keeper = PositionKeeper((0.0, 0.0))
+    keeper.update(_pose(0.0, 0.0, 0.0), 0.0, chase, follower)
+    assert keeper.update(_pose(0.0, 3.0, 0.0), 1.0, chase, follower).started
+    # pushed 3 m north, facing east: the goal is 90 degrees off either end, LOIT_TYPE 0 turns on the spot first
+    out = _pushed_keeper((0.0, 3.0), 90.0, loiter).update(_pose(0.0, 3.0, 90.0), 1.0, loiter, follower)
     assert out.started and out.state is KeeperState.TURNING and isinstance(out.setpoint, Pivot)
-    # facing north, pushed 3 m north: LOIT_TYPE 0 backs (the stern is nearer), 1 turns round, 2 backs
-    out = _pushed_keeper((0.0, 3.0)).update(_pose(0.0, 3.0, 0.0), 0.0, loiter, follower)
+    assert out.dist_m == pytest.approx(3.0, abs=0.05)
+    # facing north, pushed 3 m north: LOIT_TYPE 0 backs (the stern is nearer), 1 turns round
+    out = _pushed_keeper((0.0, 3.0), 0.0, loiter).update(_pose(0.0, 3.0, 0.0), 1.0, loiter, follower)
     assert out.reverse and isinstance(out.setpoint, Drive) and out.setpoint.base_duty > 0.0
     bow = LoiterConfig(loiter_type=LoiterType.BOW)
-    out = _pushed_keeper((0.0, 3.0)).update(_pose(0.0, 3.0, 0.0), 0.0, bow, follower)
+    out = _pushed_keeper((0.0, 3.0), 0.0, bow).update(_pose(0.0, 3.0, 0.0), 1.0, bow, follower)
     assert not out.reverse and isinstance(out.setpoint, Pivot)
 
 
@@ -212,3 +222,23 @@ def test_the_vehicle_keeps_a_guided_go_to_point_and_turns_the_wheel_command_roun
         else:
             assert not any(isinstance(e, DrivingBack) for e in events)
             assert all(c == MotorCommand(0.0, 0.0) for c in commands)
+
+
+def test_a_push_moves_the_simulated_rover_and_its_velocity_then_ends() -> None:
+    """World.push: the rover moves (east, north) over the duration, at a velocity the receiver would measure, and
+    stands again after it (its motors neutral throughout)."""
+    from sitl.world import World
+
+    world = World(*HOME, seed=1, physics="nominal", start_heading_deg=0.0)
+    world.step(0.05)
+    start = world.position_en()
+    world.push(3.0, -4.0, 2.0)
+    world.step(0.05)
+    assert world.state.velocity_en_mps() == pytest.approx((1.5, -2.0))
+    for _ in range(59):
+        world.step(0.05)
+    moved = (world.position_en()[0] - start[0], world.position_en()[1] - start[1])
+    assert moved == pytest.approx((3.0, -4.0), abs=1e-6)
+    assert world.state.velocity_en_mps() == pytest.approx((0.0, 0.0))
+    with pytest.raises(ValueError):
+        world.push(1.0, 0.0, 0.0)

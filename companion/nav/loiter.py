@@ -24,14 +24,15 @@ and its ground rovers do not loiter at waits at all (only boats: mode_auto.cpp's
   (ArduPilot chooses every cycle, which flips at 90 degrees).
 * **Target.** The goal itself (the item's location, the go-to point; for NAV_DELAY where the rover stood
   when the delay began), not ArduPilot's projected stopping point.
-* **Motion evidence.** A correction starts only when the rover has also moved, by the receiver's Doppler
-  velocity integrated since it stood (``on_ground_velocity``), at least LOIT_MOVE_FRAC x LOIT_RADIUS. The
-  NEO-6M's position bias wanders metres a minute while its Doppler velocity stays unbiased: ArduPilot (and
-  LOIT_MOVE_FRAC 0) drives after the wander, away from the true goal (docs/benchmarks.md, Position keeping).
-
-The target is the estimate's, so the rover drives back to where it believes the goal is: a push moves the
-estimate through the GPS (its positions, and its Doppler velocity) and is undone. An estimate that settles
-elsewhere with the rover standing still is not followed (the motion evidence rule).
+* **Where the rover is.** ArduPilot uses its EKF's position. Here the position the keeper works with (``kept_en``)
+  starts at the estimate's when the wait begins and is carried on the receiver's Doppler velocity
+  (``on_ground_velocity``), pulled towards the estimate with the time constant LOIT_DR_TAU (120 s). A standing
+  NEO-6M's position wanders metres a minute (its bias) while its Doppler velocity has no bias: the estimate of a
+  standing rover wandered 3 m in a minute (median), and keeping to it (LOIT_DR_TAU 0, ArduPilot's) drove the
+  standing rover after the wander in 8 of 10 seeds, away from where it truly stood. A push, a slide is motion:
+  the Doppler velocity sees it at once, across the rover too (the estimator, whose no-sideways-motion constraint
+  says that cannot happen, takes 10-15 s); the drive back is carried the same way, so it returns to where the
+  rover truly stood, not to where the wandering estimate says the goal is (docs/benchmarks.md, Position keeping).
 """
 
 from __future__ import annotations
@@ -90,12 +91,13 @@ class LoiterConfig:
         "LOIT_SPEED_GAIN", REAL32, 0.0, 5.0, "1/s", "mission",
         "Driving back to the goal: speed per metre of distance to it (m/s per m), up to WP_SPEED/CRUISE_SPEED "
         "and at least what MOT_THR_MIN gives; reduced by the heading error as ArduPilot's (half at 90 degrees)."))
-    moved_fraction: float = field(default=0.5, metadata=param(
-        "LOIT_MOVE_FRAC", REAL32, 0.0, 10.0, "", "mission",
-        "A correction starts only once the receiver's Doppler velocity, integrated since the rover stood, says it "
-        "moved at least this times LOIT_RADIUS (a push, a slide): a NEO-6M's position wanders metres a minute "
-        "with the rover standing, its velocity does not. 0: the position alone decides, as ArduPilot (the "
-        "standing rover then drives after the wander)."))
+    dr_tau_s: float = field(default=120.0, metadata=param(
+        "LOIT_DR_TAU", REAL32, 0.0, 3600.0, "s", "mission",
+        "Waiting at a goal (LOIT_WAITS 1), the rover's position is carried on the receiver's Doppler velocity from "
+        "where the estimate was when the wait began, and pulled towards the estimate with this time constant: a "
+        "NEO-6M's position wanders metres a minute with the rover standing (its bias), its velocity does not, "
+        "while a push or a slide shows in both. 0: the estimate itself, as ArduPilot (the standing rover then "
+        "drives after the wander)."))
 
 
 def loiter_config_from(params: Mapping[str, float]) -> LoiterConfig:
@@ -114,7 +116,7 @@ class KeeperOutput:
     setpoint: Setpoint  # in the driven end's frame: with ``reverse`` the vehicle turns the wheel command round
     reverse: bool  # the stern leads (the vehicle mirrors the command, as for DO_SET_REVERSE)
     state: KeeperState
-    dist_m: float  # from the estimate to the target (nan before there is one)
+    dist_m: float  # from the kept position to the target (nan before there is one)
     started: bool = False  # a correction started on this cycle
 
 
@@ -131,25 +133,34 @@ class PositionKeeper:
         self.state = KeeperState.STANDING
         self.reverse = False
         self.corrections = 0  # corrections started in this wait
-        self.moved_en = (0.0, 0.0)  # the Doppler velocity integrated since the rover last stood (m east, north)
+        self.kept_en: tuple[float, float] | None = None  # where the keeper believes the rover is (LOIT_DR_TAU)
+        self._kept_t_s: float | None = None  # when kept_en was last pulled towards the estimate
         self._velocity_at: tuple[float, float, float] | None = None  # (t_s, ve, vn) of the last fix's velocity
         self._heading_rate_dps = 0.0
         self._last: tuple[float, float] | None = None  # (t_s, heading_deg) of the last update
 
     def on_ground_velocity(self, speed_mps: float, course_deg: float, now_s: float) -> None:
-        """A fix's Doppler speed and course over ground, as it arrived: integrated into ``moved_en``."""
+        """A fix's Doppler speed and course over ground, as it arrived: carries ``kept_en`` since the last one."""
         ve = speed_mps * math.sin(math.radians(course_deg))
         vn = speed_mps * math.cos(math.radians(course_deg))
         last = self._velocity_at
-        if last is not None and 0.0 < now_s - last[0] <= VELOCITY_GAP_MAX_S:
+        if self.kept_en is not None and last is not None and 0.0 < now_s - last[0] <= VELOCITY_GAP_MAX_S:
             dt_s = now_s - last[0]
-            self.moved_en = (self.moved_en[0] + 0.5 * (ve + last[1]) * dt_s,
-                             self.moved_en[1] + 0.5 * (vn + last[2]) * dt_s)
+            self.kept_en = (self.kept_en[0] + 0.5 * (ve + last[1]) * dt_s,
+                            self.kept_en[1] + 0.5 * (vn + last[2]) * dt_s)
         self._velocity_at = (now_s, ve, vn)
 
-    @property
-    def moved_m(self) -> float:
-        return math.hypot(*self.moved_en)
+    def _kept(self, pose: Pose, now_s: float, tau_s: float) -> tuple[float, float]:
+        """``kept_en`` pulled towards the estimate by this cycle's share of LOIT_DR_TAU (0: the estimate)."""
+        here = (pose.e_m, pose.n_m)
+        if self.kept_en is None or tau_s <= 0.0:
+            self.kept_en = here
+        elif self._kept_t_s is not None and now_s > self._kept_t_s:
+            k = 1.0 - math.exp(-(now_s - self._kept_t_s) / tau_s)
+            self.kept_en = (self.kept_en[0] + k * (here[0] - self.kept_en[0]),
+                            self.kept_en[1] + k * (here[1] - self.kept_en[1]))
+        self._kept_t_s = now_s
+        return self.kept_en
 
     def update(self, pose: Pose, now_s: float, loiter: LoiterConfig, follower: FollowerConfig) -> KeeperOutput:
         """The setpoint for this control cycle. A pose that is not valid stands the rover."""
@@ -159,12 +170,13 @@ class PositionKeeper:
             return KeeperOutput(STOP, False, self.state, math.nan)
         if self.target_en is None:
             self.target_en = (pose.e_m, pose.n_m)
-        de, dn = self.target_en[0] - pose.e_m, self.target_en[1] - pose.n_m
+        kept_e, kept_n = self._kept(pose, now_s, loiter.dr_tau_s)
+        de, dn = self.target_en[0] - kept_e, self.target_en[1] - kept_n
         dist_m = math.hypot(de, dn)
         bearing_deg = math.degrees(math.atan2(de, dn)) % 360.0
         started = False
         if self.state is KeeperState.STANDING:
-            if dist_m <= loiter.radius_m or self.moved_m < loiter.moved_fraction * loiter.radius_m:
+            if dist_m <= loiter.radius_m:
                 return KeeperOutput(STOP, False, self.state, dist_m)
             self.reverse = self._choose_reverse(loiter.loiter_type, wrap_180_deg(bearing_deg - pose.heading_deg))
             self.corrections += 1
@@ -188,7 +200,6 @@ class PositionKeeper:
         v_min_mps = c.limits.min_duty * c.full_speed_mps
         if ahead_m <= max(pose.speed_mps, v_min_mps) * c.stop_lead_s:
             self.state = KeeperState.STANDING  # abeam or behind, or within the coast: stop here
-            self.moved_en = (0.0, 0.0)
             return KeeperOutput(STOP, False, self.state, dist_m, started)
         speed_mps = min(loiter.speed_gain * dist_m, c.cruise_speed_mps)
         speed_mps *= 1.0 - min(abs(error_deg) / 90.0, 1.0) * YAW_SPEED_CUT
