@@ -127,7 +127,7 @@ def run_loiter_bench(seeds: int, *, wait_s: float = 60.0, push_m: float = 4.0, p
                      gps_model: str = "neo6m", first_seed: int = 0,
                      progress: Callable[[int, int], None] | None = None) -> dict:
     jobs = [(seed, setting, push) for seed in range(first_seed, first_seed + seeds) for push in (None, *PUSH_DIRECTIONS)
-            for setting in SETTINGS if not (push is not None and setting == "chase")]
+            for setting in SETTINGS]
     runs = []
     for i, (seed, setting, push) in enumerate(jobs, start=1):
         runs.append(run_one(seed, setting, wait_s, push, push_m, push_after_s, gps_model))
