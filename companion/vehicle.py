@@ -238,8 +238,9 @@ class DelayUntilUtc:
 
 @dataclass(frozen=True, slots=True)
 class DrivingBack:
-    """Waiting at a goal (LOIT_WAITS 1), the rover believes it is ``dist_m`` from it, more than LOIT_RADIUS: it
-    drives back, the stern first when ``reverse``. ``seq``: the waiting mission item; None: GUIDED's go-to point."""
+    """Waiting at a goal (LOIT_WAITS 1), the rover is ``dist_m`` from it by the position keeping's reckoning
+    (companion.nav.loiter), more than LOIT_RADIUS: it drives back, the stern first when ``reverse``. ``seq``: the
+    waiting mission item; None: GUIDED's go-to point."""
 
     seq: int | None
     dist_m: float
@@ -1157,7 +1158,8 @@ class Vehicle:
 
     @property
     def driving_reversed(self) -> bool:
-        """AUTO drives the rover backwards along its legs (DO_SET_REVERSE 1): the follower steers the rear."""
+        """AUTO drives the rover backwards along its legs (DO_SET_REVERSE 1): the follower steers the rear; or a
+        wait's position keeping drives back to the goal stern first (LOIT_TYPE)."""
         keeper = self._keeper
         if keeper is not None and keeper.reverse and keeper.state is not KeeperState.STANDING:
             return True  # driving back to the goal stern first (LOIT_TYPE)
@@ -1230,7 +1232,8 @@ class Vehicle:
         return (utc_s + now_s - at_s) % S_PER_DAY
 
     def _begin_wait(self, visit: Visit) -> None:
-        """Hold the rover where it is (motors neutral) for the visit's time, the light flashing green."""
+        """Hold the rover at the goal for the visit's time, the light flashing green: motors neutral, or (LOIT_WAITS 1)
+        driving back to the goal when pushed off it."""
         self._wait = _Wait(visit)
         item = visit.nav
         # The goal the rover keeps to: the item's location, or (NAV_DELAY) where it stands when the wait begins.
