@@ -87,6 +87,23 @@ def test_a_rover_pushed_4_m_while_it_waits_drives_back_stops_and_then_goes_on_wi
     assert after and any(s[3] != (0.0, 0.0) for s in after)  # and then on to item 2
 
 
+@pytest.mark.parametrize("follower", ["paper", "pure-pursuit", "l1"])
+def test_the_wait_is_kept_whatever_follower_drove_there(follower: str) -> None:
+    """The waits and their position keeping are the vehicle's, not the follower's: with the paper's method, PX4's
+    pure pursuit and ArduPilot's L1 (NAV_FOLLOWER 1-3) the pushed rover drives back too. Each goes back to the
+    goal, not to where its follower stopped (L1 stops furthest from it), so the bound is on the way back."""
+    result = run_sim(_loiter_mission(40.0), seed=3, follower=follower, pushes=(Push(1, 5.0, 0.0, 4.0, 2.0),))
+    report = result.report
+    assert report["end_reason"] == "completed"
+    pushed_s = report["pushes"][0]
+    reached = dict((seq, t) for t, seq in report["gcs_items_reached"])
+    assert sum("driving back" in text for text in report["gcs_texts"]) == 1
+    samples = _samples(result)
+    pushed_to = next(s for s in samples if s[0] > pushed_s + 2.0)[1]
+    end = next(s for s in reversed(samples) if s[0] < reached[1])
+    assert end[3] == (0.0, 0.0) and math.dist(end[1], pushed_to) > 2.0
+
+
 def test_with_loit_waits_0_the_pushed_rover_stands_where_it_was_pushed() -> None:
     """LOIT_WAITS 0 is the old behaviour (ArduPilot's ground rovers): the motors stay neutral the whole wait."""
     result = _run_pushed(20.0, (0.0, 4.0), LOIT_WAITS=0.0)
