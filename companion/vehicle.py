@@ -969,6 +969,15 @@ class Vehicle:
         return self._last_nav
 
     @property
+    def keeping_nav(self) -> tuple[float, float, tuple[float, float]] | None:
+        """While a wait's position keeping drives back to the goal: the bearing to it (deg), the distance (m) and
+        the goal (lat, lon), for NAV_CONTROLLER_OUTPUT and POSITION_TARGET_GLOBAL_INT; None otherwise."""
+        keeper = self._keeper
+        if keeper is None or keeper.state is KeeperState.STANDING or keeper.target_en is None or self.frame is None:
+            return None
+        return keeper.bearing_deg, keeper.dist_m, self.frame.to_ll(*keeper.target_en)
+
+    @property
     def nav_target_ll(self) -> tuple[float, float] | None:
         """The end of the leg the follower drove on the last cycle: a waypoint, or a detour's corner."""
         nav, follower = self._last_nav, self.follower

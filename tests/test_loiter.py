@@ -207,7 +207,13 @@ def test_the_keeper_stands_inside_the_radius_and_on_the_estimates_wander_and_tur
 def test_the_vehicle_keeps_a_guided_go_to_point_and_turns_the_wheel_command_round_backing() -> None:
     """GUIDED at its go-to point, pushed 4 m north (fixes that move, with the receiver's velocity): the vehicle
     says DrivingBack and backs towards the point (both wheels backwards: the mixer's command turned round, as for
-    DO_SET_REVERSE); with LOIT_WAITS 0 the motors stay neutral."""
+    DO_SET_REVERSE), NAV_CONTROLLER_OUTPUT and POSITION_TARGET_GLOBAL_INT pointing at it; with LOIT_WAITS 0 the
+    motors stay neutral and nothing is targeted."""
+    from companion.mavlink.telemetry import VehicleSnapshot, nav_controller_output, position_target_global_int
+    from companion.mission.store import MissionStore
+
+    store = MissionStore(None)
+    store.load()
     for waits in (1.0, 0.0):
         clock = ManualClock()
         v = make_vehicle(Params(values={"LOIT_WAITS": waits}))
@@ -220,7 +226,7 @@ def test_the_vehicle_keeps_a_guided_go_to_point_and_turns_the_wheel_command_roun
             feed_sensors(v, t, 0.05, 0.0, 1.0)
             v.step(t)
         assert v.mode == FlightMode.GUIDED and v.follower is None
-        events, commands = [], []
+        events, commands, targets = [], [], []
         for k in range(60):  # pushed north at 2 m/s for 2 s (fixes every 0.2 s), then standing 4 m off
             t += 0.05
             n = 1.0 + min(4.0, 2.0 * 0.05 * (k + 1))
@@ -232,13 +238,23 @@ def test_the_vehicle_keeps_a_guided_go_to_point_and_turns_the_wheel_command_roun
             out = v.step(t)
             events.extend(out.events)
             commands.append(out.command)
+            snap = VehicleSnapshot.take(v, store, t, boot_s=0.0, last_fix=None, motor_duty=(0.0, 0.0),
+                                        base_voltage_v=math.nan, base_currents_a=(math.nan, math.nan))
+            targets.append((nav_controller_output(snap), position_target_global_int(snap)))
         backing = [c for c in commands if c.left < 0.0 and c.right < 0.0]
+        goal = FRAME.to_ll(0.0, 0.3)
+        shown = [(nco, pt) for (nco, pt), c in zip(targets, commands, strict=True) if c in backing]
         if waits:
             assert any(isinstance(e, DrivingBack) and e.seq is None and e.reverse for e in events)
             assert backing
+            # the goal is south of the rover, 2-5 m away
+            assert all(abs(abs(nco.target_bearing) - 180) <= 20 and 1 <= nco.wp_dist <= 5 for nco, _ in shown)
+            assert all(pt is not None and (pt.lat_int, pt.lon_int) == (round(goal[0] * 1e7), round(goal[1] * 1e7))
+                       for _, pt in shown)
         else:
             assert not any(isinstance(e, DrivingBack) for e in events)
             assert all(c == MotorCommand(0.0, 0.0) for c in commands)
+            assert all(pt is None and nco.wp_dist == 0 for nco, pt in targets)
 
 
 def test_a_push_moves_the_simulated_rover_and_its_velocity_then_ends() -> None:

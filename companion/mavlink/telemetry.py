@@ -126,6 +126,7 @@ class VehicleSnapshot:
              base_currents_a: tuple[float, float]) -> VehicleSnapshot:
         """Read the vehicle and the mission store once, at ``now_s``."""
         nav = vehicle.last_nav
+        keeping = vehicle.keeping_nav  # driving back to a goal while waiting (companion.nav.loiter)
         shown = vehicle.shown_outputs  # the base's echo of the auxiliary outputs (what is asked, from an old base)
         return cls(
             now_s=now_s, boot_s=boot_s, armed=vehicle.armed, active=vehicle.active, mode=vehicle.mode,
@@ -135,8 +136,9 @@ class VehicleSnapshot:
             fence_present=vehicle.fence.present, fence_enabled=vehicle.fence_enabled,
             fence_breached=vehicle.fence_breach is not None, base_connected=vehicle.base.connected,
             base_killed=vehicle.base.killed,
-            nav=None if nav is None else NavTelemetry(nav.target_bearing_deg, nav.wp_dist_m, nav.xtrack_m,
-                                                      vehicle.nav_target_ll),
+            nav=(NavTelemetry(nav.target_bearing_deg, nav.wp_dist_m, nav.xtrack_m, vehicle.nav_target_ll)
+                 if nav is not None else NavTelemetry(keeping[0], keeping[1], 0.0, keeping[2])
+                 if keeping is not None else None),
             mission_finished=vehicle.mission_finished,
             mission_has_items=vehicle.mission is not None and bool(vehicle.mission.items),
             mission_current_seq=store.current_seq, mission_item_count=store.item_count, last_fix=last_fix,

@@ -133,6 +133,8 @@ class PositionKeeper:
         self.state = KeeperState.STANDING
         self.reverse = False
         self.corrections = 0  # corrections started in this wait
+        self.bearing_deg = math.nan  # from the kept position to the target, on the last update
+        self.dist_m = math.nan
         self.kept_en: tuple[float, float] | None = None  # where the keeper believes the rover is (LOIT_DR_TAU)
         self._kept_t_s: float | None = None  # when kept_en was last pulled towards the estimate
         self._velocity_at: tuple[float, float, float] | None = None  # (t_s, ve, vn) of the last fix's velocity
@@ -174,6 +176,7 @@ class PositionKeeper:
         de, dn = self.target_en[0] - kept_e, self.target_en[1] - kept_n
         dist_m = math.hypot(de, dn)
         bearing_deg = math.degrees(math.atan2(de, dn)) % 360.0
+        self.dist_m, self.bearing_deg = dist_m, bearing_deg
         started = False
         if self.state is KeeperState.STANDING:
             if dist_m <= loiter.radius_m:
