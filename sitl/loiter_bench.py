@@ -86,7 +86,7 @@ def run_one(seed: int, setting: str, wait_s: float, push: str | None, push_m: fl
         east_m, north_m = (0.0, push_m) if push == "along" else (push_m, 0.0)
         pushes = (Push(1, push_after_s, east_m, north_m, 2.0),)
     result = run_sim(loiter_mission(wait_s, LocalFrame(*HOME)), seed=seed, gps_model=gps_model, pushes=pushes,
-                     param_values=SETTINGS[setting])
+                     param_values=SETTINGS[setting], max_time_s=wait_s + 300.0)
     pushed_s = result.report["pushes"][0] if pushes else None
     return {"seed": seed, "setting": setting, "push": push, "end_reason": result.report["end_reason"],
             **score_wait(result, wait_s, pushed_s)}
