@@ -412,6 +412,7 @@ class Vehicle:
         self.gps_health = GpsHealth(params)  # lost or degraded, ride-through, recovery
         self._gps_held_from: FlightMode | None = None  # the mode the GPS failsafe held the rover in
         self._commanded_speed_mps = 0.0  # the motor command as a speed, lagged as the motors follow it
+        self._command_target_mps = 0.0  # the last motor command as a speed (0: stopped or turning on the spot)
         self._speed_t_s: float | None = None
         self._manual: tuple[float, float] = (0.0, 0.0)
         self._manual_s: float | None = None
@@ -916,6 +917,8 @@ class Vehicle:
             elif self.mode in DRIVING_MODES and self.follower is not None and self.estimator is not None:
                 if not self.gps_health.healthy:  # riding a dropout through: the motors' speed, the compass
                     self.estimator.on_dead_reckoning(self._commanded_speed_mps, now_s)
+                elif self._command_target_mps == 0.0:  # stopped, or turning on the spot: coasting to rest
+                    self.estimator.on_motors_stopped(self._commanded_speed_mps, now_s)
                 pose = self.estimator.pose(now_s)
                 if self.driving_reversed:  # the follower drives the rear as its front (DO_SET_REVERSE)
                     pose = dataclasses.replace(pose, heading_deg=_backwards(pose.heading_deg))
@@ -1445,6 +1448,7 @@ class Vehicle:
     def _lag_commanded_speed(self, command: MotorCommand, now_s: float) -> None:
         """The speed the motors are commanded (mean duty x MOT_FULL_SPEED), through about their 0.3 s lag."""
         target_mps = 0.5 * (command.left + command.right) * self.follower_config.full_speed_mps
+        self._command_target_mps = target_mps
         dt_s = max(0.0, now_s - self._speed_t_s) if self._speed_t_s is not None else 0.0
         self._speed_t_s = now_s
         self._commanded_speed_mps += (target_mps - self._commanded_speed_mps) * (1.0 - math.exp(-dt_s / 0.3))

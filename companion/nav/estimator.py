@@ -46,6 +46,8 @@ from companion.nav.kalman import KalmanFilter
 from companion.param_decl import FLAG, INT8, REAL32, param
 
 GYRO_RATE_FRESH_S = 0.5  # a gyro rate older than this is not used (the IMU stopped)
+#: A receiver speed this much above what the rover coasts at: it moves whatever its motors do (a push).
+PUSHED_SPEED_MPS = 0.3
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,6 +109,14 @@ class EstimatorConfig:
         "EST_DR_SPD_SIG", REAL32, 0.0, 5.0, "m/s", "estimator",
         "While the GPS is lost or degraded, the velocity is measured as the commanded speed along the compass "
         "heading, with this error (0: no such measurement, the velocity stays the last one the GPS gave)."))
+    # the rover stands while its motors are commanded still: its velocity is zero
+    rest_speed_sigma_mps: float = field(default=0.05, metadata=param(
+        "EST_REST_SIG", REAL32, 0.0, 5.0, "m/s", "estimator",
+        "While the motors are commanded still in a driving mode (stopped on a waypoint, turning on the spot, "
+        "waiting to start), the velocity is measured as what the rover still coasts at through the motors' lag "
+        "(falling to zero) with this error, unless the receiver's Doppler speed says the rover moves faster (a "
+        "push): the estimate stops when the rover does instead of coasting on at the velocity it had. 0: no "
+        "such measurement."))
 
 
 @dataclass(frozen=True, slots=True)
@@ -179,6 +189,7 @@ class PoseEstimator:
         self._gyro_t_s = -math.inf
         self.compass_bias_deg = 0.0
         self._last_gps_t_s: float | None = None
+        self._last_fix_speed_mps: float | None = None  # the last valid fix's Doppler speed
         self._heading_sum_sin = 0.0
         self._heading_sum_cos = 0.0
         self._heading_sum_n = 0
@@ -198,6 +209,7 @@ class PoseEstimator:
         c = self.config
         pos_sigma_m = position_sigma_m(c.gps_pos_sigma_m, quality)
         e_m, n_m = self.frame.to_en(lat_deg, lon_deg)
+        self._last_fix_speed_mps = speed_mps
         vel = None
         if speed_mps is not None and course_deg is not None:
             course = math.radians(course_deg)
@@ -282,6 +294,24 @@ class PoseEstimator:
         rad = math.radians(heading)
         z = np.array([[speed_mps * math.sin(rad)], [speed_mps * math.cos(rad)]])
         _update(self._kf, z, np.diag([c.dr_speed_sigma_mps**2] * 2), np.array([_H_VE, _H_VN]))
+        return True
+
+    def on_motors_stopped(self, coast_speed_mps: float, now_s: float) -> bool:
+        """The motors are commanded still (stopped, or turning on the spot): the rover's velocity is measured
+        as what it still coasts at, ``coast_speed_mps`` along its heading (the command through the motors'
+        lag, falling to zero), as PX4's EKF2 fuses a zero velocity when the vehicle is at rest; unless the
+        last fix's Doppler speed says it moves faster than that (a push). Returns whether it was used."""
+        self._pose_cache = None
+        c = self.config
+        heading = self.heading_deg
+        gps_speed = self._last_fix_speed_mps
+        pushed = gps_speed is not None and gps_speed > abs(coast_speed_mps) + PUSHED_SPEED_MPS
+        if self._kf is None or heading is None or c.rest_speed_sigma_mps <= 0.0 or pushed:
+            return False
+        self._predict_to(now_s)
+        rad = math.radians(heading)
+        z = np.array([[coast_speed_mps * math.sin(rad)], [coast_speed_mps * math.cos(rad)]])
+        _update(self._kf, z, np.diag([c.rest_speed_sigma_mps**2] * 2), np.array([_H_VE, _H_VN]))
         return True
 
     def on_yaw_rate(self, yaw_rate_dps: float, now_s: float) -> None:
