@@ -40,8 +40,9 @@ FIRST_SEED = 200
 STOP_WEIGHT = 0.1
 
 
-def sweep(follower: str, workers: int, done: Callable[[list[dict]], None]) -> list[dict]:
-    grid = GRIDS[follower]
+def sweep(follower: str, workers: int, done: Callable[[list[dict]], None],
+          grid: dict[str, tuple[float, ...]] | None = None, seeds: int = 1) -> list[dict]:
+    grid = grid or GRIDS[follower]
     names = list(grid)
     rows = []
     plans = [str(p) for p in bundled_courses()]
@@ -49,7 +50,7 @@ def sweep(follower: str, workers: int, done: Callable[[list[dict]], None]) -> li
         setting = dict(zip(names, values, strict=True))
         row: dict = {"follower": follower, "setting": setting, "runs": 0, "reached": 0}
         score = 0.0
-        for gps, seeds in RUNS:
+        for gps, _ in RUNS:
             result = run_bench(plans, seeds, gps_model=gps, followers=[follower], workers=workers,
                                param_values=setting, first_seed=FIRST_SEED)
             s = result[follower]
@@ -80,15 +81,28 @@ def main() -> int:
     parser.add_argument("--json", required=True, help="where to write every setting's figures")
     parser.add_argument("--follower", action="append", choices=sorted(GRIDS), help="default: all three")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seeds", type=int, default=1, help="tuning seeds per receiver from 200 (default 1)")
+    parser.add_argument("--grid", action="append", metavar="NAME=V1,V2,...",
+                        help="a parameter's values, replacing the follower's grid (repeatable; one --follower)")
     args = parser.parse_args()
-    out: dict = {"first_seed": FIRST_SEED, "runs": [list(r) for r in RUNS], "grids": GRIDS}
+    grids = dict(GRIDS)
+    if args.grid:
+        if not args.follower or len(args.follower) != 1:
+            parser.error("--grid needs exactly one --follower")
+        try:
+            grids[args.follower[0]] = {name: tuple(float(v) for v in values.split(","))
+                                       for name, values in (g.split("=", 1) for g in args.grid)}
+        except ValueError:
+            parser.error("--grid takes NAME=V1,V2,...")
+    out: dict = {"first_seed": FIRST_SEED, "seeds": args.seeds,
+                 "runs": [[gps, args.seeds] for gps, _ in RUNS], "grids": grids}
 
     def write(follower: str, rows: list[dict]) -> None:
         out[follower] = {"settings": rows, "best": best(rows)}
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
 
     for follower in args.follower or sorted(GRIDS):
-        rows = sweep(follower, args.workers, lambda rows, f=follower: write(f, rows))
+        rows = sweep(follower, args.workers, lambda rows, f=follower: write(f, rows), grids[follower], args.seeds)
         print(f"{follower}: best {out[follower]['best']['setting'] if out[follower]['best'] else None}")
         for r in rows:
             print(f"  {r['setting']}  {r['reached']}/{r['runs']}  score {r['score']:.4f}  "
