@@ -35,6 +35,7 @@ POOLED_KEYS = (
     "control_xtrack_with_turns_rms_m",
     "spot_turns",
     "spot_turn_s",
+    "mission_time_s",
     "legs_xtrack_rms_m",
     "control_legs_xtrack_rms_m",
     "estimate_rms_m",
@@ -47,8 +48,8 @@ def _count(values: Iterable[str]) -> dict[str, int]:
 
 
 #: Pooled over the runs that completed only: a run a failsafe stopped mid-course is counted in
-#: ``reached`` and ``end_reasons``, not scored as a stop metres short of the last waypoint.
-STOP_KEYS = frozenset({"final_stop_error_m", "control_stop_error_m"})
+#: ``reached`` and ``end_reasons``, not scored as a stop metres short of the last waypoint (nor has a mission time).
+STOP_KEYS = frozenset({"final_stop_error_m", "control_stop_error_m", "mission_time_s"})
 
 
 def summarize(reports: list[dict]) -> dict:

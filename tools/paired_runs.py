@@ -21,8 +21,8 @@ import sys
 from pathlib import Path
 
 KEYS = ("final_stop_error_m", "control_stop_error_m", "control_xtrack_rms_m", "control_xtrack_with_turns_rms_m",
-        "control_legs_xtrack_rms_m")
-STOP_KEYS = frozenset({"final_stop_error_m", "control_stop_error_m"})
+        "control_legs_xtrack_rms_m", "mission_time_s")
+STOP_KEYS = frozenset({"final_stop_error_m", "control_stop_error_m", "mission_time_s"})  # both completed
 
 
 def paired_differences(rows: list[dict], a: str, b: str, key: str) -> list[float]:
@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
             if not k["pairs"]:
                 print(f"  {key:<31} no pairs")
                 continue
-            print(f"  {key:<31} pairs {k['pairs']:>3}  median diff {k['median_diff']:+.4f} m  95% CI "
+            print(f"  {key:<31} pairs {k['pairs']:>3}  median diff {k['median_diff']:+.4f} {key.rsplit('_', 1)[-1]}  95% CI "
                   f"[{k['ci95'][0]:+.4f}, {k['ci95'][1]:+.4f}]  {rep['a']} better in {k['a_better']}, "
                   f"{rep['b']} in {k['b_better']}")
     print(json.dumps(reports))
