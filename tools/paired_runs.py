@@ -90,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
             if not k["pairs"]:
                 print(f"  {key:<31} no pairs")
                 continue
-            print(f"  {key:<31} pairs {k['pairs']:>3}  median diff {k['median_diff']:+.4f} {key.rsplit('_', 1)[-1]}  95% CI "
+            unit = key.rsplit("_", 1)[-1]
+            print(f"  {key:<31} pairs {k['pairs']:>3}  median diff {k['median_diff']:+.4f} {unit}  95% CI "
                   f"[{k['ci95'][0]:+.4f}, {k['ci95'][1]:+.4f}]  {rep['a']} better in {k['a_better']}, "
                   f"{rep['b']} in {k['b_better']}")
     print(json.dumps(reports))
