@@ -101,7 +101,10 @@ def test_the_wait_is_kept_whatever_follower_drove_there(follower: str) -> None:
     samples = _samples(result)
     pushed_to = next(s for s in samples if s[0] > pushed_s + 2.0)[1]
     end = next(s for s in reversed(samples) if s[0] < reached[1])
-    assert end[3] == (0.0, 0.0) and math.dist(end[1], pushed_to) > 2.0
+    # Back toward the goal by more than 1.5 m of the 4 m (L1 from its stop 2.4 m off the goal: 1.67 m, 2.13 m before
+    # the estimator measured the velocity while the motors stand still, which changed the estimate it stopped with).
+    assert end[3] == (0.0, 0.0) and math.dist(end[1], pushed_to) > 1.5
+    assert math.dist(end[1], GOAL_EN) < math.dist(pushed_to, GOAL_EN) - 0.5
 
 
 def test_with_loit_waits_0_the_pushed_rover_stands_where_it_was_pushed() -> None:
