@@ -318,12 +318,12 @@ def test_unknown_read_gets_param_error(wire: Wire, req: mavlink.MAVLink_message)
 def test_set_applies_saves_broadcasts_and_reports_the_change(wire: Wire):
     saved: list[dict[str, float]] = []
     service = ParamService(Params(), save=lambda p: saved.append(p.non_default()))
-    out = service.handle(wire.up(param_set("XTRK_P", 3.0 + 0.5)), 1.0, link="radio")
+    out = service.handle(wire.up(param_set("XTRK_P", 2.5 + 1.0)), 1.0, link="radio")
     assert [o.link for o in out.messages] == [None]  # every ground station hears the new value
     (msg,) = wire.down(out.messages)
     assert (msg.param_id, msg.param_type) == ("XTRK_P", mavlink.MAV_PARAM_TYPE_REAL32)
     assert msg.param_value == pytest.approx(3.5)
-    assert [(c.name, c.old_value, c.new_value) for c in out.changes] == [("XTRK_P", 3.0, 3.5)]
+    assert [(c.name, c.old_value, c.new_value) for c in out.changes] == [("XTRK_P", 2.5, 3.5)]
     assert saved == [{"XTRK_P": 3.5}]
     assert follower_config_from(service.params).xtrack_gains.kp == 3.5  # the next cycle's gain
 
@@ -375,7 +375,7 @@ def test_messages_for_someone_else_are_ignored(wire: Wire, ts: int, tc: int):
     other = param_set("XTRK_P", 0.5, target_system=ts, target_component=tc)
     assert service.handle(wire.up(other), 0.0) == ParamOutput()
     assert service.handle(wire.up(request_list(ts, tc)), 0.0) == ParamOutput()
-    assert not service.streaming and service.params["XTRK_P"] == 3.0
+    assert not service.streaming and service.params["XTRK_P"] == 2.5
 
 
 def test_broadcast_target_is_accepted(wire: Wire):

@@ -11,6 +11,7 @@ it pulls away.
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -58,8 +59,8 @@ def _stopped_on_the_corner() -> LegFollower:
 
 def test_a_pivot_beside_the_next_line_ends_facing_onto_it() -> None:
     """0.25 m right of the eastward leg (south of it), the pivot ends turned toward the line, by the
-    approach the cross-track loop settles to at cruise (lookahead XTRK_D x CRUISE_SPEED / XTRK_P = 1 m:
-    atan(0.25 / 1) = 14 degrees), not along the line beside it."""
+    approach the cross-track loop settles to at cruise (lookahead XTRK_D x CRUISE_SPEED / XTRK_P = 0.9 m:
+    atan(0.25 / 0.9) = 15.5 degrees), not along the line beside it."""
     follower = _stopped_on_the_corner()
     n_m = CORNER_N_M - 0.25
     follower.update(_pose(0.1, 0.0, n_m, 0.0), 0.1)
@@ -72,9 +73,11 @@ def test_a_pivot_beside_the_next_line_ends_facing_onto_it() -> None:
         heading_deg += 0.5
     assert follower.mode is Mode.DRIVE, "still pivoting with the heading along the new leg"
     ended_deg = wrap_180_deg(heading_deg - 0.5 - 90.0)
-    # The target is 90 - 14 = 76 degrees; the pivot ends within PIVOT_DONE_ANG (3) of it, or earlier by what
+    # The target is 90 - 15.5 = 74.5 degrees; the pivot ends within PIVOT_DONE_ANG (3) of it, or earlier by what
     # the rover still turns in PIVOT_LEAD (0.3 s at 10 deg/s).
-    assert -14.0 - 3.5 <= ended_deg <= -14.0 + 3.0, f"the pivot ended {ended_deg:+.1f} deg off the new bearing"
+    intercept_deg = math.degrees(math.atan2(0.25, 3.0 * 0.75 / 2.5))
+    assert -intercept_deg - 3.5 <= ended_deg <= -intercept_deg + 3.0, \
+        f"the pivot ended {ended_deg:+.1f} deg off the new bearing"
 
 
 def _pivot_and_drive_off(short_m: float) -> list[tuple[float, float]]:

@@ -142,7 +142,7 @@ class FollowerConfig:
         "At a corner sharper than this the rover stops on the waypoint and turns on the spot; "
         "0 disables pivot turns (every corner is driven through).", convert=_PIVOT_ANGLE))
     xtrack_gains: PidGains = field(
-        default_factory=lambda: PidGains(kp=3.0, ki=0.03, kd=4.0, integral_limit=0.1, output_limit=0.6,
+        default_factory=lambda: PidGains(kp=2.5, ki=0.03, kd=3.0, integral_limit=0.1, output_limit=0.6,
                                          integral_band=1.0),
         metadata=_XTRK_GAINS,
     )
