@@ -285,33 +285,29 @@ class PoseEstimator:
         """While the GPS is out: the rover moves at ``speed_mps`` (what its motors are commanded) along its
         compass heading. Without it the filter goes on at the velocity of the last fix, straight through a
         turn or a stop it does not see. Returns whether it was used (a filter, a heading, a sigma)."""
-        self._pose_cache = None
-        c = self.config
-        heading = self.heading_deg
-        if self._kf is None or heading is None or c.dr_speed_sigma_mps <= 0.0:
-            return False
-        self._predict_to(now_s)
-        rad = math.radians(heading)
-        z = np.array([[speed_mps * math.sin(rad)], [speed_mps * math.cos(rad)]])
-        _update(self._kf, z, np.diag([c.dr_speed_sigma_mps**2] * 2), np.array([_H_VE, _H_VN]))
-        return True
+        return self._measure_speed_along_heading(speed_mps, self.config.dr_speed_sigma_mps, now_s)
 
     def on_motors_stopped(self, coast_speed_mps: float, now_s: float) -> bool:
         """The motors are commanded still (stopped, or turning on the spot): the rover's velocity is measured
         as what it still coasts at, ``coast_speed_mps`` along its heading (the command through the motors'
         lag, falling to zero), as PX4's EKF2 fuses a zero velocity when the vehicle is at rest; unless the
         last fix's Doppler speed says it moves faster than that (a push). Returns whether it was used."""
-        self._pose_cache = None
-        c = self.config
-        heading = self.heading_deg
         gps_speed = self._last_fix_speed_mps
-        pushed = gps_speed is not None and gps_speed > abs(coast_speed_mps) + PUSHED_SPEED_MPS
-        if self._kf is None or heading is None or c.rest_speed_sigma_mps <= 0.0 or pushed:
+        if gps_speed is not None and gps_speed > abs(coast_speed_mps) + PUSHED_SPEED_MPS:
+            return False
+        return self._measure_speed_along_heading(coast_speed_mps, self.config.rest_speed_sigma_mps, now_s)
+
+    def _measure_speed_along_heading(self, speed_mps: float, sigma_mps: float, now_s: float) -> bool:
+        """The velocity measured as ``speed_mps`` along the compass heading, ``sigma_mps`` per axis (0: not
+        measured). Returns whether it was (a filter, a heading, a sigma)."""
+        self._pose_cache = None
+        heading = self.heading_deg
+        if self._kf is None or heading is None or sigma_mps <= 0.0:
             return False
         self._predict_to(now_s)
         rad = math.radians(heading)
-        z = np.array([[coast_speed_mps * math.sin(rad)], [coast_speed_mps * math.cos(rad)]])
-        _update(self._kf, z, np.diag([c.rest_speed_sigma_mps**2] * 2), np.array([_H_VE, _H_VN]))
+        z = np.array([[speed_mps * math.sin(rad)], [speed_mps * math.cos(rad)]])
+        _update(self._kf, z, np.diag([sigma_mps**2] * 2), np.array([_H_VE, _H_VN]))
         return True
 
     def on_yaw_rate(self, yaw_rate_dps: float, now_s: float) -> None:
