@@ -369,6 +369,8 @@ class LegFollower:
         """The smallest arc radius ``arc_speed_mps`` allows ``speed_mps`` on (each of its bounds grows with
         the radius); infinite when the outer side's duty cannot reach that speed on any arc."""
         c = self.config
+        if speed_mps <= 0.0:
+            return 0.0  # standing, any arc will do: the rover's smallest
         outer_slack = (c.limits.max_duty - ARC_MARGIN_DUTY) / speed_mps - 1.0 / c.full_speed_mps
         if outer_slack <= 0.0:
             return math.inf
