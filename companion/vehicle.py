@@ -79,7 +79,7 @@ from companion.nav.fence import Fence, FenceBreach
 from companion.nav.fence_legs import LegCrossing, first_leg_crossing
 from companion.nav.follower import Follower, FollowerConfig, FollowerOutput
 from companion.nav.followers import FollowerKind, make_follower, retune
-from companion.nav.geo import LocalFrame, haversine_m
+from companion.nav.geo import LocalFrame, haversine_m, opposite_deg
 from companion.nav.loiter import KeeperState, PositionKeeper, loiter_config_from
 from companion.nav.mixer import STOP, MotorCommand, Setpoint, Teleop, to_duty
 from companion.nav.planner import OA_TYPE_DIJKSTRA, PlannedRoute, ZoneMap, plan_route
@@ -528,7 +528,7 @@ class Vehicle:
         if self.estimator is not None:
             self.estimator.on_compass(heading_deg, now_s)
         if self.follower is not None:
-            self.follower.on_heading(_backwards(heading_deg) if self.driving_reversed else heading_deg, now_s)
+            self.follower.on_heading(opposite_deg(heading_deg) if self.driving_reversed else heading_deg, now_s)
 
     def on_yaw_rate(self, yaw_rate_dps: float, now_s: float) -> None:
         """The IMU's gyro turn rate (clockwise positive), for the estimator."""
@@ -921,7 +921,7 @@ class Vehicle:
                     self.estimator.on_motors_stopped(self._commanded_speed_mps, now_s)
                 pose = self.estimator.pose(now_s)
                 if self.driving_reversed:  # the follower drives the rear as its front (DO_SET_REVERSE)
-                    pose = dataclasses.replace(pose, heading_deg=_backwards(pose.heading_deg))
+                    pose = dataclasses.replace(pose, heading_deg=opposite_deg(pose.heading_deg))
                 nav = self.follower.update(pose, now_s)
                 setpoint = nav.setpoint
                 if self.mode == FlightMode.AUTO:
@@ -1491,10 +1491,6 @@ class _Wait:
     visit: Visit
     since_s: float | None = None
     duration_s: float = 0.0
-
-
-def _backwards(heading_deg: float) -> float:
-    return (heading_deg + 180.0) % 360.0
 
 
 def _driven_item(item: MissionItem) -> MissionItem:

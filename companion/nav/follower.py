@@ -298,6 +298,35 @@ def build_legs(mission: Mission, frame: LocalFrame, config: FollowerConfig) -> l
     return legs
 
 
+class TurnRate:
+    """The rover's turn rate (deg/s, clockwise positive): the heading differenced and low-passed over 0.25 s, or
+    the gyro's when the pose has one (``Pose.yaw_rate_dps``)."""
+
+    def __init__(self) -> None:
+        self.dps = 0.0
+        self._last_heading_deg: float | None = None
+
+    def update(self, heading_deg: float, dt: float, gyro_dps: float | None = None) -> float:
+        if self._last_heading_deg is not None and dt > 0.0:
+            rate = wrap_180_deg(heading_deg - self._last_heading_deg) / dt
+            self.dps += min(1.0, dt / 0.25) * (rate - self.dps)
+        self._last_heading_deg = heading_deg
+        if gyro_dps is not None:
+            self.dps = gyro_dps
+        return self.dps
+
+
+def pivot_turn(error_deg: float, turn_rate_dps: float, config: FollowerConfig) -> Pivot | None:
+    """A turn on the spot toward a heading ``error_deg`` away (positive: to the right), or None when it is done:
+    within PIVOT_DONE_ANG, or turning toward the target by less than the rover still coasts in PIVOT_LEAD."""
+    c = config
+    coast_deg = turn_rate_dps * c.pivot_lead_s
+    if abs(error_deg) <= c.pivot_done_deg or (error_deg * turn_rate_dps > 0 and abs(error_deg) <= abs(coast_deg)):
+        return None
+    duty = clamp(c.pivot_gain_per_deg * abs(error_deg), c.pivot_min_duty, c.pivot_max_duty)
+    return Pivot(math.copysign(duty, error_deg))
+
+
 class LegFollower:
     def __init__(self, legs: list[Leg], config: FollowerConfig | None = None) -> None:
         if not legs:
@@ -310,8 +339,7 @@ class LegFollower:
         self.speed_override_mps: float | None = None  # DO_CHANGE_SPEED sent as a command
         self._last_t_s: float | None = None
         self._mode_since_s = 0.0
-        self._last_heading_deg: float | None = None
-        self._heading_rate_dps = 0.0
+        self._turn_rate = TurnRate()
         self._last_pose_en: tuple[float, float] | None = None
         self._wait_since_s: float | None = None  # first valid pose while waiting to start
         self._arc: CornerArc | None = None  # the corner arc being driven (CORNER_TYPE 1)
@@ -386,9 +414,7 @@ class LegFollower:
             self._last_pose_en = (pose.e_m, pose.n_m)
         dt = 0.0 if self._last_t_s is None else max(0.0, now_s - self._last_t_s)
         self._last_t_s = now_s
-        self._track_heading_rate(pose.heading_deg, dt)
-        if pose.yaw_rate_dps is not None:  # the gyro's rate, when an IMU gives the heading
-            self._heading_rate_dps = pose.yaw_rate_dps
+        turn_rate_dps = self._turn_rate.update(pose.heading_deg, dt, pose.yaw_rate_dps)
         leg = self.leg
         along, cross = leg.geometry.project(pose.e_m, pose.n_m)
         remaining = leg.geometry.length_m - along
@@ -447,7 +473,7 @@ class LegFollower:
                     cross = on_arc.cross_m
                     setpoint = self._drive(leg, cross, remaining, pose, dt, on_arc)
         elif self.mode == Mode.SETTLE:
-            still = pose.speed_mps < c.settle_speed_mps and abs(self._heading_rate_dps) < 5.0
+            still = pose.speed_mps < c.settle_speed_mps and abs(turn_rate_dps) < 5.0
             if still or now_s - self._mode_since_s > c.settle_timeout_s:
                 if leg.is_last:
                     self._enter(Mode.DONE, now_s)
@@ -465,14 +491,13 @@ class LegFollower:
             nxt = self.legs[self.leg_index + 1]
             target = nxt.geometry.bearing_deg - self._intercept_deg(nxt, pose)
             error = wrap_180_deg(target - pose.heading_deg)
-            coast_deg = self._heading_rate_dps * c.pivot_lead_s
-            if abs(error) <= c.pivot_done_deg or (error * self._heading_rate_dps > 0 and abs(error) <= abs(coast_deg)):
+            turn = pivot_turn(error, turn_rate_dps, c)
+            if turn is None:
                 self._next_leg()
                 self._enter(Mode.DRIVE, now_s)
                 self._drive_off(pose)
             else:
-                duty = clamp(c.pivot_gain_per_deg * abs(error), c.pivot_min_duty, c.pivot_max_duty)
-                setpoint = Pivot(math.copysign(duty, error))
+                setpoint = turn
 
         leg = self.leg
         return FollowerOutput(setpoint, self.mode, self.leg_index, cross, along, wp_dist,
@@ -592,9 +617,3 @@ class LegFollower:
     def _enter(self, mode: Mode, now_s: float) -> None:
         self.mode = mode
         self._mode_since_s = now_s
-
-    def _track_heading_rate(self, heading_deg: float, dt: float) -> None:
-        if self._last_heading_deg is not None and dt > 0.0:
-            rate = wrap_180_deg(heading_deg - self._last_heading_deg) / dt
-            self._heading_rate_dps += min(1.0, dt / 0.25) * (rate - self._heading_rate_dps)
-        self._last_heading_deg = heading_deg

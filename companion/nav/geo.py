@@ -39,6 +39,11 @@ def wrap_360_deg(angle_deg: float) -> float:
     return 0.0 if wrapped == 360.0 else wrapped
 
 
+def opposite_deg(heading_deg: float) -> float:
+    """The heading turned round (the stern's, when the rover drives backwards), in [0, 360)."""
+    return (heading_deg + 180.0) % 360.0
+
+
 def haversine_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: float) -> float:
     """Great-circle distance by the haversine formula (paper eq. 1-5, with eq. 3 squared as it must be)."""
     phi1 = math.radians(lat1_deg)

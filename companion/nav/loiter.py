@@ -43,9 +43,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from companion.nav.estimator import Pose
-from companion.nav.follower import FollowerConfig
-from companion.nav.geo import wrap_180_deg
-from companion.nav.mixer import STOP, Drive, Pivot, Setpoint
+from companion.nav.follower import FollowerConfig, TurnRate, pivot_turn
+from companion.nav.geo import opposite_deg, wrap_180_deg
+from companion.nav.mixer import STOP, Drive, Setpoint
 from companion.nav.pid import clamp
 from companion.param_decl import FLAG, INT8, REAL32, Conversion, config_from_values, param
 
@@ -120,10 +120,6 @@ class KeeperOutput:
     started: bool = False  # a correction started on this cycle
 
 
-def _backwards(heading_deg: float) -> float:
-    return (heading_deg + 180.0) % 360.0
-
-
 class PositionKeeper:
     """One wait's position keeping about ``target_en`` (local east-north m; None: where the rover stands at the
     first valid pose)."""
@@ -138,8 +134,8 @@ class PositionKeeper:
         self.kept_en: tuple[float, float] | None = None  # where the keeper believes the rover is (LOIT_DR_TAU)
         self._kept_t_s: float | None = None  # when kept_en was last pulled towards the estimate
         self._velocity_at: tuple[float, float, float] | None = None  # (t_s, ve, vn) of the last fix's velocity
-        self._heading_rate_dps = 0.0
-        self._last: tuple[float, float] | None = None  # (t_s, heading_deg) of the last update
+        self._turn_rate = TurnRate()
+        self._last_t_s: float | None = None  # of the last update
 
     def on_ground_velocity(self, speed_mps: float, course_deg: float, now_s: float) -> None:
         """A fix's Doppler speed and course over ground, as it arrived: carries ``kept_en`` since the last one."""
@@ -166,7 +162,9 @@ class PositionKeeper:
 
     def update(self, pose: Pose, now_s: float, loiter: LoiterConfig, follower: FollowerConfig) -> KeeperOutput:
         """The setpoint for this control cycle. A pose that is not valid stands the rover."""
-        self._track_rate(pose, now_s)
+        dt = now_s - self._last_t_s if self._last_t_s is not None else 0.0
+        self._last_t_s = now_s
+        turn_rate_dps = self._turn_rate.update(pose.heading_deg, dt, pose.yaw_rate_dps)
         if not pose.valid:
             self.state = KeeperState.STANDING
             return KeeperOutput(STOP, False, self.state, math.nan)
@@ -184,7 +182,7 @@ class PositionKeeper:
             self.reverse = self._choose_reverse(loiter.loiter_type, wrap_180_deg(bearing_deg - pose.heading_deg))
             self.corrections += 1
             started = True
-        heading_deg = _backwards(pose.heading_deg) if self.reverse else pose.heading_deg
+        heading_deg = opposite_deg(pose.heading_deg) if self.reverse else pose.heading_deg
         error_deg = wrap_180_deg(bearing_deg - heading_deg)
         c = follower
         if started:
@@ -192,13 +190,11 @@ class PositionKeeper:
             # passes it, and turning after it there circled the rover for half a minute.
             self.state = KeeperState.TURNING if abs(error_deg) > c.pivot_angle_deg else KeeperState.DRIVING
         if self.state is KeeperState.TURNING:
-            coast_deg = self._heading_rate_dps * c.pivot_lead_s
-            if abs(error_deg) <= c.pivot_done_deg or (error_deg * self._heading_rate_dps > 0.0
-                                                      and abs(error_deg) <= abs(coast_deg)):
+            turn = pivot_turn(error_deg, turn_rate_dps, c)
+            if turn is None:
                 self.state = KeeperState.DRIVING
             else:
-                duty = clamp(c.pivot_gain_per_deg * abs(error_deg), c.pivot_min_duty, c.pivot_max_duty)
-                return KeeperOutput(Pivot(math.copysign(duty, error_deg)), self.reverse, self.state, dist_m, started)
+                return KeeperOutput(turn, self.reverse, self.state, dist_m, started)
         ahead_m = dist_m * math.cos(math.radians(error_deg))
         v_min_mps = c.limits.min_duty * c.full_speed_mps
         if ahead_m <= max(pose.speed_mps, v_min_mps) * c.stop_lead_s:
@@ -218,12 +214,3 @@ class PositionKeeper:
         if loiter_type is LoiterType.BOW:
             return False
         return abs(bow_error_deg) > 90.0
-
-    def _track_rate(self, pose: Pose, now_s: float) -> None:
-        """The turn rate (clockwise positive), from the gyro when the pose has one, else differenced."""
-        if pose.yaw_rate_dps is not None:
-            self._heading_rate_dps = pose.yaw_rate_dps
-        elif self._last is not None and now_s > self._last[0]:
-            rate = wrap_180_deg(pose.heading_deg - self._last[1]) / (now_s - self._last[0])
-            self._heading_rate_dps += min(1.0, (now_s - self._last[0]) / 0.25) * (rate - self._heading_rate_dps)
-        self._last = (now_s, pose.heading_deg)

@@ -15,8 +15,8 @@ import math
 from dataclasses import replace
 
 from companion.nav.estimator import Pose
-from companion.nav.follower import FollowerConfig, FollowerOutput, Leg, Mode, moved_start
-from companion.nav.geo import LegGeometry, wrap_180_deg
+from companion.nav.follower import FollowerConfig, FollowerOutput, Leg, Mode, TurnRate, moved_start
+from companion.nav.geo import LegGeometry
 from companion.nav.mixer import Setpoint
 
 #: Turning slower than this (and slower than SETTLE_SPEED) a stopped rover counts as standing still.
@@ -37,8 +37,7 @@ class PeerLegs:
         self._mode_since_s = 0.0
         self._wait_since_s: float | None = None
         self._last_t_s: float | None = None
-        self._last_heading_deg: float | None = None
-        self._heading_rate_dps = 0.0
+        self._turn_rate = TurnRate()  # the heading differenced (the peers do not take the gyro's)
         self._last_pose_en: tuple[float, float] | None = None
 
     @property
@@ -69,10 +68,7 @@ class PeerLegs:
             self._last_pose_en = (pose.e_m, pose.n_m)
         dt = 0.0 if self._last_t_s is None else max(0.0, now_s - self._last_t_s)
         self._last_t_s = now_s
-        if self._last_heading_deg is not None and dt > 0.0:
-            rate = wrap_180_deg(pose.heading_deg - self._last_heading_deg) / dt
-            self._heading_rate_dps += min(1.0, dt / 0.25) * (rate - self._heading_rate_dps)
-        self._last_heading_deg = pose.heading_deg
+        self._turn_rate.update(pose.heading_deg, dt)
         return dt
 
     def _try_start(self, pose: Pose, now_s: float) -> bool:
@@ -95,7 +91,7 @@ class PeerLegs:
         c = self.config
         leg = self.leg
         if self.mode == Mode.SETTLE:
-            still = pose.speed_mps < c.settle_speed_mps and abs(self._heading_rate_dps) < STILL_TURN_RATE_DPS
+            still = pose.speed_mps < c.settle_speed_mps and abs(self._turn_rate.dps) < STILL_TURN_RATE_DPS
             if still or now_s - self._mode_since_s > c.settle_timeout_s:
                 if leg.is_last:
                     self._enter(Mode.DONE, now_s)
