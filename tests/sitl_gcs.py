@@ -26,6 +26,8 @@ from sitl.realtime import terminate
 
 REPO = Path(__file__).resolve().parent.parent
 OUTPUT_LINES_KEPT = 200
+GCS_RECEIVE_BUFFER_BYTES = 4 << 20
+"""Asked of the kernel (it grants at most net.core.rmem_max)."""
 SITL_ALLOWED = True
 """False while a test without the ``sitl`` marker runs (set by tests/conftest.py)."""
 
@@ -89,6 +91,11 @@ class Gcs:
         os.environ["MAVLINK20"] = "1"
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega",
                                                source_system=255, source_component=190)
+        # A test that stops reading for a few seconds (while it drives another ground station) must
+        # not lose the answer it then waits for: at speed-up 5 the rover sends about 160 datagrams a
+        # second, and the default 208 KiB buffer holds about 1.3 s of them (each costs its skb).
+        with contextlib.suppress(OSError):
+            self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, GCS_RECEIVE_BUFFER_BYTES)
         self.mav: mavlink.MAVLink = self.conn.mav
         self.texts: list[str] = []
         self._last_hb = 0.0
