@@ -12,6 +12,7 @@ does, and no later.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -97,6 +98,30 @@ def test_a_corner_too_sharp_for_an_arc_within_the_radius_stays_a_step() -> None:
     assert plan_arc(*_legs_turning(1.0), APEX_FRACTION * 2.0, R_MIN) is None  # straight enough to be one line
 
 
+@pytest.mark.parametrize("turn_deg", [30.0, 57.0, 90.0])
+def test_corner_cut_bounds_the_closest_approach_and_the_rover_slows_for_it(turn_deg: float) -> None:
+    """CORNER_CUT: the arc passes no farther inside the waypoint than asked, down to the rover's smallest
+    arc, and is driven as slowly as that arc needs; 0 leaves the tightest arc at the leg's speed."""
+    out = math.radians(turn_deg)
+    mission = _mission([(0, 40), (40 * math.sin(out), 40 + 40 * math.cos(out))])
+    free_cfg = replace(NO_PIVOTS, corner_cut_m=0.0)
+    free_follower = LegFollower(build_legs(mission, FRAME, free_cfg), free_cfg)
+    free = free_follower.arc_after(0)
+    assert free is not None
+    free_speed_mps = free_follower.arc_speed_mps(free, CFG.cruise_speed_mps)
+    if turn_deg < 60.0:  # a sharper corner's arc is bounded by 0.8 x WP_RADIUS, and slower already
+        assert free_speed_mps == pytest.approx(CFG.cruise_speed_mps)
+    smallest_apex_m = R_MIN * (1.0 / math.cos(out / 2.0) - 1.0)
+    for cut_m in (0.5 * free.apex_m, 0.05):
+        cfg = replace(NO_PIVOTS, corner_cut_m=cut_m)
+        f = LegFollower(build_legs(mission, FRAME, cfg), cfg)
+        arc = f.arc_after(0)
+        assert arc is not None and arc.radius_m >= R_MIN - 1e-9
+        assert arc.apex_m <= max(cut_m, smallest_apex_m) + 1e-9
+        assert arc.apex_m == pytest.approx(max(cut_m, smallest_apex_m))  # no tighter than it must be
+        assert f.arc_speed_mps(arc, CFG.cruise_speed_mps) < 0.99 * free_speed_mps
+
+
 def _mission(points_en: list[tuple[float, float]]) -> Mission:
     items = tuple(MissionItem(seq=i, command=MAV_CMD_NAV_WAYPOINT, lat_deg=FRAME.to_ll(e, n)[0],
                               lon_deg=FRAME.to_ll(e, n)[1]) for i, (e, n) in enumerate(points_en, start=1))
@@ -108,14 +133,20 @@ def _pose(e: float, n: float, heading_deg: float, speed: float = 0.7) -> Pose:
     return Pose(0.0, e, n, speed * math.sin(h), speed * math.cos(h), heading_deg, 0.05, True)
 
 
-def test_the_waypoint_is_reached_once_where_the_arc_passes_closest() -> None:
+@pytest.mark.parametrize("cut_m", [0.0, 0.3])
+def test_the_waypoint_is_reached_once_where_the_arc_passes_closest(cut_m: float) -> None:
     """Poses on the planned arc: the corner's waypoint is reached at the arc's middle (the next leg is
-    current from there), the steering turns right all along the arc, and the cross-track is the arc's."""
-    f = LegFollower(build_legs(_mission([(0, 40), (40, 40), (40, 0)]), FRAME, NO_PIVOTS), NO_PIVOTS)
+    current from there), the steering turns right all along the arc, and the cross-track is the arc's.
+    Also for an arc that starts inside the acceptance radius (CORNER_CUT 0.3 m: radius 1.1 m)."""
+    cfg = replace(NO_PIVOTS, corner_cut_m=cut_m)
+    f = LegFollower(build_legs(_mission([(0, 40), (40, 40), (40, 0)]), FRAME, cfg), cfg)
     f.update(_pose(0.0, 0.0, 0.0), 0.0)
     arc = f.arc_after(0)
     assert arc is not None and arc.turn_deg == pytest.approx(90.0)
+    assert (arc.tangent_m < cfg.wp_radius_m) == (cut_m > 0.0)
     reached, t = [], 0.0
+    # The feed-forward looks the motor lag ahead: it ends that far before the arc's end.
+    ff_ends_k = 100 * (1.0 - 0.7 * NO_PIVOTS.stop_lead_s / arc.length_m)
     for k in range(-20, 121):
         s = arc.length_m * k / 100
         if s < 0:
@@ -126,7 +157,7 @@ def test_the_waypoint_is_reached_once_where_the_arc_passes_closest() -> None:
         out = f.update(_pose(e, n, hdg), t)
         if out.reached_seq is not None:
             reached.append((k, out.reached_seq, f.leg_index))
-        if 5 <= k <= 95:  # on the arc, past the feed-forward's lead in
+        if 5 <= k < ff_ends_k - 1:  # on the arc, past the feed-forward's lead in
             assert out.xtrack_m == pytest.approx(0.0, abs=1e-6)
             assert out.setpoint.compensation < 0.0  # right side slower: turning right
     assert len(reached) == 1 and reached[0][1:] == (1, 1)  # seq 1 reached, leg 1 (seq 2) current
@@ -168,7 +199,7 @@ def test_a_chain_of_short_legs_gets_arcs_that_do_not_overlap() -> None:
             assert abs(path_offset_m(geoms, arcs, i, *arcs[i].point_at(s))) < 1e-9
 
 
-@pytest.mark.parametrize("param", ["CORNER_TYPE", "CORNER_FF", "ATC_TURN_MAX_G"])
+@pytest.mark.parametrize("param", ["CORNER_TYPE", "CORNER_FF", "ATC_TURN_MAX_G", "CORNER_CUT"])
 def test_the_corner_parameters_are_documented(param: str) -> None:
     doc = (Path(__file__).resolve().parent.parent / "docs" / "parameters.md").read_text(encoding="utf-8")
     d = next(d for d in PARAM_DEFS if d.name == param)
@@ -180,11 +211,13 @@ def test_the_corner_parameters_are_documented(param: str) -> None:
 def _run(corner_type: CornerShape, seed: int) -> dict:
     plan = bundled_course("purbachal_square.plan")
     return run_sim(load_mission(plan), zones=load_plan_zones(plan), seed=seed, gps_model="rtk", record_track=False,
-                   param_values={"WP_PIVOT_ANGLE": 0.0, "CORNER_TYPE": float(corner_type)}).report
+                   param_values={"WP_PIVOT_ANGLE": 0.0, "CORNER_TYPE": float(corner_type), "CORNER_CUT": 0.0}).report
 
 
 @pytest.mark.parametrize("seed", [3])
 def test_on_the_rovers_program_the_arc_tracks_corners_better_than_the_step(seed: int) -> None:
+    """The arc as large as 0.8 x WP_RADIUS allows (CORNER_CUT 0): a tighter one is slower than the step
+    at these 90-degree corners (docs/benchmarks.md)."""
     step, arc = _run(CornerShape.STEP, seed), _run(CornerShape.ARC, seed)
     for r in (step, arc):
         assert r["end_reason"] == "completed" and r["corners"] == 3
@@ -257,11 +290,13 @@ def test_the_legs_score_leaves_out_every_corner_zone_whatever_the_follower_does_
 
 
 def test_an_arc_that_cuts_a_corner_by_design_is_not_scored_against_the_straight_legs() -> None:
-    """Whole-run cross-track: tromso_high_lat with RTK, ours on its arcs. Against the straight legs the arcs'
-    cut of each gentle corner (0.55 m) shows in ``control_xtrack_rms_m``; the legs' score, out of the corner
-    zones, is the line-holding alone, and no run of ours leaves it empty."""
+    """Whole-run cross-track: tromso_high_lat with RTK, ours on its arcs, the largest it drives at the legs'
+    speed (CORNER_CUT 0). Against the straight legs the arcs' cut of each gentle corner (0.55 m) shows in
+    ``control_xtrack_rms_m``; the legs' score, out of the corner zones, is the line-holding alone, and no
+    run of ours leaves it empty."""
     plan = bundled_course("tromso_high_lat.plan")
-    r = run_sim(load_mission(plan), zones=load_plan_zones(plan), seed=5, gps_model="rtk", record_track=False).report
+    r = run_sim(load_mission(plan), zones=load_plan_zones(plan), seed=5, gps_model="rtk", record_track=False,
+                param_values={"CORNER_CUT": 0.0}).report
     assert r["end_reason"] == "completed" and r["corners"] >= 1
     assert 0.0 < r["control_legs_xtrack_rms_m"] < 0.75 * r["control_xtrack_rms_m"]
     assert 0.0 < r["legs_xtrack_rms_m"] < r["xtrack_rms_m"]
@@ -269,11 +304,11 @@ def test_an_arc_that_cuts_a_corner_by_design_is_not_scored_against_the_straight_
 
 @pytest.mark.parametrize("turn_deg", [30.0, 57.0, -57.0])
 def test_the_arc_is_the_tightest_the_rover_drives_at_the_legs_speed(turn_deg: float) -> None:
-    """A gentle corner is cut no more than the rover's limits make it: its arc is driven at the leg's
-    full speed, and any tighter arc would have to be driven slower."""
+    """Without CORNER_CUT a gentle corner is cut no more than the rover's limits make it: its arc is
+    driven at the leg's full speed, and any tighter arc would have to be driven slower."""
+    cfg = replace(NO_PIVOTS, corner_cut_m=0.0)
     f = LegFollower(build_legs(_mission([(0, 40), (40 * math.sin(math.radians(turn_deg)),
-                                                  40 + 40 * math.cos(math.radians(turn_deg)))]), FRAME, NO_PIVOTS),
-                    NO_PIVOTS)
+                                                  40 + 40 * math.cos(math.radians(turn_deg)))]), FRAME, cfg), cfg)
     arc = f.arc_after(0)
     assert arc is not None
     cruise = f.legs[0].speed_mps

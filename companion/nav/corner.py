@@ -18,7 +18,9 @@ rover's limits make it, at no cost in speed: the path stays near the lines the u
 detours around zones (``companion.nav.planner``) were planned on. It is never larger than keeps the
 closest approach to the waypoint (the arc's middle) within ``APEX_FRACTION`` of the acceptance radius,
 or the tangent points within the nearer half of each leg (so two corners' arcs never overlap); where
-that bound is the tighter, the arc is driven slower. A corner whose arc would need a radius below the
+that bound is the tighter, the arc is driven slower. ``CORNER_CUT`` asks for a closer approach than
+the rover's limits give at the leg's speed: the arc is then that tight (down to the smallest), and the
+follower slows for it as for any arc. A corner whose arc would need a radius below the
 rover's smallest (``min_radius_m``) has no arc: it is driven as a step, as before.
 """
 
@@ -121,18 +123,20 @@ def min_radius_m(full_speed_mps: float, min_duty: float, max_turn_rate_dps: floa
 
 
 def plan_arc(leg_in: LegGeometry, leg_out: LegGeometry, apex_max_m: float, min_radius: float,
-             radius_at_speed_m: float = math.inf) -> CornerArc | None:
+             radius_at_speed_m: float = math.inf, cut_m: float = 0.0) -> CornerArc | None:
     """The fillet between ``leg_in`` (ending at the vertex) and ``leg_out`` (starting there), or None
     when the corner is too gentle to need one or too sharp for the rover to drive one within
     ``apex_max_m`` of the vertex. ``radius_at_speed_m``: the smallest radius the rover drives at the
-    leg's speed (infinite: the largest radius the bounds allow)."""
+    leg's speed (infinite: the largest radius the bounds allow). ``cut_m`` (CORNER_CUT, 0: none): the
+    closest approach wanted, a bound the rover meets by slowing, down to its smallest arc."""
     turn = wrap_180_deg(leg_out.bearing_deg - leg_in.bearing_deg)
     if abs(turn) < MIN_TURN_DEG or abs(turn) >= 179.0 or leg_in.length_m <= 0.0 or leg_out.length_m <= 0.0:
         return None
     half = math.radians(abs(turn)) / 2.0
     r_apex = apex_max_m / (1.0 / math.cos(half) - 1.0)
     r_fit = 0.5 * min(leg_in.length_m, leg_out.length_m) / math.tan(half)
-    radius = min(r_apex, r_fit, max(min_radius, radius_at_speed_m))
+    wanted = radius_at_speed_m if cut_m <= 0.0 else min(radius_at_speed_m, cut_m / (1.0 / math.cos(half) - 1.0))
+    radius = min(r_apex, r_fit, max(min_radius, wanted))
     if radius < min_radius or radius <= 0.0:
         return None
     tangent = radius * math.tan(half)

@@ -163,6 +163,13 @@ class FollowerConfig:
         "Steering fed forward on a planned arc: left/right duty difference per rad/s of planned turn rate "
         "(the rover's calibration: effective track / (2 x MOT_FULL_SPEED); 0.56 for 0.7 m wheels apart "
         "skidding as if 1.05 m)."))
+    corner_cut_m: float = field(default=0.3, metadata=param(
+        "CORNER_CUT", REAL32, 0.0, 100.0, "m", "mission",
+        "Most a planned arc may pass inside a corner's waypoint (its middle's closest approach): where the "
+        "tightest arc at the leg's speed would cut more, the arc is this tight and driven as slowly as it "
+        "needs (never tighter than the rover's smallest arc). 0: only the rover's limits and 0.8 x the "
+        "acceptance radius bound it. The default is the tightest at which the bundled arc corners take no "
+        "longer than step corners (docs/benchmarks.md)."))
     turn_max_g: float = field(default=0.6, metadata=param(
         "ATC_TURN_MAX_G", REAL32, 0.1, 10.0, "gravities", "mission",
         "Largest sideways acceleration a planned arc is driven at (ArduPilot's name and default): caps the "
@@ -376,7 +383,7 @@ class LegFollower:
             r_min = min_radius_m(c.full_speed_mps, c.limits.min_duty, c.corner_turn_rate_dps, c.corner_turn_ff,
                                  ARC_MARGIN_DUTY)
             self._arc_cache[key] = plan_arc(leg.geometry, nxt.geometry, APEX_FRACTION * leg.acceptance_radius_m,
-                                            r_min, self.radius_at_speed_m(speed_mps))
+                                            r_min, self.radius_at_speed_m(speed_mps), c.corner_cut_m)
         return self._arc_cache[key]
 
     def planned_arcs(self) -> list[CornerArc | None]:
@@ -436,8 +443,13 @@ class LegFollower:
             if self._arc is None:
                 speed = pose.speed_mps
                 arc = self.arc_after(self.leg_index)
-                if arc is not None and remaining <= arc.tangent_m:
-                    self._arc, self._arc_passed_apex = arc, False  # on the corner's arc from here
+                if arc is not None:
+                    # The arc takes the corner: its middle is the arrival, never the acceptance radius
+                    # (an arc tighter than the radius starts inside it).
+                    if remaining <= arc.tangent_m:
+                        self._arc, self._arc_passed_apex = arc, False  # on the corner's arc from here
+                    else:
+                        setpoint = self._drive(leg, cross, remaining, pose, dt)
                 else:
                     if leg.must_stop:
                         arrived = remaining <= speed * c.stop_lead_s
