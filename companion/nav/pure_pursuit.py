@@ -112,9 +112,9 @@ class PurePursuitConfig:
     lookahead_gain: float = field(default=1.0, metadata=param(
         "PP_LOOKAHD_GAIN", REAL32, 0.0, 100.0, "s", "pure pursuit",
         "PX4 pure pursuit (NAV_FOLLOWER 2): lookahead distance per m/s of speed setpoint."))
-    lookahead_min_m: float = field(default=0.5, metadata=param(
+    lookahead_min_m: float = field(default=0.3, metadata=param(
         "PP_LOOKAHD_MIN", REAL32, 0.1, 100.0, "m", "pure pursuit",
-        "PX4 pure pursuit: shortest lookahead distance (PX4's default 1 m; 0.5 m tuned for this rover)."))
+        "PX4 pure pursuit: shortest lookahead distance (PX4's default 1 m; 0.3 m tuned for this rover)."))
     lookahead_max_m: float = field(default=10.0, metadata=param(
         "PP_LOOKAHD_MAX", REAL32, 0.1, 100.0, "m", "pure pursuit",
         "PX4 pure pursuit: longest lookahead distance."))
@@ -129,9 +129,9 @@ class PurePursuitConfig:
     turn_to_drive_rad: float = field(default=0.0872665, metadata=param(
         "RD_TRANS_TRN_DRV", REAL32, 0.001, math.pi, "rad", "pure pursuit",
         "PX4 pure pursuit: heading error below which a turn on the spot ends and the rover drives."))
-    yaw_p: float = field(default=3.0, metadata=param(
+    yaw_p: float = field(default=4.0, metadata=param(
         "RO_YAW_P", REAL32, 0.0, 100.0, "1/s", "pure pursuit",
-        "PX4 pure pursuit: yaw rate setpoint per radian of heading error (3 tuned for this rover)."))
+        "PX4 pure pursuit: yaw rate setpoint per radian of heading error (4 tuned for this rover)."))
     yaw_rate_limit_dps: float = field(default=60.0, metadata=param(
         "RO_YAW_RATE_LIM", REAL32, 1.0, 1000.0, "deg/s", "pure pursuit",
         "PX4 pure pursuit: largest yaw rate setpoint."))
