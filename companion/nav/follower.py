@@ -168,8 +168,8 @@ class FollowerConfig:
         "Most a planned arc may pass inside a corner's waypoint (its middle's closest approach): where the "
         "tightest arc at the leg's speed would cut more, the arc is this tight and driven as slowly as it "
         "needs (never tighter than the rover's smallest arc). 0: only the rover's limits and 0.8 x the "
-        "acceptance radius bound it. The default is the tightest at which the bundled arc corners take no "
-        "longer than step corners (docs/benchmarks.md)."))
+        "acceptance radius bound it. The default is the tightest tried whose missions take as long as with "
+        "step corners, within 0.2 s (docs/benchmarks.md)."))
     turn_max_g: float = field(default=0.6, metadata=param(
         "ATC_TURN_MAX_G", REAL32, 0.1, 10.0, "gravities", "mission",
         "Largest sideways acceleration a planned arc is driven at (ArduPilot's name and default): caps the "
