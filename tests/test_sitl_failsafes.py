@@ -113,9 +113,11 @@ def test_a_pack_drained_by_the_motors_holds_the_rover_on_battery_low(tmp_path: P
             gcs.arm_when_ready()
             assert gcs.set_mode(AUTO) == mavlink.MAV_RESULT_ACCEPTED
             gcs.wait_type("VFR_HUD", 30, lambda m: m.groundspeed > 0.4)
-            low = gcs.wait_type("SYS_STATUS", 30, lambda m: m.voltage_battery < 10500)
+            # The pack drains in simulated time; on a loaded machine the SITL falls behind its speed-up,
+            # so the wall-clock waits for what the drain brings are generous (they end when it comes).
+            low = gcs.wait_type("SYS_STATUS", 90, lambda m: m.voltage_battery < 10500)
             assert not low.onboard_control_sensors_health & battery_bit
-            hb = _vehicle_heartbeat(gcs, 20, "HOLD on battery low", lambda m: m.custom_mode == HOLD)
+            hb = _vehicle_heartbeat(gcs, 45, "HOLD on battery low", lambda m: m.custom_mode == HOLD)
             assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
             _vehicle_heartbeat(gcs, 5, "MAV_STATE_CRITICAL", lambda m: m.system_status == mavlink.MAV_STATE_CRITICAL)
             gcs.wait(lambda m: any(t.startswith("Battery low (") and t.endswith(": holding") for t in gcs.texts), 5,
