@@ -63,8 +63,12 @@ class BatteryMonitor:
     @property
     def healthy(self) -> bool:
         """SYS_STATUS's battery bit: a voltage is known, above the low threshold, and no failsafe reached."""
-        return math.isfinite(self.voltage_v) and self.level is BatteryLevel.OK and \
-            self.below(self.voltage_v) is BatteryLevel.OK
+        return self.healthy_at(self.voltage_v)
+
+    def healthy_at(self, voltage_v: float) -> bool:
+        """The battery bit for a message that shows ``voltage_v`` (a newer reading than the monitor's last:
+        the bit and the voltage beside it must agree), with the failsafe levels reached so far."""
+        return math.isfinite(voltage_v) and self.level is BatteryLevel.OK and self.below(voltage_v) is BatteryLevel.OK
 
     def update(self, voltage_v: float, now_s: float, armed: bool) -> BatteryLevel | None:
         """A new reading (NaN: none): the level newly reached, or None."""

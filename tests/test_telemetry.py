@@ -221,3 +221,28 @@ def test_position_target_is_the_leg_being_driven_and_absent_while_nothing_is() -
     assert msg.coordinate_frame == mavlink.MAV_FRAME_GLOBAL_INT
     assert msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE == 0
     assert msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+
+
+def test_the_battery_bit_agrees_with_the_voltage_beside_it() -> None:
+    """A BASE_STATUS newer than the monitor's last reading (it arrived between two control cycles): SYS_STATUS
+    shows its voltage, so its battery bit is judged on that voltage too. Before, a 10.49 V SYS_STATUS could
+    say the battery was healthy under BATT_LOW_VOLT 10.5 (the realtime battery test caught one)."""
+    from companion.mavlink.gcs import GcsEndpoint
+    from companion.mission.protocol import MissionProtocol
+    from companion.mission.store import MissionStore
+    from companion.params import Params, ParamService
+    from companion.vehicle import BaseState
+    from tests.vehicle_helpers import make_vehicle
+
+    params = Params(values={"BATT_LOW_VOLT": 10.5})
+    store = MissionStore(None)
+    store.load()
+    vehicle = make_vehicle(params)
+    gcs = GcsEndpoint(vehicle, store, MissionProtocol(store), ParamService(params))
+    vehicle.battery.update(10.6, 1.0, armed=True)  # the monitor's last reading: above the threshold
+    gcs.on_base_status(BaseState(True), 10.49, (1.0, 1.0))  # a newer status, below it
+    msg = telemetry.sys_status(gcs.snapshot(1.05))
+    assert msg.voltage_battery == 10490
+    assert not msg.onboard_control_sensors_health & S.MAV_SYS_STATUS_SENSOR_BATTERY
+    gcs.on_base_status(BaseState(True), 10.6, (1.0, 1.0))
+    assert telemetry.sys_status(gcs.snapshot(1.1)).onboard_control_sensors_health & S.MAV_SYS_STATUS_SENSOR_BATTERY

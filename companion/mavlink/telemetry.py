@@ -143,7 +143,7 @@ class VehicleSnapshot:
             mission_has_items=vehicle.mission is not None and bool(vehicle.mission.items),
             mission_current_seq=store.current_seq, mission_item_count=store.item_count, last_fix=last_fix,
             motor_duty=motor_duty, base_voltage_v=base_voltage_v, base_currents_a=base_currents_a,
-            battery_healthy=vehicle.battery.healthy, failsafe_active=bool(vehicle.active_failsafes),
+            battery_healthy=vehicle.battery.healthy_at(base_voltage_v), failsafe_active=bool(vehicle.active_failsafes),
             battery_level=vehicle.battery.level, aux_servo_pwm_us=shown.servo_pwm_us, relay_mask=shown.relay_mask)
 
 
