@@ -133,9 +133,10 @@ def plan_arc(leg_in: LegGeometry, leg_out: LegGeometry, apex_max_m: float, min_r
     if abs(turn) < MIN_TURN_DEG or abs(turn) >= 179.0 or leg_in.length_m <= 0.0 or leg_out.length_m <= 0.0:
         return None
     half = math.radians(abs(turn)) / 2.0
-    r_apex = apex_max_m / (1.0 / math.cos(half) - 1.0)
+    apex_per_radius = 1.0 / math.cos(half) - 1.0  # an arc's closest approach per metre of radius (apex_m)
+    r_apex = apex_max_m / apex_per_radius
     r_fit = 0.5 * min(leg_in.length_m, leg_out.length_m) / math.tan(half)
-    wanted = radius_at_speed_m if cut_m <= 0.0 else min(radius_at_speed_m, cut_m / (1.0 / math.cos(half) - 1.0))
+    wanted = radius_at_speed_m if cut_m <= 0.0 else min(radius_at_speed_m, cut_m / apex_per_radius)
     radius = min(r_apex, r_fit, max(min_radius, wanted))
     if radius < min_radius or radius <= 0.0:
         return None

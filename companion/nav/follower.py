@@ -443,15 +443,14 @@ class LegFollower:
             if self._arc is None:
                 speed = pose.speed_mps
                 arc = self.arc_after(self.leg_index)
-                if arc is not None:
-                    # The arc takes the corner: its middle is the arrival, never the acceptance radius
-                    # (an arc tighter than the radius starts inside it).
-                    if remaining <= arc.tangent_m:
-                        self._arc, self._arc_passed_apex = arc, False  # on the corner's arc from here
-                    else:
-                        setpoint = self._drive(leg, cross, remaining, pose, dt)
+                if arc is not None and remaining <= arc.tangent_m:
+                    self._arc, self._arc_passed_apex = arc, False  # on the corner's arc from here
                 else:
-                    if leg.must_stop:
+                    if arc is not None:
+                        # The arc takes the corner: its middle is the arrival, never the acceptance radius
+                        # (an arc tighter than the radius starts inside it).
+                        arrived = False
+                    elif leg.must_stop:
                         arrived = remaining <= speed * c.stop_lead_s
                     else:
                         arrived = (wp_dist <= leg.acceptance_radius_m
